@@ -1,0 +1,1 @@
+"""coord_nn_control: adaptive neural-network control of coordinated manipulators (Section 4)."""

@@ -1,0 +1,193 @@
+"""m arms rigidly holding one object: the closed-chain model in object coordinates (Section 3).
+
+With the object pose ``x_o`` as the only independent coordinate, the joint states follow from
+inverse kinematics and eq (14), and the whole chain obeys eq (17):
+``D_M(x_o) x_o'' + C_M(x_o, x_o') x_o' + G_M(x_o) = u_M``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coord_sim.arm import PlanarArm
+from coord_sim.errors import (InvalidInputError, SingularConfigurationError, finite_array)
+from coord_sim.rigid_object import RigidObject
+
+
+@dataclass(frozen=True)
+class ChainState:
+    """Everything kinematic at one object state; arrays are stacked per arm (index i).
+
+    q, dq: joint angles and rates (m, n); J_e, dJ_e: arm Jacobians and their rates (m, n, n);
+    J_o, dJ_o: grasp Jacobians and rates (m, n, n); A = J_e^-1 J_o (eq 14) and its rate dA.
+    """
+
+    x_o: np.ndarray
+    dx_o: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    J_e: np.ndarray
+    dJ_e: np.ndarray
+    J_o: np.ndarray
+    dJ_o: np.ndarray
+    A: np.ndarray
+    dA: np.ndarray
+
+    @property
+    def J_o_stacked(self) -> np.ndarray:
+        """``J_o = [J_o1; ...; J_om]`` (mn x n) of Section 3.3."""
+        return self.J_o.reshape(-1, self.J_o.shape[-1])
+
+
+@dataclass(frozen=True)
+class ObjectSpaceModel:
+    """``D_M``, ``C_M``, ``G_M`` of eqs (18)-(20) at one state."""
+
+    D_M: np.ndarray
+    C_M: np.ndarray
+    G_M: np.ndarray
+
+
+@dataclass(frozen=True)
+class ChainDynamics:
+    """Result of the forward dynamics: object acceleration, joint accelerations (m, n),
+    the force each end-effector exerts on the object ``F_e`` (m, n) and its internal part
+    ``F_I`` (m, n) (eq 9)."""
+
+    ddx_o: np.ndarray
+    ddq: np.ndarray
+    F_e: np.ndarray
+    F_I: np.ndarray
+
+
+def internal_force(J_o_stacked: np.ndarray, F_e) -> np.ndarray:
+    """Internal part of the end-effector forces, ``F_I = (I - (J_o^T)^+ J_o^T) F_e`` (eq 9).
+
+    ``F_e`` is the stacked mn-vector (or an (m, n) array, returned in the same shape).
+    """
+    F = np.asarray(F_e, dtype=float)
+    flat = F.reshape(-1)
+    J = J_o_stacked   # full column rank: (J_o^T)^+ = J_o (J_o^T J_o)^-1
+    return (flat - J @ np.linalg.solve(J.T @ J, J.T @ flat)).reshape(F.shape)
+
+
+class ClosedChain:
+    """m planar arms with n = 3 joints each rigidly holding one :class:`RigidObject`.
+
+    ``min_singular_value`` is the smallest singular value of an arm Jacobian accepted before
+    a state counts as singular (SingularConfigurationError).
+    """
+
+    def __init__(self, arms, obj: RigidObject, min_singular_value: float = 1e-3):
+        self.arms: tuple[PlanarArm, ...] = tuple(arms)
+        self.obj = obj
+        if len(self.arms) != obj.m:
+            raise InvalidInputError(f"{len(self.arms)} arms but {obj.m} grasps")
+        if any(arm.n != 3 for arm in self.arms):
+            raise InvalidInputError("every arm must have 3 joints (non-redundant in the plane)")
+        self.m, self.n = len(self.arms), 3
+        self.min_singular_value = float(min_singular_value)
+
+    # --- kinematics ---------------------------------------------------------------------
+    def joint_positions(self, x_o) -> np.ndarray:
+        """Joint angles (m, n) of every arm holding the object at ``x_o`` (inverse kinematics)."""
+        poses = self.obj.grasp_poses(x_o)
+        return np.array([arm.inverse_kinematics(pose) for arm, pose in zip(self.arms, poses)])
+
+    def state(self, x_o, dx_o) -> ChainState:
+        """Joint states from the object state: IK and ``q' = J_e^-1 J_o x_o'`` (eq 14)."""
+        return self._state(finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o"))
+
+    def _state(self, x_o: np.ndarray, dx_o: np.ndarray) -> ChainState:
+        poses = self.obj.grasp_poses(x_o)
+        q = np.array([arm._inverse_kinematics(*pose) for arm, pose in zip(self.arms, poses)])
+        J_e = np.array([arm._jacobian(qi) for arm, qi in zip(self.arms, q)])
+        self.check_singular(J_e)
+        J_o = self.obj.grasp_jacobians(x_o)
+        dJ_o = self.obj.grasp_jacobians_dot(x_o, dx_o)
+        A = np.linalg.solve(J_e, J_o)
+        dq = A @ dx_o
+        dJ_e = np.array([arm._jacobian_dot(qi, dqi) for arm, qi, dqi in zip(self.arms, q, dq)])
+        # d/dt (J_e^-1 J_o) = J_e^-1 (J_o' - J_e' J_e^-1 J_o)
+        dA = np.linalg.solve(J_e, dJ_o - dJ_e @ A)
+        return ChainState(x_o, dx_o, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA)
+
+    def check_singular(self, J_e: np.ndarray) -> None:
+        """Raise SingularConfigurationError if an arm Jacobian is (nearly) singular.
+
+        The cheap bound ``sigma_min >= 2 |det J| / |J|_F^2`` (n = 3) settles most calls
+        without an SVD."""
+        bound = 2.0 * np.abs(np.linalg.det(J_e)) / np.einsum("ijk,ijk->i", J_e, J_e)
+        if np.all(bound >= self.min_singular_value):
+            return
+        sigma = np.linalg.svd(J_e, compute_uv=False).min(axis=-1)
+        bad = np.flatnonzero(sigma < self.min_singular_value)
+        if bad.size:
+            raise SingularConfigurationError(
+                f"arm(s) {(bad + 1).tolist()} singular: smallest singular values of J_e "
+                f"{sigma[bad].tolist()} < {self.min_singular_value}")
+
+    def min_singular_values(self, x_o) -> np.ndarray:
+        """Smallest singular value of each arm's J_e at ``x_o``."""
+        q = self.joint_positions(x_o)
+        J_e = np.array([arm.jacobian(qi) for arm, qi in zip(self.arms, q)])
+        return np.linalg.svd(J_e, compute_uv=False).min(axis=-1)
+
+    # --- dynamics -----------------------------------------------------------------------
+    def _arm_terms(self, s: ChainState):
+        D = np.array([arm._inertia(qi) for arm, qi in zip(self.arms, s.q)])
+        C = np.array([arm._coriolis(qi, dqi) for arm, qi, dqi in zip(self.arms, s.q, s.dq)])
+        G = np.array([arm._gravity(qi) for arm, qi in zip(self.arms, s.q)])
+        return D, C, G
+
+    def model(self, s: ChainState) -> ObjectSpaceModel:
+        """``D_M``, ``C_M``, ``G_M`` of eqs (18)-(20), written per arm with ``A_i = J_ei^-1 J_oi``:
+        ``D_M = D_o + sum A_i^T D_i A_i``, ``C_M = C_o + sum A_i^T (D_i A_i' + C_i A_i)``,
+        ``G_M = G_o + sum A_i^T G_i``."""
+        D, C, G = self._arm_terms(s)
+        At = s.A.transpose(0, 2, 1)
+        D_M = self.obj.inertia_matrix() + (At @ D @ s.A).sum(axis=0)
+        C_M = self.obj.coriolis_matrix() + (At @ (D @ s.dA + C @ s.A)).sum(axis=0)
+        G_M = self.obj.gravity_vector() + (At @ G[..., None]).sum(axis=0)[:, 0]
+        return ObjectSpaceModel(D_M, C_M, G_M)
+
+    def object_force(self, s: ChainState, tau) -> np.ndarray:
+        """``u_M = J_o^T J_e^-T tau = sum A_i^T tau_i`` (eq 21); ``tau`` is (m, n)."""
+        tau = finite_array(tau, (self.m, self.n), "tau")
+        return (s.A.transpose(0, 2, 1) @ tau[..., None]).sum(axis=0)[:, 0]
+
+    def forward_dynamics(self, s: ChainState, tau) -> ChainDynamics:
+        """Object and joint accelerations and end-effector forces under joint torques ``tau``.
+
+        Solves eq (17) for ``x_o''``, then eq (15) for ``q''`` and eq (5) for
+        ``F_ei = J_ei^-T (tau_i - D_i q_i'' - C_i q_i' - G_i)``.
+        """
+        return self._forward_dynamics(s, finite_array(tau, (self.m, self.n), "tau"))
+
+    def _forward_dynamics(self, s: ChainState, tau: np.ndarray) -> ChainDynamics:
+        D, C, G = self._arm_terms(s)
+        At = s.A.transpose(0, 2, 1)
+        D_M = self.obj.inertia_matrix() + (At @ D @ s.A).sum(axis=0)
+        drift = s.dA @ s.dx_o                                  # q'' = A x_o'' + drift (eq 15)
+        bias = (C @ s.dq[..., None])[..., 0] + G               # C_i q_i' + G_i, (m, n)
+        rhs = (At @ (tau - bias - (D @ drift[..., None])[..., 0])[..., None]).sum(axis=0)[:, 0] \
+            - self.obj.gravity_vector() - self.obj.coriolis_matrix() @ s.dx_o
+        ddx = np.linalg.solve(D_M, rhs)
+        ddq = s.A @ ddx + drift
+        wrench = tau - (D @ ddq[..., None])[..., 0] - bias
+        F_e = np.linalg.solve(s.J_e.transpose(0, 2, 1), wrench[..., None])[..., 0]
+        if not (np.all(np.isfinite(ddx)) and np.all(np.isfinite(F_e))):
+            raise SingularConfigurationError(f"non-finite dynamics at x_o={s.x_o.tolist()}")
+        return ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e))
+
+    # --- energy -------------------------------------------------------------------------
+    def kinetic_energy(self, s: ChainState) -> float:
+        """Kinetic energy of all arms plus the object."""
+        return sum(arm.kinetic_energy(qi, dqi) for arm, qi, dqi in zip(self.arms, s.q, s.dq)) \
+            + self.obj.kinetic_energy(s.dx_o)
+
+    def potential_energy(self, s: ChainState) -> float:
+        """Gravitational potential energy of all arms plus the object."""
+        return sum(arm.potential_energy(qi) for arm, qi in zip(self.arms, s.q)) \
+            + self.obj.potential_energy(s.x_o)

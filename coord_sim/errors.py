@@ -1,0 +1,37 @@
+"""Error types of the physics core and the input checks that raise them."""
+from __future__ import annotations
+
+import numpy as np
+
+
+class CoordSimError(Exception):
+    """Base class of every error the physics core raises on purpose."""
+
+
+class InvalidInputError(CoordSimError, ValueError):
+    """An argument has the wrong shape, type or a non-finite value."""
+
+
+class UnreachablePoseError(CoordSimError, ValueError):
+    """An inverse-kinematics target lies outside an arm's workspace."""
+
+
+class SingularConfigurationError(CoordSimError, ArithmeticError):
+    """A Jacobian or inertia matrix is (numerically) singular."""
+
+
+def finite_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """Return ``value`` as a float array of ``shape``, or raise InvalidInputError.
+
+    >>> finite_array([1, 2], (2,), "q")
+    array([1., 2.])
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name}: not a numeric array ({exc})") from None
+    if arr.shape != shape:
+        raise InvalidInputError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{name}: contains non-finite values {arr.tolist()}")
+    return arr

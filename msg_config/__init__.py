@@ -1,0 +1,1 @@
+"""msg_config: the one place for topic names, message types, QoS, parameter tables and files."""

@@ -1,0 +1,146 @@
+"""Declarative parameter tables: one entry per parameter feeds validation, the ROS parameter
+descriptors and the README's parameter tables. No rclpy here; the nodes turn a :class:`Param`
+into a ``ParameterDescriptor``."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import yaml
+
+
+class ParameterError(ValueError):
+    """A parameter value is rejected; the message says why."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: its default fixes the type (float, int, str, bool or a list of floats).
+
+    ``low``/``high`` bound a number or every element of a list; ``lengths`` lists the allowed
+    list lengths (empty: any non-empty length); ``choices`` restricts a string;
+    ``read_only`` parameters cannot change while a node runs.
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    lengths: tuple[int, ...] = ()
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+
+    @property
+    def kind(self) -> str:
+        if isinstance(self.default, bool):
+            return "bool"
+        if isinstance(self.default, int):
+            return "int"
+        if isinstance(self.default, float):
+            return "float"
+        if isinstance(self.default, str):
+            return "str"
+        return "float[]"
+
+    def validate(self, value: Any) -> Any:
+        """Return ``value`` normalised to this parameter's type, or raise ParameterError."""
+        kind = self.kind
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise ParameterError(f"{self.name}: expected a bool, got {value!r}")
+            return value
+        if kind == "str":
+            if not isinstance(value, str):
+                raise ParameterError(f"{self.name}: expected a string, got {value!r}")
+            if self.choices and value not in self.choices:
+                raise ParameterError(f"{self.name}: {value!r} is not one of {list(self.choices)}")
+            return value
+        if kind in ("int", "float"):
+            return self._number(value, kind == "int")
+        if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+            raise ParameterError(f"{self.name}: expected a list of numbers, got {value!r}")
+        values = [self._number(v, False) for v in value]
+        if not values or (self.lengths and len(values) not in self.lengths):
+            allowed = list(self.lengths) if self.lengths else "non-empty"
+            raise ParameterError(f"{self.name}: length {len(values)} not allowed ({allowed})")
+        return values
+
+    def _number(self, value: Any, integral: bool):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"{self.name}: expected a number, got {value!r}")
+        if integral and not isinstance(value, int):
+            raise ParameterError(f"{self.name}: expected an integer, got {value!r}")
+        if not math.isfinite(value):
+            raise ParameterError(f"{self.name}: {value!r} is not finite")
+        if self.low is not None and value < self.low:
+            raise ParameterError(f"{self.name}: {value!r} below the minimum {self.low}")
+        if self.high is not None and value > self.high:
+            raise ParameterError(f"{self.name}: {value!r} above the maximum {self.high}")
+        return int(value) if integral else float(value)
+
+
+class ParamSet(Mapping):
+    """Validated values of a parameter table, readable as ``p.name`` or ``p["name"]``."""
+
+    def __init__(self, table: tuple[Param, ...], overrides: Mapping[str, Any] | None = None):
+        self.table = {p.name: p for p in table}
+        overrides = dict(overrides or {})
+        unknown = sorted(set(overrides) - set(self.table))
+        if unknown:
+            raise ParameterError(f"unknown parameter(s) {unknown}")
+        self._values = {name: p.validate(overrides.get(name, p.default))
+                        for name, p in self.table.items()}
+
+    def __getitem__(self, name: str) -> Any:
+        return self._values[name]
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self.__dict__["_values"][name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def replace(self, **changes) -> "ParamSet":
+        """A copy with some values changed (validated)."""
+        return type(self)(tuple(self.table.values()), {**self._values, **changes})
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self._values)
+
+
+def load_parameters(path: str | Path, node_name: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``node_name`` in a ROS 2 parameter YAML file."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"parameter file {path} not found") from None
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"parameter file {path} is not valid YAML: {exc}") from None
+    section = (data or {}).get(node_name, {})
+    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters", {}), dict):
+        raise ParameterError(f"{path}: '{node_name}' has no ros__parameters mapping")
+    return dict(section.get("ros__parameters", {}))
+
+
+def markdown_table(table: tuple[Param, ...]) -> str:
+    """The README's table of a parameter table."""
+    rows = ["| name | type | default | range | description |", "|---|---|---|---|---|"]
+    for p in table:
+        bounds = ", ".join(p.choices) if p.choices else (
+            f"[{'-inf' if p.low is None else p.low}, {'inf' if p.high is None else p.high}]"
+            if p.kind not in ("str", "bool") else "")
+        if p.lengths:
+            bounds += f" length {'/'.join(map(str, p.lengths))}"
+        ro = " (read-only)" if p.read_only else ""
+        rows.append(f"| `{p.name}` | {p.kind} | `{p.default}` | {bounds} | {p.description}{ro} |")
+    return "\n".join(rows)

@@ -1,0 +1,28 @@
+"""ament_python package coord_nn_control: installs with ``colcon build`` and with ``pip install .``.
+
+pip ignores setup.cfg's script directories, so the ROS executables under
+``lib/coord_nn_control/`` are installed as data files.
+"""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "coord_nn_control"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    description="Adaptive neural-network control of coordinated manipulators (ROS 2 Jazzy)",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    packages=find_packages(include=["coord_nn_control*", "coord_sim*", "msg_config*"]),
+    package_data={"msg_config": ["params/*.yaml"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/params", glob("msg_config/params/*.yaml")),
+        (f"lib/{PACKAGE}", glob("scripts/*")),
+    ],
+    install_requires=["numpy>=1.26,<3", "scipy>=1.11,<2", "matplotlib>=3.7,<4", "pyyaml>=6,<7"],
+    zip_safe=True,
+)
