@@ -25,9 +25,57 @@ from coord_sim.errors import InvalidInputError, UnreachablePoseError, finite_arr
 PAPER_GRAVITY = 9.81
 
 
-def _wrap(angle: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+def wrap_angle(angle):
+    """Wrap angles to [-pi, pi)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _reverse_cumsum(x: np.ndarray) -> np.ndarray:
+    return np.cumsum(x[..., ::-1], axis=-1)[..., ::-1]
+
+
+# Kinematics of a stack of arms: lengths (m, n), q and dq (m, n); used per arm and per chain.
+def tip_jacobians(lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Tip Jacobians (m, 3, n): column j is ``[-sum_{k>=j} l_k sin phi_k,
+    sum_{k>=j} l_k cos phi_k, 1]`` with ``phi = cumsum(q)``."""
+    phi = np.cumsum(q, axis=-1)
+    J = np.ones((q.shape[0], 3, q.shape[1]))
+    J[:, 0] = -_reverse_cumsum(lengths * np.sin(phi))
+    J[:, 1] = _reverse_cumsum(lengths * np.cos(phi))
+    return J
+
+
+def tip_jacobians_dot(lengths: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """Time derivatives of :func:`tip_jacobians` along ``dq`` (m, 3, n)."""
+    phi, dphi = np.cumsum(q, axis=-1), np.cumsum(dq, axis=-1)
+    dJ = np.zeros((q.shape[0], 3, q.shape[1]))
+    dJ[:, 0] = -_reverse_cumsum(lengths * np.cos(phi) * dphi)
+    dJ[:, 1] = -_reverse_cumsum(lengths * np.sin(phi) * dphi)
+    return dJ
+
+
+def inverse_kinematics_3r(lengths: np.ndarray, bases: np.ndarray, elbows: np.ndarray,
+                          poses: np.ndarray) -> np.ndarray:
+    """Joint angles (m, 3) of 3-link arms whose tips reach ``poses`` (m, 3); ``elbows`` (m,)
+    is the sign of q2. Raises UnreachablePoseError naming the arms out of reach."""
+    l1, l2, l3 = lengths[:, 0], lengths[:, 1], lengths[:, 2]
+    phi = poses[:, 2]
+    wx = poses[:, 0] - l3 * np.cos(phi) - bases[:, 0]
+    wy = poses[:, 1] - l3 * np.sin(phi) - bases[:, 1]
+    c2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    out = np.flatnonzero(np.abs(c2) > 1.0)
+    if out.size:
+        i = out[0]
+        raise UnreachablePoseError(
+            f"arm {i + 1}: tip pose {poses[i].tolist()} out of reach: wrist at distance "
+            f"{np.hypot(wx[i], wy[i]):.4f} from the base, reachable range "
+            f"[{abs(l1[i] - l2[i]):.4f}, {l1[i] + l2[i]:.4f}]")
+    q = np.empty((poses.shape[0], 3))
+    q[:, 1] = q2 = elbows * np.arccos(c2)
+    q[:, 0] = q1 = wrap_angle(np.arctan2(wy, wx) - np.arctan2(l2 * np.sin(q2),
+                                                               l1 + l2 * np.cos(q2)))
+    q[:, 2] = wrap_angle(phi - q1 - q2)
+    return q
 
 
 def christoffel_coriolis(dD: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -36,7 +84,8 @@ def christoffel_coriolis(dD: np.ndarray, dq: np.ndarray) -> np.ndarray:
     ``dD[i, k, j] = dD_kj / dq_i``; returns ``C`` with
     ``C_kj = sum_i 1/2 (dD_kj/dq_i + dD_ki/dq_j - dD_ij/dq_k) dq_i``.
     """
-    return 0.5 * (np.tensordot(dq, dD, 1) + (dD @ dq).T - dq @ dD)
+    n = dq.shape[0]
+    return 0.5 * ((dq @ dD.reshape(n, n * n)).reshape(n, n) + (dD @ dq).T - dq @ dD)
 
 
 class PlanarArm:
@@ -61,7 +110,6 @@ class PlanarArm:
             raise InvalidInputError(f"elbow must be +1 or -1, got {elbow!r}")
         self.elbow = int(elbow)
         self.n = self.lengths.size
-        self._l, self._b = tuple(self.lengths.tolist()), tuple(self.base.tolist())
 
     def _q(self, q) -> np.ndarray:
         return finite_array(q, (self.n,), "q")
@@ -74,23 +122,12 @@ class PlanarArm:
 
     def jacobian(self, q) -> np.ndarray:
         """Tip Jacobian ``J_e`` (3 x n) with ``x_e' = J_e q'`` (eq 11)."""
-        return self._jacobian(self._q(q))
-
-    def _jacobian(self, q: np.ndarray) -> np.ndarray:
-        phi = np.cumsum(q)
-        ls, lc = self.lengths * np.sin(phi), self.lengths * np.cos(phi)
-        return np.vstack([-np.cumsum(ls[::-1])[::-1], np.cumsum(lc[::-1])[::-1],
-                          np.ones(self.n)])
+        return tip_jacobians(self.lengths[None], self._q(q)[None])[0]
 
     def jacobian_dot(self, q, dq) -> np.ndarray:
         """Time derivative ``J_e'`` of the tip Jacobian along ``q'``."""
-        return self._jacobian_dot(self._q(q), finite_array(dq, (self.n,), "dq"))
-
-    def _jacobian_dot(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        phi, dphi = np.cumsum(q), np.cumsum(dq)
-        ls, lc = self.lengths * np.sin(phi) * dphi, self.lengths * np.cos(phi) * dphi
-        return np.vstack([-np.cumsum(lc[::-1])[::-1], -np.cumsum(ls[::-1])[::-1],
-                          np.zeros(self.n)])
+        dq = finite_array(dq, (self.n,), "dq")
+        return tip_jacobians_dot(self.lengths[None], self._q(q)[None], dq[None])[0]
 
     def inverse_kinematics(self, pose) -> np.ndarray:
         """Joint angles that put the tip at ``pose = [x, y, phi]`` (3 links only).
@@ -104,20 +141,9 @@ class PlanarArm:
         """
         if self.n != 3:
             raise InvalidInputError(f"inverse kinematics needs 3 links, this arm has {self.n}")
-        return self._inverse_kinematics(*finite_array(pose, (3,), "pose"))
-
-    def _inverse_kinematics(self, x: float, y: float, phi: float) -> np.ndarray:
-        l1, l2, l3 = self._l
-        wx = x - l3 * math.cos(phi) - self._b[0]
-        wy = y - l3 * math.sin(phi) - self._b[1]
-        c2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-        if abs(c2) > 1.0:
-            raise UnreachablePoseError(
-                f"pose {[x, y, phi]} out of reach: wrist at distance {math.hypot(wx, wy):.4f} "
-                f"from the base, reachable range [{abs(l1 - l2):.4f}, {l1 + l2:.4f}]")
-        q2 = self.elbow * math.acos(c2)
-        q1 = _wrap(math.atan2(wy, wx) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
-        return np.array([q1, q2, _wrap(phi - q1 - q2)])
+        pose = finite_array(pose, (3,), "pose")
+        return inverse_kinematics_3r(self.lengths[None], self.base[None],
+                                     np.array([self.elbow]), pose[None])[0]
 
     # --- dynamics, eq (5): D(q) q'' + C(q, q') q' + G(q) + J_e^T F_e = tau ---------------
     # Public methods check their arguments; subclasses implement the unchecked _methods.

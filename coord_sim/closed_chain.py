@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coord_sim.arm import PlanarArm
+from coord_sim.arm import PlanarArm, inverse_kinematics_3r, tip_jacobians, tip_jacobians_dot
 from coord_sim.errors import (InvalidInputError, SingularConfigurationError, finite_array)
 from coord_sim.rigid_object import RigidObject
 
@@ -88,27 +88,31 @@ class ClosedChain:
             raise InvalidInputError("every arm must have 3 joints (non-redundant in the plane)")
         self.m, self.n = len(self.arms), 3
         self.min_singular_value = float(min_singular_value)
+        self._lengths = np.array([arm.lengths for arm in self.arms])
+        self._bases = np.array([arm.base for arm in self.arms])
+        self._elbows = np.array([float(arm.elbow) for arm in self.arms])
 
     # --- kinematics ---------------------------------------------------------------------
     def joint_positions(self, x_o) -> np.ndarray:
         """Joint angles (m, n) of every arm holding the object at ``x_o`` (inverse kinematics)."""
-        poses = self.obj.grasp_poses(x_o)
-        return np.array([arm.inverse_kinematics(pose) for arm, pose in zip(self.arms, poses)])
+        return inverse_kinematics_3r(self._lengths, self._bases, self._elbows,
+                                     self.obj.grasp_poses(x_o))
 
     def state(self, x_o, dx_o) -> ChainState:
         """Joint states from the object state: IK and ``q' = J_e^-1 J_o x_o'`` (eq 14)."""
         return self._state(finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o"))
 
     def _state(self, x_o: np.ndarray, dx_o: np.ndarray) -> ChainState:
-        poses = self.obj.grasp_poses(x_o)
-        q = np.array([arm._inverse_kinematics(*pose) for arm, pose in zip(self.arms, poses)])
-        J_e = np.array([arm._jacobian(qi) for arm, qi in zip(self.arms, q)])
+        q = inverse_kinematics_3r(self._lengths, self._bases, self._elbows,
+                                  self.obj._grasp_poses(x_o))
+        J_e = tip_jacobians(self._lengths, q)
         self.check_singular(J_e)
-        J_o = self.obj.grasp_jacobians(x_o)
-        dJ_o = self.obj.grasp_jacobians_dot(x_o, dx_o)
+        lever = self.obj._lever(x_o[2])
+        J_o = self.obj._grasp_jacobians(lever)
+        dJ_o = self.obj._grasp_jacobians_dot(lever, dx_o[2])
         A = np.linalg.solve(J_e, J_o)
         dq = A @ dx_o
-        dJ_e = np.array([arm._jacobian_dot(qi, dqi) for arm, qi, dqi in zip(self.arms, q, dq)])
+        dJ_e = tip_jacobians_dot(self._lengths, q, dq)
         # d/dt (J_e^-1 J_o) = J_e^-1 (J_o' - J_e' J_e^-1 J_o)
         dA = np.linalg.solve(J_e, dJ_o - dJ_e @ A)
         return ChainState(x_o, dx_o, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA)
@@ -130,8 +134,7 @@ class ClosedChain:
 
     def min_singular_values(self, x_o) -> np.ndarray:
         """Smallest singular value of each arm's J_e at ``x_o``."""
-        q = self.joint_positions(x_o)
-        J_e = np.array([arm.jacobian(qi) for arm, qi in zip(self.arms, q)])
+        J_e = tip_jacobians(self._lengths, self.joint_positions(x_o))
         return np.linalg.svd(J_e, compute_uv=False).min(axis=-1)
 
     # --- dynamics -----------------------------------------------------------------------
@@ -165,7 +168,8 @@ class ClosedChain:
         """
         return self._forward_dynamics(s, finite_array(tau, (self.m, self.n), "tau"))
 
-    def _forward_dynamics(self, s: ChainState, tau: np.ndarray) -> ChainDynamics:
+    def _object_acceleration(self, s: ChainState, tau: np.ndarray):
+        """``x_o''`` from eq (17), with the arm terms the end-effector forces need."""
         D, C, G = self._arm_terms(s)
         At = s.A.transpose(0, 2, 1)
         D_M = self.obj.inertia_matrix() + (At @ D @ s.A).sum(axis=0)
@@ -174,11 +178,15 @@ class ClosedChain:
         rhs = (At @ (tau - bias - (D @ drift[..., None])[..., 0])[..., None]).sum(axis=0)[:, 0] \
             - self.obj.gravity_vector() - self.obj.coriolis_matrix() @ s.dx_o
         ddx = np.linalg.solve(D_M, rhs)
+        if not np.all(np.isfinite(ddx)):
+            raise SingularConfigurationError(f"non-finite dynamics at x_o={s.x_o.tolist()}")
+        return ddx, D, bias, drift
+
+    def _forward_dynamics(self, s: ChainState, tau: np.ndarray) -> ChainDynamics:
+        ddx, D, bias, drift = self._object_acceleration(s, tau)
         ddq = s.A @ ddx + drift
         wrench = tau - (D @ ddq[..., None])[..., 0] - bias
         F_e = np.linalg.solve(s.J_e.transpose(0, 2, 1), wrench[..., None])[..., 0]
-        if not (np.all(np.isfinite(ddx)) and np.all(np.isfinite(F_e))):
-            raise SingularConfigurationError(f"non-finite dynamics at x_o={s.x_o.tolist()}")
         return ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e))
 
     # --- energy -------------------------------------------------------------------------

@@ -20,8 +20,7 @@ TorqueLaw = Callable[[float, ChainState], np.ndarray]
 
 def derivative(chain: ClosedChain, y: np.ndarray, tau) -> np.ndarray:
     """``y' = [x_o', x_o'']`` under joint torques ``tau`` (m, n)."""
-    s = chain._state(y[:3], y[3:])
-    return np.concatenate([y[3:], chain._forward_dynamics(s, tau).ddx_o])
+    return np.concatenate([y[3:], chain._object_acceleration(chain._state(y[:3], y[3:]), tau)[0]])
 
 
 def rk4_step(chain: ClosedChain, y, tau, dt: float) -> np.ndarray:

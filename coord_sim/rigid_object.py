@@ -7,6 +7,7 @@ i-th tip pose is ``[p_o + R(theta) r_i, theta + alpha_i]``. Section 5's grasps a
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +38,7 @@ class RigidObject:
         self.angles = finite_array([g.angle for g in self.grasps], (len(self.grasps),),
                                    "grasp angles")
         self.m = len(self.grasps)
+        self._eye = np.tile(np.eye(3), (self.m, 1, 1))
 
     def inertia_matrix(self) -> np.ndarray:
         """``D_o = diag(m_o, m_o, I_o)``."""
@@ -59,33 +61,37 @@ class RigidObject:
 
     def _lever(self, theta: float) -> np.ndarray:
         """``R(theta) r_i`` for every grasp, (m, 2)."""
-        c, s = np.cos(theta), np.sin(theta)
-        px, py = self.points[:, 0], self.points[:, 1]
-        return np.column_stack([c * px - s * py, s * px + c * py])
+        c, s = math.cos(theta), math.sin(theta)
+        return self.points @ np.array([[c, s], [-s, c]])
 
     def grasp_poses(self, x_o) -> np.ndarray:
         """Tip poses ``x_ei`` (m, 3) that hold the object at ``x_o``."""
-        x_o = finite_array(x_o, (3,), "x_o")
-        lever = self._lever(x_o[2])
-        return np.column_stack([x_o[0] + lever[:, 0], x_o[1] + lever[:, 1],
-                                x_o[2] + self.angles])
+        return self._grasp_poses(finite_array(x_o, (3,), "x_o"))
 
     def grasp_jacobians(self, x_o) -> np.ndarray:
         """``J_oi`` (m, 3, 3) with ``x_ei' = J_oi x_o'`` (eq 12); stacked they form ``J_o``."""
-        x_o = finite_array(x_o, (3,), "x_o")
-        lever = self._lever(x_o[2])
-        J = np.tile(np.eye(3), (self.m, 1, 1))
+        return self._grasp_jacobians(self._lever(finite_array(x_o, (3,), "x_o")[2]))
+
+    def grasp_jacobians_dot(self, x_o, dx_o) -> np.ndarray:
+        """``J_oi'`` (m, 3, 3) along the object velocity."""
+        lever = self._lever(finite_array(x_o, (3,), "x_o")[2])
+        return self._grasp_jacobians_dot(lever, finite_array(dx_o, (3,), "dx_o")[2])
+
+    def _grasp_poses(self, x_o: np.ndarray) -> np.ndarray:
+        poses = np.empty((self.m, 3))
+        poses[:, :2] = x_o[:2] + self._lever(x_o[2])
+        poses[:, 2] = x_o[2] + self.angles
+        return poses
+
+    def _grasp_jacobians(self, lever: np.ndarray) -> np.ndarray:
+        J = self._eye.copy()
         J[:, 0, 2] = -lever[:, 1]
         J[:, 1, 2] = lever[:, 0]
         return J
 
-    def grasp_jacobians_dot(self, x_o, dx_o) -> np.ndarray:
-        """``J_oi'`` (m, 3, 3) along the object velocity."""
-        x_o, dx_o = finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o")
-        lever = self._lever(x_o[2])
+    def _grasp_jacobians_dot(self, lever: np.ndarray, omega: float) -> np.ndarray:
         Jd = np.zeros((self.m, 3, 3))
-        Jd[:, 0, 2] = -lever[:, 0] * dx_o[2]
-        Jd[:, 1, 2] = -lever[:, 1] * dx_o[2]
+        Jd[:, :2, 2] = -omega * lever
         return Jd
 
 
