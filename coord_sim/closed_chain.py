@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coord_sim.arm import PlanarArm, inverse_kinematics_3r, tip_jacobians, tip_jacobians_dot
+from coord_sim.arm import (PlanarArm, inverse_kinematics_3r, tip_jacobians, tip_jacobians_dot,
+                           wrap_angle)
 from coord_sim.errors import (InvalidInputError, SingularConfigurationError, finite_array)
 from coord_sim.rigid_object import RigidObject
 
@@ -116,6 +117,18 @@ class ClosedChain:
         # d/dt (J_e^-1 J_o) = J_e^-1 (J_o' - J_e' J_e^-1 J_o)
         dA = np.linalg.solve(J_e, dJ_o - dJ_e @ A)
         return ChainState(x_o, dx_o, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA)
+
+    def object_state_from_arm(self, i: int, q_i, dq_i) -> tuple[np.ndarray, np.ndarray]:
+        """``x_o`` and ``x_o'`` from arm ``i``'s joint state alone (Remark 4.1): forward
+        kinematics of its tip, and ``x_o' = J_oi^-1 J_ei q_i'`` from eq (13)."""
+        arm = self.arms[i]
+        tip = arm.forward_kinematics(q_i)
+        theta = float(wrap_angle(tip[2] - self.obj.angles[i]))
+        c, s = np.cos(theta), np.sin(theta)
+        rx, ry = self.obj.points[i]
+        x_o = np.array([tip[0] - (c * rx - s * ry), tip[1] - (s * rx + c * ry), theta])
+        J_oi = self.obj._grasp_jacobians(self.obj._lever(theta))[i]
+        return x_o, np.linalg.solve(J_oi, arm.jacobian(q_i) @ finite_array(dq_i, (3,), "dq_i"))
 
     def check_singular(self, J_e: np.ndarray) -> None:
         """Raise SingularConfigurationError if an arm Jacobian is (nearly) singular.

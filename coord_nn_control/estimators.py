@@ -1,0 +1,174 @@
+"""Estimates of the object-space model D^_M, C^_M, G^_M used by the motion law (34).
+
+* :class:`NetworkEstimator`: the RBF networks of eqs (29)-(31), adapted by (35)-(37);
+* :class:`ModelEstimator`: the analytic model of a closed chain (exact or nominal parameters),
+  or only its gravity term (the PD-plus-gravity baseline); it does not adapt.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coord_nn_control.rbf import FitReport, RBFFamily, box_samples, fit_weights
+from coord_sim.closed_chain import ClosedChain
+from coord_sim.errors import CoordSimError
+from msg_config.schema import ParamSet
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Network weights: D (n, n, N_D), C (n, n, N_C), G (n, N_G)."""
+
+    D: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+
+    def axpy(self, a: float, rates: "Weights") -> "Weights":
+        """``self + a * rates`` (one Euler step of the adaptive laws)."""
+        return Weights(self.D + a * rates.D, self.C + a * rates.C, self.G + a * rates.G)
+
+    def norm(self) -> float:
+        """Frobenius norm of all weights together."""
+        return float(np.sqrt(np.sum(self.D**2) + np.sum(self.C**2) + np.sum(self.G**2)))
+
+    def flat(self) -> np.ndarray:
+        return np.concatenate([self.D.ravel(), self.C.ravel(), self.G.ravel()])
+
+    def unflat(self, v: np.ndarray) -> "Weights":
+        """Weights of this layout from a flat vector."""
+        a, b = self.D.size, self.D.size + self.C.size
+        return Weights(v[:a].reshape(self.D.shape), v[a:b].reshape(self.C.shape),
+                       v[b:].reshape(self.G.shape))
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """D^_M, C^_M, G^_M at one state, with the activations the adaptive laws reuse."""
+
+    D: np.ndarray
+    C: np.ndarray
+    G: np.ndarray
+    xi: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+
+class NetworkEstimator:
+    """RBF networks for every element of D_M, C_M, G_M (eqs 22-24, 29-31).
+
+    Inputs are ``x_o`` and ``(x_o, x_o')``, or with ``joint_inputs`` the reference arm's
+    ``q_i`` and ``(q_i, q_i')`` (Remark 4.1).
+    """
+
+    adaptive = True
+
+    def __init__(self, fam_D: RBFFamily, fam_C: RBFFamily, fam_G: RBFFamily,
+                 initial: Weights, joint_inputs: bool = False):
+        self.families = (fam_D, fam_C, fam_G)
+        self.initial = initial
+        self.joint_inputs = joint_inputs
+
+    def estimate(self, x, dx, q_ref, dq_ref, weights: Weights) -> Estimate:
+        fam_D, fam_C, fam_G = self.families
+        z = (q_ref, dq_ref) if self.joint_inputs else (x, dx)
+        xi_D = fam_D.activations(z[0])
+        xi_C = fam_C.activations(np.concatenate(z))
+        xi_G = xi_D if fam_G is fam_D else fam_G.activations(z[0])
+        return Estimate(fam_D.evaluate(weights.D, xi_D), fam_C.evaluate(weights.C, xi_C),
+                        fam_G.evaluate(weights.G, xi_G), (xi_D, xi_C, xi_G))
+
+    def rates(self, est: Estimate, r, xr1, xr2, gammas) -> Weights:
+        """Adaptive laws (35)-(37): ``theta_Dkj' = Gamma_D xi_D x_or''_j r_k``,
+        ``theta_Ckj' = Gamma_C xi_C x_or'_j r_k``, ``theta_Gk' = Gamma_G xi_G r_k``."""
+        fam_D, fam_C, fam_G = self.families
+        xi_D, xi_C, xi_G = est.xi
+        g_D, g_C, g_G = gammas
+        return Weights(g_D * fam_D.update_direction(xi_D, r, xr2),
+                       g_C * fam_C.update_direction(xi_C, r, xr1),
+                       g_G * fam_G.update_direction(xi_G, r))
+
+
+class ModelEstimator:
+    """The analytic D_M, C_M, G_M of ``chain`` (eqs 18-20); ``gravity_only`` keeps G_M alone."""
+
+    adaptive = False
+    initial = None
+
+    def __init__(self, chain: ClosedChain, gravity_only: bool = False):
+        self.chain, self.gravity_only = chain, gravity_only
+
+    def estimate(self, x, dx, q_ref, dq_ref, weights=None) -> Estimate:
+        model = self.chain.model(self.chain.state(x, dx))
+        if self.gravity_only:
+            zero = np.zeros_like(model.D_M)
+            return Estimate(zero, zero, model.G_M)
+        return Estimate(model.D_M, model.C_M, model.G_M)
+
+
+def input_boxes(p: ParamSet, chain: ClosedChain, samples: int = 2000):
+    """Input boxes (lower, upper) of the D/G inputs and the C inputs.
+
+    Object inputs: ``box_lower..box_upper`` and ``+-velocity_box``. Joint inputs (Remark 4.1):
+    the range of the reference arm's ``q, q'`` over the object box, from inverse kinematics.
+    """
+    lo, hi = np.asarray(p.box_lower), np.asarray(p.box_upper)
+    vel = np.asarray(p.velocity_box)
+    if p.network_input == "object":
+        return (lo, hi), (np.concatenate([lo, -vel]), np.concatenate([hi, vel]))
+    q, dq = joint_samples(chain, p.reference_arm - 1,
+                          box_samples(np.concatenate([lo, -vel]), np.concatenate([hi, vel]),
+                                      samples, seed=p.centre_seed + 1))
+    z = np.hstack([q, dq])
+    return (q.min(axis=0), q.max(axis=0)), (z.min(axis=0), z.max(axis=0))
+
+
+def joint_samples(chain: ClosedChain, arm: int, z: np.ndarray):
+    """Joint states ``q, q'`` of ``arm`` at object states ``z = [x_o, x_o']`` (S, 6)."""
+    states = [chain.state(zi[:3], zi[3:]) for zi in z]
+    return np.array([s.q[arm] for s in states]), np.array([s.dq[arm] for s in states])
+
+
+def build_families(p: ParamSet, boxes):
+    """The D, C and G families of the parameters ``p`` over ``boxes`` (see input_boxes)."""
+    (lo3, hi3), (lo6, hi6) = boxes
+    common = dict(variance=p.variance, convention=p.variance_convention, seed=p.centre_seed)
+    n = lo3.size
+    return (RBFFamily.from_box(lo3, hi3, p.nodes_D, (n, n), layout=p.layout_D, **common),
+            RBFFamily.from_box(lo6, hi6, p.nodes_C, (n, n), layout=p.layout_C, **common),
+            RBFFamily.from_box(lo3, hi3, p.nodes_G, n, layout=p.layout_G, **common))
+
+
+def fit_to_model(families, boxes, chain: ClosedChain, p: ParamSet) -> tuple[Weights, dict]:
+    """Least-squares weights of every network to the model of ``chain`` over the input boxes,
+    and the fit report per family (D, C, G)."""
+    arm = p.reference_arm - 1
+
+    def models(z):
+        if p.network_input == "object":
+            pairs = [(zi[:3], zi[3:] if zi.size == 6 else np.zeros(3)) for zi in z]
+        else:
+            pairs = [chain.object_state_from_arm(arm, zi[:3], zi[3:] if zi.size == 6
+                                                 else np.zeros(3)) for zi in z]
+        return [chain.model(chain.state(x, v)) for x, v in pairs]
+
+    targets = (lambda z: np.array([M.D_M for M in models(z)]),
+               lambda z: np.array([M.C_M for M in models(z)]),
+               lambda z: np.array([M.G_M for M in models(z)]))
+    (lo3, hi3), (lo6, hi6) = boxes
+    weights, reports = [], {}
+    for key, fam, target, (lo, hi) in zip("DCG", families, targets,
+                                          ((lo3, hi3), (lo6, hi6), (lo3, hi3))):
+        samples = box_samples(lo, hi, p.fit_samples, seed=p.centre_seed + 2)
+        try:
+            w, reports[key] = fit_weights(fam, target, samples, p.fit_ridge,
+                                          validation=max(p.fit_samples // 2, 1))
+        except CoordSimError as exc:
+            raise CoordSimError(f"the {key} networks' input box leaves the workspace: {exc}")
+        weights.append(w)
+    return Weights(*weights), reports
+
+
+def fit_summary(reports: dict[str, FitReport]) -> dict[str, dict[str, float]]:
+    """The fit errors per family as plain numbers (for summaries and logs)."""
+    return {k: {"val_rms": r.val_rms, "val_max_abs": r.val_max_abs,
+                "val_rel_rms": r.val_rel_rms, "gram_condition": r.gram_condition}
+            for k, r in reports.items()}

@@ -1,0 +1,100 @@
+"""The controller's parameter table (Section 5 defaults).
+
+Kinematics (arm bases, link lengths, elbows, grasps) is known to the controller (Assumption
+3.3) and shared with the simulator: those entries are the simulator's own :data:`SIM_PARAMS`
+entries, so one parameter file section (``/**``) configures both nodes.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+from coord_sim.arm import PAPER_P_HAT
+from coord_sim.params import SIM_PARAMS
+from msg_config.schema import Param, ParamSet
+
+#: Parameters both nodes read: the chain's kinematics and the control period.
+SHARED_NAMES = ("arm_bases", "elbows", "link_lengths", "grasp_points", "grasp_angles",
+                "gravity", "min_singular_value", "time_step")
+SHARED_PARAMS = tuple(p for p in SIM_PARAMS if p.name in SHARED_NAMES)
+
+CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
+    # desired motion x_od(t) (Section 5) and internal force F_Id
+    Param("trajectory_offset", [0.0, 0.75, 0.0], "x_od offset per axis (x, y, theta)",
+          lengths=(3,)),
+    Param("trajectory_amplitude", [-0.25, -0.25, 0.10], "x_od amplitude per axis of "
+          "offset + amplitude cos(omega t + phase)", lengths=(3,)),
+    Param("trajectory_omega", [math.pi] * 3, "x_od angular frequency per axis, rad/s",
+          lengths=(3,)),
+    Param("trajectory_phase", [0.0, 0.0, -math.pi / 2], "x_od phase per axis, rad",
+          lengths=(3,)),
+    Param("desired_internal_force", [0.0] * 6, "F_Id, stacked per arm (projected onto the "
+          "null space of J_o^T)"),
+    # motion control (34)
+    Param("K_D", [20.0] * 3, "K_D, diagonal of the r_o feedback gain (34)", low=0.0,
+          lengths=(3,)),
+    Param("Lambda", [10.0] * 3, "Lambda, diagonal of the sliding-surface gain (27)", low=0.0,
+          lengths=(3,)),
+    Param("k_s", 0.0, "sliding-mode gain k_s of k_s sgn(r_o) (34)", low=0.0),
+    Param("boundary_layer", 0.0, "boundary-layer width: sgn(r) becomes sat(r / width) "
+          "(Remark 4.4); 0 keeps sgn", low=0.0),
+    # internal-force control (33)
+    Param("K_I", [0.8], "K_I, diagonal internal-force gain (one value or one per F_I "
+          "component)", low=0.0),
+    Param("internal_force_law", "filtered", "'paper': F_Ic = F_Id + K_I e_I (33), unstable "
+          "in a sampled loop for K_I >= 1; 'filtered': the same fixed point reached by a "
+          "relaxation stable for any K_I", choices=("paper", "filtered")),
+    # adaptation (35)-(37)
+    Param("adapt", True, "weight adaptation on (35)-(37); off is the paper's non-adaptive case"),
+    Param("gamma_D", 0.2, "Gamma_D of (35)", low=0.0),
+    Param("gamma_C", 0.1, "Gamma_C of (36)", low=0.0),
+    Param("gamma_G", 15.0, "Gamma_G of (37)", low=0.0),
+    # the model estimate
+    Param("estimator", "network", "'network': RBF networks (29)-(31); 'model': the "
+          "analytic model with the nominal parameters; 'gravity': only its G_M (PD + gravity)",
+          choices=("network", "model", "gravity"), read_only=True),
+    Param("nominal_p", PAPER_P_HAT.tolist(), "nominal P^ (one arm or every arm), for the "
+          "weight fit and the model estimators", read_only=True),
+    Param("nominal_object_mass", 4.0, "nominal m^_o, kg", low=1e-9, read_only=True),
+    Param("nominal_object_inertia", 0.8, "nominal I^_o, kg m^2", low=1e-9, read_only=True),
+    # networks
+    Param("nodes_D", 200, "nodes per D_M network", low=1, high=100000, read_only=True),
+    Param("nodes_C", 200, "nodes per C_M network", low=1, high=100000, read_only=True),
+    Param("nodes_G", 200, "nodes per G_M network", low=1, high=100000, read_only=True),
+    Param("layout_D", "grid", "centre layout of the D_M networks",
+          choices=("grid", "sobol", "halton"), read_only=True),
+    Param("layout_C", "sobol", "centre layout of the C_M networks (6-D input)",
+          choices=("grid", "sobol", "halton"), read_only=True),
+    Param("layout_G", "grid", "centre layout of the G_M networks",
+          choices=("grid", "sobol", "halton"), read_only=True),
+    Param("variance", 10.0, "Gaussian variance v", low=1e-12, read_only=True),
+    Param("variance_convention", "sigma2", "'sigma2': exp(-|z-c|^2/v); '2sigma2': "
+          "exp(-|z-c|^2/(2v))", choices=("sigma2", "2sigma2"), read_only=True),
+    Param("box_lower", [-0.4, 0.4, -0.2], "input box of x_o, lower corner", lengths=(3,),
+          read_only=True),
+    Param("box_upper", [0.4, 1.1, 0.2], "input box of x_o, upper corner", lengths=(3,),
+          read_only=True),
+    Param("velocity_box", [1.0, 1.0, 0.5], "input box of x_o': +- these", lengths=(3,),
+          low=1e-9, read_only=True),
+    Param("centre_seed", 0, "seed of the low-discrepancy centre layouts", low=0,
+          read_only=True),
+    Param("initial_weights", "nominal", "'nominal': least-squares fit to the nominal model; "
+          "'zero'", choices=("nominal", "zero"), read_only=True),
+    Param("fit_ridge", 1e-8, "ridge of the weight fit, relative to trace(Phi^T Phi)/N",
+          low=0.0, read_only=True),
+    Param("fit_samples", 1500, "samples of the weight fit per family", low=10,
+          read_only=True),
+    # Remark 4.1
+    Param("object_state_source", "measured", "'measured': x_o, x_o' from the object pose; "
+          "'kinematics': from the reference arm's joints (Remark 4.1)",
+          choices=("measured", "kinematics")),
+    Param("network_input", "object", "'object': networks take x_o (and x_o'); 'joints': the "
+          "reference arm's q (and q') (Remark 4.1)", choices=("object", "joints"),
+          read_only=True),
+    Param("reference_arm", 1, "arm (1-based) used by Remark 4.1", low=1, read_only=True),
+)
+
+
+def controller_params(overrides: Mapping[str, Any] | None = None) -> ParamSet:
+    """Validated controller parameters: Section 5 defaults with ``overrides`` applied."""
+    return ParamSet(CONTROLLER_PARAMS, overrides)
