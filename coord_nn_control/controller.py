@@ -13,7 +13,7 @@ Per control step (period dt, torque held over the step):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -243,18 +243,13 @@ def build_controller(p: ParamSet, sim: ParamSet | None = None, true_chain: Close
                                        object_inertia=p.nominal_object_inertia, **shared))
     info: dict = {}
     if p.estimator == "network":
-        boxes = input_boxes(p, nominal)
-        families = build_families(p, boxes)
+        families = build_families(p, input_boxes(p, nominal))
         if p.initial_weights == "zero":
             initial = Weights(families[0].zeros(), families[1].zeros(), families[2].zeros())
         else:
-            initial, reports = fit_to_model(families, boxes, nominal, p)
+            initial, reports = fit_to_model(families, nominal, p)
             info["fit"] = fit_summary(reports)
         estimator = NetworkEstimator(*families, initial, p.network_input == "joints")
     else:
         estimator = ModelEstimator(true_chain or nominal, p.estimator == "gravity")
     return AdaptiveController(p, estimator, nominal, p.time_step), info
-
-
-__all__ = ["AdaptiveController", "ControlOutput", "ControllerInputError", "Measurement",
-           "RUNTIME_GAINS", "build_controller", "null_space_projector", "replace"]

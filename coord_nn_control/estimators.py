@@ -12,7 +12,6 @@ import numpy as np
 
 from coord_nn_control.rbf import FitReport, RBFFamily, box_samples, fit_weights
 from coord_sim.closed_chain import ClosedChain
-from coord_sim.errors import CoordSimError
 from msg_config.schema import ParamSet
 
 
@@ -137,10 +136,23 @@ def build_families(p: ParamSet, boxes):
             RBFFamily.from_box(lo3, hi3, p.nodes_G, n, layout=p.layout_G, **common))
 
 
-def fit_to_model(families, boxes, chain: ClosedChain, p: ParamSet) -> tuple[Weights, dict]:
-    """Least-squares weights of every network to the model of ``chain`` over the input boxes,
-    and the fit report per family (D, C, G)."""
+def fit_to_model(families, chain: ClosedChain, p: ParamSet) -> tuple[Weights, dict]:
+    """Least-squares weights of every network to the model of ``chain`` and the fit report
+    per family (D, C, G).
+
+    Training and validation states are drawn in the object box (``box_lower..box_upper``,
+    ``+-velocity_box``) and mapped to the networks' inputs, so joint inputs (Remark 4.1) are
+    fitted only where the closed chain can be.
+    """
     arm = p.reference_arm - 1
+    lo = np.concatenate([p.box_lower, -np.asarray(p.velocity_box)])
+    hi = np.concatenate([p.box_upper, p.velocity_box])
+
+    def to_inputs(z):
+        if p.network_input == "object":
+            return z
+        q, dq = joint_samples(chain, arm, z)
+        return np.hstack([q, dq])
 
     def models(z):
         if p.network_input == "object":
@@ -153,16 +165,14 @@ def fit_to_model(families, boxes, chain: ClosedChain, p: ParamSet) -> tuple[Weig
     targets = (lambda z: np.array([M.D_M for M in models(z)]),
                lambda z: np.array([M.C_M for M in models(z)]),
                lambda z: np.array([M.G_M for M in models(z)]))
-    (lo3, hi3), (lo6, hi6) = boxes
     weights, reports = [], {}
-    for key, fam, target, (lo, hi) in zip("DCG", families, targets,
-                                          ((lo3, hi3), (lo6, hi6), (lo3, hi3))):
-        samples = box_samples(lo, hi, p.fit_samples, seed=p.centre_seed + 2)
-        try:
-            w, reports[key] = fit_weights(fam, target, samples, p.fit_ridge,
-                                          validation=max(p.fit_samples // 2, 1))
-        except CoordSimError as exc:
-            raise CoordSimError(f"the {key} networks' input box leaves the workspace: {exc}")
+    for k, (key, fam, target) in enumerate(zip("DCG", families, targets)):
+        train = to_inputs(box_samples(lo, hi, p.fit_samples, seed=p.centre_seed + 2 + k))
+        check = to_inputs(box_samples(lo, hi, max(p.fit_samples // 2, 1),
+                                      seed=p.centre_seed + 10 + k, method="halton"))
+        d = fam.dim
+        w, reports[key] = fit_weights(fam, target, train[:, :d], p.fit_ridge,
+                                      validation=check[:, :d])
         weights.append(w)
     return Weights(*weights), reports
 

@@ -1,0 +1,168 @@
+"""Offline closed loops of the controller and the simulated chain.
+
+* :func:`run_sampled`, the default and what the ROS graph does: at step k the controller sees
+  the state and the wrist wrenches measured under the torque it sent at step k-1; its new
+  torque is held for one step (zero-order hold, RK4).
+* :func:`run_continuous`, the paper's analysis: the control law is evaluated inside every RK4
+  stage, the internal-force relation is solved exactly (``F_I = F_I0 + F_Ic``, with ``F_I0``
+  the internal force of the motion torque alone) and the weights are integrated with the plant.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coord_nn_control.controller import (AdaptiveController, ControlOutput, Measurement,
+                                         null_space_projector)
+from coord_sim.closed_chain import ClosedChain
+from coord_sim.errors import CoordSimError
+from coord_sim.integrate import zoh_step
+
+#: |F_I| beyond which a run counts as diverged and stops (N).
+DIVERGENCE_FORCE = 1e6
+
+
+@dataclass
+class RunLog:
+    """Time series of one run (row k at time t[k]); ``norms`` columns are
+    ||D_M||, ||D^_M||, ||C_M||, ||C^_M||, ||G_M||, ||G^_M|| (Frobenius)."""
+
+    t: list = field(default_factory=list)
+    x_o: list = field(default_factory=list)
+    dx_o: list = field(default_factory=list)
+    x_d: list = field(default_factory=list)
+    dx_d: list = field(default_factory=list)
+    tau: list = field(default_factory=list)
+    F_I: list = field(default_factory=list)
+    e_I: list = field(default_factory=list)
+    norms: list = field(default_factory=list)
+    weight_norm: list = field(default_factory=list)
+    diverged_at: float | None = None
+    error: str | None = None
+    wall_time_s: float = 0.0
+
+    def add(self, chain: ClosedChain, t: float, out, weight_norm: float) -> None:
+        model = chain.model(chain.state(out.x_o, out.dx_o))
+        est = out.estimate
+        self.t.append(t)
+        self.x_o.append(out.x_o), self.dx_o.append(out.dx_o)
+        self.x_d.append(out.ref.x), self.dx_d.append(out.ref.dx)
+        self.tau.append(out.tau), self.F_I.append(out.F_I), self.e_I.append(out.e_I)
+        self.norms.append([np.linalg.norm(model.D_M), np.linalg.norm(est.D),
+                           np.linalg.norm(model.C_M), np.linalg.norm(est.C),
+                           np.linalg.norm(model.G_M), np.linalg.norm(est.G)])
+        self.weight_norm.append(weight_norm)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The series as arrays."""
+        names = ("t", "x_o", "dx_o", "x_d", "dx_d", "tau", "F_I", "e_I", "norms", "weight_norm")
+        return {k: np.asarray(getattr(self, k), dtype=float) for k in names}
+
+
+class _Progress:
+    """Prints a run's progress to stderr every 10 %, for runs longer than a few seconds."""
+
+    def __init__(self, label: str, steps: int, show: bool):
+        self.label, self.steps, self.show, self.next = label, steps, show, 0.1
+
+    def __call__(self, k: int) -> None:
+        if self.show and k >= self.next * self.steps:
+            print(f"  {self.label}: {int(round(100 * self.next))} %", file=sys.stderr, flush=True)
+            self.next += 0.1
+
+
+def _weight_norm(weights) -> float:
+    return weights.norm() if weights is not None else 0.0
+
+
+def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: float,
+                label: str = "run", progress: bool = False) -> RunLog:
+    """Sampled-data loop of ``duration`` seconds at the controller's period.
+
+    The first measurement carries the wrenches under zero torque (nothing applied yet)."""
+    dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
+    log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
+    s = chain.state(x0, dx0)
+    F_e = chain.forward_dynamics(s, np.zeros((chain.m, chain.n))).F_e
+    try:
+        for k in range(steps + 1):
+            out = ctrl.step(Measurement(k * dt, s.q, s.dq, F_e, s.x_o, s.dx_o))
+            log.add(chain, k * dt, out, _weight_norm(ctrl.weights))
+            if np.abs(out.F_I).max() > DIVERGENCE_FORCE:
+                log.diverged_at = k * dt
+                break
+            if k == steps:
+                break
+            step = zoh_step(chain, s.x_o, s.dx_o, out.tau, dt)
+            s, F_e = step.state, step.dynamics.F_e
+            tick(k)
+    except CoordSimError as exc:
+        log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
+    log.wall_time_s = time.perf_counter() - start
+    return log
+
+
+def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np.ndarray,
+                   weights):
+    """Control law in continuous time at plant state ``y = [x_o, x_o']``: returns the torque,
+    the monitored output and the weight rates. ``F_Ic`` solves ``F_Ic = F_Id + K_I (F_Id - F_I)``
+    with ``F_I = F_I0 + F_Ic`` exactly (the relation behind the paper's (I + K_I)^-1 bound)."""
+    s = chain.state(y[:3], y[3:])
+    ref, e, de, r, u_M, est, rates = ctrl.motion(t, s.x_o, s.dx_o, s.q, s.dq, weights)
+    zero = np.zeros((chain.m, chain.n))
+    tau_u = ctrl.distribute(s.x_o, s.q, u_M, zero)
+    F_I0 = chain.forward_dynamics(s, tau_u).F_I.ravel()
+    g = ctrl.gains
+    P = null_space_projector(s.J_o_stacked)
+    F_Id = P @ g.F_Id.ravel()
+    F_Ic = (P @ (F_Id - g.K_I / (1.0 + g.K_I) * F_I0)).reshape(zero.shape)
+    tau = tau_u + (s.J_e.transpose(0, 2, 1) @ F_Ic[..., None])[..., 0]
+    F_I = F_I0.reshape(zero.shape) + F_Ic
+    out = ControlOutput(tau, u_M, F_Ic, s.x_o, s.dx_o, ref, e, de, r, F_I,
+                        F_Id.reshape(zero.shape) - F_I, est)
+    return out, rates
+
+
+def run_continuous(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: float,
+                   label: str = "run", progress: bool = False) -> RunLog:
+    """Continuous-time loop: plant and weights integrated together by RK4 at the
+    controller's period, the law evaluated at every stage."""
+    dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
+    log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
+    layout = ctrl.weights
+    adaptive = layout is not None and ctrl.gains.adapt and ctrl.estimator.adaptive
+    n_y = 2 * chain.n
+
+    def weights_of(z):
+        return layout.unflat(z[n_y:]) if layout is not None and adaptive else layout
+
+    def rhs(t, z):
+        out, rates = continuous_law(chain, ctrl, t, z[:n_y], weights_of(z))
+        dy = np.concatenate([z[chain.n:n_y],
+                             chain.forward_dynamics(chain.state(z[:3], z[3:n_y]), out.tau).ddx_o])
+        return np.concatenate([dy, rates.flat()]) if adaptive else dy
+
+    z = np.concatenate([x0, dx0] + ([layout.flat()] if adaptive else []))
+    try:
+        for k in range(steps + 1):
+            t = k * dt
+            out, _ = continuous_law(chain, ctrl, t, z[:n_y], weights_of(z))
+            w = weights_of(z)
+            log.add(chain, t, out, _weight_norm(w))
+            if k == steps:
+                break
+            k1 = rhs(t, z)
+            k2 = rhs(t + dt / 2, z + dt / 2 * k1)
+            k3 = rhs(t + dt / 2, z + dt / 2 * k2)
+            k4 = rhs(t + dt, z + dt * k3)
+            z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            tick(k)
+    except CoordSimError as exc:
+        log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
+    if adaptive:
+        ctrl.weights = weights_of(z)
+    log.wall_time_s = time.perf_counter() - start
+    return log

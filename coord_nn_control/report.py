@@ -1,0 +1,123 @@
+"""Figures of merit, figures in the spirit of the paper's Figures 3-17, and comparison tables.
+
+Used by the offline experiment runner and by the ROS launcher alike, from a run's arrays.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+AXES = ("x (m)", "y (m)", "theta (rad)")
+VEL_AXES = ("x' (m/s)", "y' (m/s)", "theta' (rad/s)")
+
+
+def _rms(v: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(v**2))) if v.size else float("nan")
+
+
+def figures_of_merit(a: dict[str, np.ndarray]) -> dict[str, float]:
+    """The summary numbers of a run: norms of the errors over the run and its second half."""
+    t = a["t"]
+    e = np.linalg.norm(a["x_d"] - a["x_o"], axis=1)
+    de = np.linalg.norm(a["dx_d"] - a["dx_o"], axis=1)
+    e_I = np.linalg.norm(a["e_I"].reshape(len(t), -1), axis=1)
+    tail = t >= t[-1] / 2 if t.size else t.astype(bool)
+    return {
+        "duration_s": float(t[-1]) if t.size else 0.0,
+        "rms_e_o": _rms(e), "max_e_o": float(e.max()), "rms_e_o_tail": _rms(e[tail]),
+        "rms_de_o": _rms(de), "rms_de_o_tail": _rms(de[tail]),
+        "rms_e_I": _rms(e_I), "max_e_I": float(e_I.max()), "rms_e_I_tail": _rms(e_I[tail]),
+        "max_abs_tau": float(np.abs(a["tau"]).max()),
+        "weight_norm_initial": float(a["weight_norm"][0]),
+        "weight_norm_final": float(a["weight_norm"][-1]),
+        "weight_norm_max": float(a["weight_norm"].max()),
+    }
+
+
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_run(a: dict[str, np.ndarray], out: Path, title: str) -> list[str]:
+    """Write the run's PNG figures into ``out``; returns their file names."""
+    out.mkdir(parents=True, exist_ok=True)
+    t, names = a["t"], []
+
+    def tracking(key, desired, labels, name, what):
+        fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+        for k, ax in enumerate(axes):
+            ax.plot(t, a[desired][:, k], "k--", lw=1.2, label="desired")
+            ax.plot(t, a[key][:, k], lw=1.2, label="actual")
+            ax.set_ylabel(labels[k])
+            ax.grid(alpha=0.3)
+        axes[0].legend(loc="upper right")
+        axes[0].set_title(f"{title}: object {what}")
+        axes[-1].set_xlabel("t (s)")
+        _save(fig, out / name)
+        names.append(name)
+
+    tracking("x_o", "x_d", AXES, "position.png", "position tracking (cf. Figs 3, 9)")
+    tracking("dx_o", "dx_d", VEL_AXES, "velocity.png", "velocity tracking (cf. Figs 4, 10)")
+    m = a["tau"].shape[1]
+    for i in range(m):
+        for key, unit, name, what in (("tau", "N m", f"torque_arm{i + 1}.png", "joint torques"),
+                                      ("F_I", "N / N m", f"internal_force_arm{i + 1}.png",
+                                       "internal force")):
+            fig, ax = plt.subplots(figsize=(7, 3.6))
+            for j in range(a[key].shape[2]):
+                label = (f"joint {j + 1}" if key == "tau" else ("f_x", "f_y", "m_z")[j])
+                ax.plot(t, a[key][:, i, j], lw=1.0, label=label)
+            ax.set_title(f"{title}: {what}, robot {i + 1}")
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel(unit)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right", fontsize=8)
+            _save(fig, out / name)
+            names.append(name)
+    fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+    for k, (ax, sym) in enumerate(zip(axes, ("D_M", "C_M", "G_M"))):
+        ax.plot(t, a["norms"][:, 2 * k], "k--", lw=1.2, label=f"||{sym}||")
+        ax.plot(t, a["norms"][:, 2 * k + 1], lw=1.2, label=f"||{sym}^||")
+        ax.legend(loc="upper right", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"{title}: model norms (cf. Figs 15-17)")
+    axes[-1].set_xlabel("t (s)")
+    _save(fig, out / "model_norms.png")
+    names.append("model_norms.png")
+    return names
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as indented JSON (numpy values converted)."""
+    def default(o):
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, np.generic):
+            return o.item()
+        raise TypeError(f"not JSON serialisable: {type(o)}")
+    path.write_text(json.dumps(data, indent=2, default=default) + "\n")
+
+
+COLUMNS = ("rms_e_o", "max_e_o", "rms_e_o_tail", "rms_de_o_tail", "rms_e_I", "max_e_I",
+           "max_abs_tau", "weight_norm_final", "wall_time_s")
+
+
+def comparison_table(summaries: dict[str, dict[str, Any]]) -> str:
+    """Markdown table of the cases' figures of merit."""
+    rows = ["| case | " + " | ".join(COLUMNS) + " | note |",
+            "|---|" + "---|" * (len(COLUMNS) + 1)]
+    for name, s in summaries.items():
+        cells = [f"{s[c]:.4g}" if isinstance(s.get(c), (int, float)) else "-" for c in COLUMNS]
+        note = s.get("error") or (f"diverged at t={s['diverged_at']:.3f} s"
+                                  if s.get("diverged_at") is not None else "")
+        rows.append(f"| {name} | " + " | ".join(cells) + f" | {note} |")
+    return "\n".join(rows) + "\n"

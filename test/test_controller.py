@@ -1,0 +1,232 @@
+"""The control law of Section 4 as a core: Lyapunov function (39) on a plant the networks
+represent exactly, the law's algebra, Remark 4.1, runtime gains and bad input."""
+import numpy as np
+import pytest
+
+from coord_nn_control.controller import (AdaptiveController, ControllerInputError, Measurement,
+                                         build_controller, null_space_projector)
+from coord_nn_control.estimators import NetworkEstimator, Weights
+from coord_nn_control.params import controller_params
+from coord_nn_control.rbf import RBFFamily
+from coord_sim.errors import SingularConfigurationError
+from coord_sim.params import build_chain, sim_params
+
+X0 = np.array([-0.30, 0.55, -0.06])
+
+
+def representable_plant(rng):
+    """D_M, C_M, G_M that the networks represent exactly, with D_M' - 2 C_M skew-symmetric:
+    D_M constant (one family of Gaussians so wide that xi = 1 to 1e-12), C_M with weights
+    skew-symmetric in (k, j), G_M arbitrary."""
+    lo, hi = np.array([-0.5, 0.3, -0.3]), np.array([0.5, 1.2, 0.3])
+    fam_D = RBFFamily.from_box(lo, hi, 8, (3, 3), variance=1e12)
+    fam_C = RBFFamily.from_box(np.r_[lo, -np.ones(3)], np.r_[hi, np.ones(3)], 20, (3, 3),
+                               layout="sobol", variance=2.0)
+    fam_G = RBFFamily.from_box(lo, hi, 8, 3, variance=0.5)
+    D0 = np.array([[8.0, 0.5, 0.3], [0.5, 6.0, 0.2], [0.3, 0.2, 1.5]])
+    WC = rng.normal(scale=0.5, size=fam_C.weight_shape)
+    true = Weights(np.repeat(D0[..., None] / 8, 8, axis=2), WC - WC.transpose(1, 0, 2),
+                   rng.normal(scale=3.0, size=fam_G.weight_shape))
+    return (fam_D, fam_C, fam_G), true
+
+
+def test_lyapunov_function_decreases_by_exactly_the_damping_term():
+    rng = np.random.default_rng(11)
+    families, true = representable_plant(rng)
+    fam_D, fam_C, fam_G = families
+    zero = Weights(fam_D.zeros(), fam_C.zeros(), fam_G.zeros())
+    gammas = (0.5, 0.5, 5.0)
+    p = controller_params({"gamma_D": gammas[0], "gamma_C": gammas[1], "gamma_G": gammas[2]})
+    ctrl = AdaptiveController(p, NetworkEstimator(*families, zero), build_chain(sim_params()),
+                              1e-3)
+    q = np.zeros((2, 3))
+    K_D = np.asarray(p.K_D)
+    n_w = zero.flat().size
+
+    def plant(x, dx):
+        xi_C = fam_C.activations(np.r_[x, dx])
+        return (fam_D.evaluate_at(true.D, x), fam_C.evaluate(true.C, xi_C) @ dx
+                + fam_G.evaluate_at(true.G, x))
+
+    def rhs(t, z):
+        x, dx, w = z[:3], z[3:6], zero.unflat(z[6:6 + n_w])
+        _, _, _, r, u_M, _, rates = ctrl.motion(t, x, dx, q, q, w)
+        D, h = plant(x, dx)
+        return np.concatenate([dx, np.linalg.solve(D, u_M - h), rates.flat(), [r @ (K_D * r)]])
+
+    def lyapunov(t, z):
+        x, dx, w = z[:3], z[3:6], zero.unflat(z[6:6 + n_w])
+        _, _, _, r, _, _, _ = ctrl.motion(t, x, dx, q, q, w)
+        V = 0.5 * r @ plant(x, dx)[0] @ r
+        for g, wt, wh in zip(gammas, (true.D, true.C, true.G), (w.D, w.C, w.G)):
+            V += 0.5 * np.sum((wt - wh) ** 2) / g
+        return V
+
+    z, dt = np.concatenate([X0, np.zeros(3), zero.flat(), [0.0]]), 1e-3
+    V0, Vs, dissipated = lyapunov(0.0, z), [], []
+    for k in range(2000):
+        t = k * dt
+        k1 = rhs(t, z)
+        k2 = rhs(t + dt / 2, z + dt / 2 * k1)
+        k3 = rhs(t + dt / 2, z + dt / 2 * k2)
+        k4 = rhs(t + dt, z + dt * k3)
+        z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        Vs.append(lyapunov(t + dt, z))
+        dissipated.append(z[-1])
+    Vs, dissipated = np.array(Vs), np.array(dissipated)
+    assert np.all(np.diff(Vs) <= 1e-9 * V0)                       # non-increasing
+    np.testing.assert_allclose(Vs + dissipated, V0, rtol=1e-7)     # dV/dt = -r^T K_D r
+    assert dissipated[-1] > 0.05 * V0                              # and it really dissipated
+    assert np.linalg.norm(z[6:6 + n_w]) > 1.0                      # the weights moved
+
+
+def test_lyapunov_identity_fails_with_a_wrong_adaptive_law():
+    """The identity above is sharp: flipping one index of (36) breaks it."""
+    rng = np.random.default_rng(11)
+    families, true = representable_plant(rng)
+    fam_D, fam_C, fam_G = families
+    zero = Weights(fam_D.zeros(), fam_C.zeros(), fam_G.zeros())
+
+    class Transposed(NetworkEstimator):
+        def rates(self, est, r, xr1, xr2, gammas):
+            good = super().rates(est, r, xr1, xr2, gammas)
+            return Weights(good.D, good.C.transpose(1, 0, 2), good.G)
+
+    p = controller_params({"gamma_C": 5.0})
+    ctrl = AdaptiveController(p, Transposed(*families, zero), build_chain(sim_params()), 1e-3)
+    q = np.zeros((2, 3))
+    x, dx, w = X0 + 0.02, np.array([0.3, -0.2, 0.4]), zero
+    _, _, _, r, u_M, est, rates = ctrl.motion(0.3, x, dx, q, q, w)
+    # dV/dt = r^T (D r' + C r) + sum (theta~ / Gamma) . (-theta^') evaluated by hand
+    D = fam_D.evaluate_at(true.D, x)
+    Ct = fam_C.evaluate_at(true.C, np.r_[x, dx])
+    G = fam_G.evaluate_at(true.G, x)
+    ref = ctrl.gains.trajectory(0.3)
+    xr2 = ref.ddx + ctrl.gains.Lambda * (ref.dx - dx)
+    ddx = np.linalg.solve(D, u_M - Ct @ dx - G)
+    dr = xr2 - ddx
+    dV = r @ (D @ dr) + sum(np.sum((wt - wh) * (-rt)) / g for g, wt, wh, rt in zip(
+        (p.gamma_D, p.gamma_C, p.gamma_G), (true.D, true.C, true.G), (w.D, w.C, w.G),
+        (rates.D, rates.C, rates.G)))
+    assert abs(dV + r @ (np.asarray(p.K_D) * r)) > 1e-3
+
+
+@pytest.fixture(scope="module")
+def section5():
+    sim = sim_params()
+    chain = build_chain(sim)
+    ctrl, info = build_controller(controller_params(), sim)
+    return sim, chain, ctrl, info
+
+
+def test_weight_fit_reports_errors_per_family(section5):
+    _, _, ctrl, info = section5
+    fit = info["fit"]
+    assert set(fit) == {"D", "C", "G"}
+    assert fit["G"]["val_rel_rms"] < 0.01 and fit["D"]["val_rel_rms"] < 0.05
+    assert 0 < fit["C"]["val_rel_rms"] < 1.0
+    assert all(f["gram_condition"] > 1e12 for f in fit.values())   # why the ridge is needed
+    assert np.isfinite(ctrl.weights.norm())
+
+
+def test_motion_law_and_torque_distribution(section5):
+    sim, chain, ctrl, _ = section5
+    ctrl.reset()
+    x, dx = X0 + np.array([0.01, -0.02, 0.01]), np.array([0.1, 0.2, -0.1])
+    s = chain.state(x, dx)
+    F_e = np.array([[3.0, -1.0, 0.2], [1.0, 2.0, -0.3]])
+    out = ctrl.step(Measurement(0.25, s.q, s.dq, F_e, x, dx))
+    ref = ctrl.gains.trajectory(0.25)
+    Lam, K_D = np.asarray(ctrl.params.Lambda), np.asarray(ctrl.params.K_D)
+    e, de = ref.x - x, ref.dx - dx
+    r = de + Lam * e                                            # (28)
+    est = out.estimate
+    u_M = est.D @ (ref.ddx + Lam * de) + est.C @ (ref.dx + Lam * e) + est.G + K_D * r   # (34)
+    np.testing.assert_allclose(out.r_o, r, atol=1e-14)
+    np.testing.assert_allclose(out.u_M, u_M, atol=1e-10)
+    # (21): the torque's object-space force is u_M; its internal part is F_Ic (32)
+    np.testing.assert_allclose(chain.object_force(s, out.tau), u_M, atol=1e-9)
+    P = null_space_projector(s.J_o_stacked)
+    F_cmd = np.linalg.solve(s.J_e.transpose(0, 2, 1), out.tau[..., None])[..., 0]
+    np.testing.assert_allclose(P @ F_cmd.ravel(), out.F_Ic.ravel(), atol=1e-9)
+    # first step: (33) with the measured internal force
+    F_I = P @ F_e.ravel()
+    np.testing.assert_allclose(out.F_I.ravel(), F_I, atol=1e-12)
+    np.testing.assert_allclose(out.F_Ic.ravel(), P @ (-0.8 * F_I), atol=1e-12)
+    ctrl.reset()
+
+
+def test_sliding_term_and_boundary_layer(section5):
+    sim, chain, ctrl, _ = section5
+    x, dx = X0, np.zeros(3)
+    s = chain.state(x, dx)
+    meas = Measurement(0.0, s.q, s.dq, np.zeros((2, 3)), x, dx)
+    base = ctrl.step(meas).u_M
+    ctrl.reset()
+    ctrl.set_params(k_s=2.0)
+    sgn = ctrl.step(meas)
+    ctrl.reset()
+    np.testing.assert_allclose(sgn.u_M - base, 2.0 * np.sign(sgn.r_o), atol=1e-12)
+    ctrl.set_params(boundary_layer=1.0)
+    sat = ctrl.step(meas)
+    ctrl.reset()
+    np.testing.assert_allclose(sat.u_M - base, 2.0 * np.clip(sat.r_o, -1, 1), atol=1e-12)
+    ctrl.set_params(k_s=0.0, boundary_layer=0.0)
+
+
+def test_object_state_from_one_arm_remark_4_1(section5):
+    sim, chain, _, _ = section5
+    x, dx = np.array([0.1, 0.8, 0.05]), np.array([0.2, -0.1, 0.3])
+    s = chain.state(x, dx)
+    for i in range(2):
+        xi, dxi = chain.object_state_from_arm(i, s.q[i], s.dq[i])
+        np.testing.assert_allclose(xi, x, atol=1e-12)
+        np.testing.assert_allclose(dxi, dx, atol=1e-12)
+    ctrl, _ = build_controller(controller_params({"object_state_source": "kinematics",
+                                                  "network_input": "joints",
+                                                  "reference_arm": 2}), sim)
+    measured, _ = build_controller(controller_params(), sim)
+    out = ctrl.step(Measurement(0.1, s.q, s.dq, np.zeros((2, 3))))
+    ref = measured.step(Measurement(0.1, s.q, s.dq, np.zeros((2, 3)), x, dx))
+    np.testing.assert_allclose(out.x_o, x, atol=1e-12)
+    np.testing.assert_allclose(out.r_o, ref.r_o, atol=1e-12)
+    # joint-input networks fitted to the same nominal model give a similar G^_M
+    assert np.linalg.norm(out.estimate.G - ref.estimate.G) < 0.05 * np.linalg.norm(ref.estimate.G)
+
+
+def test_runtime_gain_changes_are_validated(section5):
+    from msg_config.schema import ParameterError
+    _, _, ctrl, _ = section5
+    before = ctrl.gains
+    with pytest.raises(ParameterError, match="K_D"):
+        ctrl.set_params(K_D=[-1.0, 1.0, 1.0])
+    with pytest.raises(ParameterError, match="finite"):
+        ctrl.set_params(gamma_G=float("nan"))
+    with pytest.raises(ParameterError, match="length"):
+        ctrl.set_params(Lambda=[1.0, 2.0])
+    with pytest.raises(ValueError, match="K_I"):
+        ctrl.set_params(K_I=[1.0, 2.0])
+    with pytest.raises(ValueError, match="cannot change"):
+        ctrl.set_params(nodes_D=50)
+    assert ctrl.gains is before                                  # nothing changed
+    ctrl.set_params(adapt=False)
+    assert ctrl.gains.adapt is False
+    ctrl.set_params(adapt=True)
+
+
+def test_bad_measurements_raise_and_never_give_nan_torque(section5):
+    sim, chain, ctrl, _ = section5
+    s = chain.state(X0, np.zeros(3))
+    good = dict(t=0.0, q=s.q, dq=s.dq, F_e=np.zeros((2, 3)), x_o=X0, dx_o=np.zeros(3))
+    weights = ctrl.weights
+    for field, bad in [("q", np.full((2, 3), np.nan)), ("dq", np.zeros(6)),
+                       ("F_e", np.array([[np.inf, 0, 0], [0, 0, 0]])), ("x_o", None),
+                       ("dx_o", [0.0, np.nan, 0.0]), ("t", np.nan)]:
+        with pytest.raises(ControllerInputError):
+            ctrl.step(Measurement(**{**good, field: bad}))
+    assert ctrl.weights is weights                               # no update from bad input
+    # a stretched-out arm: singular J_e is reported, not turned into huge torques
+    q = s.q.copy()
+    q[0, 1] = 0.0
+    with pytest.raises(SingularConfigurationError):
+        ctrl.step(Measurement(**{**good, "q": q}))
