@@ -126,7 +126,7 @@ class AdaptiveController:
             raise ValueError(f"reference_arm {p.reference_arm} is not one of the "
                              f"{kinematics.m} arms")
         self.weights = estimator.initial
-        self._F_Ic_prev: np.ndarray | None = None
+        self._F_Ic_prev = np.zeros((kinematics.m, kinematics.n))   # nothing commanded yet
 
     # --- runtime changes ------------------------------------------------------------------
     def set_params(self, **changes) -> None:
@@ -141,7 +141,7 @@ class AdaptiveController:
     def reset(self) -> None:
         """Weights back to their initial values and the internal-force filter cleared."""
         self.weights = self.estimator.initial
-        self._F_Ic_prev = None
+        self._F_Ic_prev = np.zeros_like(self._F_Ic_prev)
 
     # --- the law --------------------------------------------------------------------------
     def _check(self, meas: Measurement):
@@ -203,7 +203,7 @@ class AdaptiveController:
         F_Id = (P @ g.F_Id.ravel())
         e_I = F_Id - F_I.ravel()
         paper = F_Id + g.K_I * e_I
-        if g.law == "paper" or self._F_Ic_prev is None:
+        if g.law == "paper":
             return (P @ paper).reshape(F_I.shape)
         prev = self._F_Ic_prev.ravel()
         return (P @ (prev + (paper - prev) / (1.0 + g.K_I))).reshape(F_I.shape)

@@ -149,10 +149,19 @@ def test_motion_law_and_torque_distribution(section5):
     P = null_space_projector(s.J_o_stacked)
     F_cmd = np.linalg.solve(s.J_e.transpose(0, 2, 1), out.tau[..., None])[..., 0]
     np.testing.assert_allclose(P @ F_cmd.ravel(), out.F_Ic.ravel(), atol=1e-9)
-    # first step: (33) with the measured internal force
+    # first step from F_Ic(-1) = 0: the filtered law takes (I + K_I)^-1 of (33)'s command
     F_I = P @ F_e.ravel()
     np.testing.assert_allclose(out.F_I.ravel(), F_I, atol=1e-12)
-    np.testing.assert_allclose(out.F_Ic.ravel(), P @ (-0.8 * F_I), atol=1e-12)
+    np.testing.assert_allclose(out.F_Ic.ravel(), P @ (-0.8 * F_I) / 1.8, atol=1e-12)
+    second = ctrl.step(Measurement(0.25, s.q, s.dq, F_e, x, dx))
+    prev = out.F_Ic.ravel()
+    np.testing.assert_allclose(second.F_Ic.ravel(), P @ (prev + (-0.8 * F_I - prev) / 1.8),
+                               atol=1e-12)
+    ctrl.reset()
+    ctrl.set_params(internal_force_law="paper")
+    out = ctrl.step(Measurement(0.25, s.q, s.dq, F_e, x, dx))
+    np.testing.assert_allclose(out.F_Ic.ravel(), P @ (-0.8 * F_I), atol=1e-12)   # (33)
+    ctrl.set_params(internal_force_law="filtered")
     ctrl.reset()
 
 
