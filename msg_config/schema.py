@@ -132,6 +132,12 @@ def load_parameters(path: str | Path, node_name: str) -> dict[str, Any]:
     return dict(section.get("ros__parameters", {}))
 
 
+def load_node_parameters(path: str | Path, node_name: str) -> dict[str, Any]:
+    """What a node called ``node_name`` reads from a ROS 2 parameter file: the ``/**``
+    section (every node) overridden by the node's own section."""
+    return {**load_parameters(path, "/**"), **load_parameters(path, node_name)}
+
+
 def markdown_table(table: tuple[Param, ...]) -> str:
     """The README's table of a parameter table."""
     rows = ["| name | type | default | range | description |", "|---|---|---|---|---|"]
