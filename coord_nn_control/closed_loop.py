@@ -89,8 +89,9 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
     F_e = chain.forward_dynamics(s, np.zeros((chain.m, chain.n))).F_e
     try:
         for k in range(steps + 1):
+            used = ctrl.weights                      # the weights behind this step's torque
             out = ctrl.step(Measurement(k * dt, s.q, s.dq, F_e, s.x_o, s.dx_o))
-            log.add(chain, k * dt, out, _weight_norm(ctrl.weights))
+            log.add(chain, k * dt, out, _weight_norm(used))
             if np.abs(out.F_I).max() > DIVERGENCE_FORCE:
                 log.diverged_at = k * dt
                 break

@@ -1,0 +1,39 @@
+"""Keeps the README's parameter tables equal to the parameter tables they document.
+
+    python -m msg_config.docs [README.md]     # rewrite the tables in place
+
+Each table sits between ``<!-- table:NAME -->`` and ``<!-- /table -->``; a test fails when the
+README and the tables disagree.
+"""
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+from coord_nn_control.params import CONTROLLER_PARAMS, SHARED_NAMES
+from coord_sim.params import SIM_PARAMS
+from msg_config.schema import markdown_table
+
+TABLES = {
+    "shared": tuple(p for p in SIM_PARAMS if p.name in SHARED_NAMES),
+    "simulator": tuple(p for p in SIM_PARAMS if p.name not in SHARED_NAMES),
+    "controller": tuple(p for p in CONTROLLER_PARAMS if p.name not in SHARED_NAMES),
+}
+_BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
+
+
+def render(text: str) -> str:
+    """``text`` with every table block regenerated."""
+    return _BLOCK.sub(lambda m: m.group(1) + markdown_table(TABLES[m.group(2)]) + "\n"
+                      + m.group(4), text)
+
+
+def blocks(text: str) -> list[str]:
+    """Names of the table blocks in ``text``."""
+    return [m.group(2) for m in _BLOCK.finditer(text)]
+
+
+if __name__ == "__main__":
+    path = Path(sys.argv[1] if len(sys.argv) > 1 else "README.md")
+    path.write_text(render(path.read_text()))
