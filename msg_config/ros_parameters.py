@@ -1,0 +1,57 @@
+"""Parameter tables as ROS 2 parameters: a :class:`~msg_config.schema.Param` becomes a
+declared parameter with a ``ParameterDescriptor`` (description, range, read-only)."""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.node import Node
+
+from msg_config.schema import Param, ParameterError, ParamSet
+
+_TYPES = {"bool": ParameterType.PARAMETER_BOOL, "int": ParameterType.PARAMETER_INTEGER,
+          "float": ParameterType.PARAMETER_DOUBLE, "str": ParameterType.PARAMETER_STRING,
+          "float[]": ParameterType.PARAMETER_DOUBLE_ARRAY}
+_INT64 = 2**63 - 1
+
+
+def descriptor(p: Param) -> ParameterDescriptor:
+    """The descriptor of ``p``: type, description, range (numbers; list bounds, choices and
+    lengths go to ``additional_constraints``) and read-only flag."""
+    d = ParameterDescriptor(name=p.name, type=_TYPES[p.kind], description=p.description,
+                            read_only=p.read_only)
+    bounded = p.low is not None or p.high is not None
+    if bounded and p.kind == "float":
+        d.floating_point_range = [FloatingPointRange(
+            from_value=-math.inf if p.low is None else float(p.low),
+            to_value=math.inf if p.high is None else float(p.high), step=0.0)]
+    elif bounded and p.kind == "int":
+        d.integer_range = [IntegerRange(
+            from_value=-_INT64 if p.low is None else math.ceil(p.low),
+            to_value=_INT64 if p.high is None else math.floor(p.high), step=0)]
+    constraints = []
+    if p.choices:
+        constraints.append(f"one of {', '.join(p.choices)}")
+    if bounded and p.kind == "float[]":
+        constraints.append(f"every element in [{-math.inf if p.low is None else p.low}, "
+                           f"{math.inf if p.high is None else p.high}]")
+    if p.lengths:
+        constraints.append(f"length {' or '.join(map(str, p.lengths))}")
+    d.additional_constraints = "; ".join(constraints)
+    return d
+
+
+def declare_table(node: Node, table: tuple[Param, ...]) -> ParamSet:
+    """Declare every entry of ``table`` on ``node`` (overrides from the command line or a
+    parameter file apply) and return the validated values. Raises ParameterError naming the
+    parameter when rclpy rejects an override's type or range, or the table its value."""
+    values: dict[str, Any] = {}
+    for p in table:
+        try:
+            values[p.name] = node.declare_parameter(p.name, p.default, descriptor(p)).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise ParameterError(f"{p.name}: {exc}") from None
+    return ParamSet(table, values)

@@ -1,0 +1,319 @@
+"""The ROS interface of the nodes: topic names, message types, QoS profiles, frame and joint
+names, and the conversions between messages and numpy arrays.
+
+This is the only module that names a topic or builds a message; the numerical cores
+(:mod:`coord_sim`, :mod:`coord_nn_control`) never import it. Topic names are relative, so a
+namespace moves the whole graph, except ``/clock`` (global by ROS convention). Arms and joints
+are numbered from 1 in names. Every message of one simulation instant carries the same stamp.
+
+Conversions from messages raise :class:`MessageError` (a ValueError) on malformed content and
+return float arrays; conversions to messages take array-likes.
+"""
+from __future__ import annotations
+
+import array
+import json
+import math
+from fractions import Fraction
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, PoseStamped, TwistStamped, WrenchStamped
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
+from visualization_msgs.msg import Marker, MarkerArray
+
+# --- names ------------------------------------------------------------------------------
+WORLD_FRAME = "world"
+
+JOINT_STATES = "joint_states"            #: sensor_msgs/JointState, every joint of every arm
+OBJECT_POSE = "object/pose"              #: geometry_msgs/PoseStamped, planar yaw as quaternion
+OBJECT_TWIST = "object/twist"            #: geometry_msgs/TwistStamped, world frame
+CLOCK = "/clock"                         #: rosgraph_msgs/Clock, the simulation time
+MARKERS = "markers"                      #: visualization_msgs/MarkerArray
+SIMULATOR_STATUS = "simulator/status"    #: std_msgs/String, one JSON object per event
+CONTROLLER_DIAGNOSTICS = "controller/diagnostics"   #: std_msgs/Float64MultiArray, see below
+
+# message type of each topic
+JOINT_STATE_TYPE, POSE_TYPE, TWIST_TYPE = JointState, PoseStamped, TwistStamped
+WRENCH_TYPE, CLOCK_TYPE, MARKER_TYPE = WrenchStamped, Clock, MarkerArray
+COMMAND_TYPE, STATUS_TYPE, DIAGNOSTICS_TYPE = Float64MultiArray, String, Float64MultiArray
+
+
+def wrench_topic(arm: int) -> str:
+    """``armI/wrench`` (WrenchStamped): the wrench arm ``I`` (1-based) exerts on the object."""
+    return f"arm{arm}/wrench"
+
+
+def command_topic(arm: int) -> str:
+    """``armI/effort_controller/commands`` (Float64MultiArray): arm ``I``'s joint torques,
+    the topic of a ros2_control effort controller."""
+    return f"arm{arm}/effort_controller/commands"
+
+
+def joint_names(m: int, n: int) -> tuple[tuple[str, ...], ...]:
+    """Joint names per arm, ``arm1_joint1`` .. ``armM_jointN``.
+
+    >>> joint_names(2, 2)
+    (('arm1_joint1', 'arm1_joint2'), ('arm2_joint1', 'arm2_joint2'))
+    """
+    return tuple(tuple(f"arm{i}_joint{j}" for j in range(1, n + 1)) for i in range(1, m + 1))
+
+
+# --- QoS --------------------------------------------------------------------------------
+#: State, command, marker and diagnostics topics: reliable, keep last 10, volatile.
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = STATE_QOS
+#: /clock as rclcpp's ClockQoS and rclpy's time source: best effort, keep last 1.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
+#: Status events are latched: a late subscriber still sees the last ones (e.g. ``done``).
+STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class MessageError(ValueError):
+    """A message does not have the content its topic promises; the text says what is wrong."""
+
+
+def _floats(values) -> array.array:
+    return array.array("d", np.asarray(values, dtype=float).ravel().tobytes())
+
+
+def _finite(values, what: str) -> np.ndarray:
+    arr = np.array(values, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise MessageError(f"{what}: non-finite values {arr.tolist()}")
+    return arr
+
+
+# --- time -------------------------------------------------------------------------------
+def to_nanoseconds(seconds: float | Fraction) -> int:
+    """``seconds`` as whole nanoseconds, rounded exactly (no floating-point product).
+
+    >>> to_nanoseconds(0.001) * 3 == to_nanoseconds(3 * Fraction(0.001))
+    True
+    """
+    return round(Fraction(seconds) * 1_000_000_000)
+
+
+def time_msg(seconds: float | Fraction) -> Time:
+    """builtin_interfaces/Time of a simulation time in seconds (nearest nanosecond)."""
+    sec, nanosec = divmod(to_nanoseconds(seconds), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def time_nanoseconds(stamp: Time) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def time_seconds(stamp: Time) -> float:
+    """A builtin_interfaces/Time in seconds.
+
+    >>> time_seconds(time_msg(1.25))
+    1.25
+    """
+    return time_nanoseconds(stamp) / 1e9
+
+
+def clock_msg(stamp: Time) -> Clock:
+    return Clock(clock=stamp)
+
+
+# --- joint states -----------------------------------------------------------------------
+def joint_state_msg(names: Sequence[Sequence[str]], q, dq, tau, stamp: Time) -> JointState:
+    """JointState of all arms: ``names`` (m, n) as from :func:`joint_names`, joint angles
+    ``q``, rates ``dq`` and applied torques ``tau`` (m, n), arm after arm."""
+    flat = [name for arm in names for name in arm]
+    msg = JointState(name=flat, position=_floats(q), velocity=_floats(dq), effort=_floats(tau))
+    msg.header.stamp = stamp
+    if not len(msg.position) == len(msg.velocity) == len(msg.effort) == len(flat):
+        raise MessageError(f"joint_state_msg: {len(flat)} names but arrays of "
+                           f"{len(msg.position)}, {len(msg.velocity)}, {len(msg.effort)} values")
+    return msg
+
+
+def joint_state_arrays(msg: JointState, names: Sequence[Sequence[str]]):
+    """``(q, dq, effort)``, each (m, n) in the order of ``names`` (m, n), from a JointState
+    in any joint order. Raises MessageError on missing, unknown or repeated names, arrays
+    whose length is not the number of names, and non-finite values."""
+    expected = [name for arm in names for name in arm]
+    got = list(msg.name)
+    if len(set(got)) != len(got):
+        raise MessageError(f"joint_states: repeated joint names in {got}")
+    if set(got) != set(expected):
+        missing, unknown = sorted(set(expected) - set(got)), sorted(set(got) - set(expected))
+        raise MessageError(f"joint_states: missing joints {missing}, unknown joints {unknown}")
+    index = [got.index(name) for name in expected]
+    shape = (len(names), len(expected) // max(len(names), 1))
+    out = []
+    for field in ("position", "velocity", "effort"):
+        values = getattr(msg, field)
+        if len(values) != len(got):
+            raise MessageError(f"joint_states: {field} has {len(values)} values for "
+                               f"{len(got)} joints")
+        out.append(_finite(values, f"joint_states {field}")[index].reshape(shape))
+    return tuple(out)
+
+
+# --- object pose, twist, wrenches --------------------------------------------------------
+def pose_msg(x_o, stamp: Time, frame_id: str = WORLD_FRAME) -> PoseStamped:
+    """PoseStamped of a planar pose ``(x, y, theta)``: z = 0, yaw ``theta`` as a quaternion."""
+    x, y, theta = (float(v) for v in x_o)
+    msg = PoseStamped()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    msg.pose.position.x, msg.pose.position.y = x, y
+    msg.pose.orientation.z, msg.pose.orientation.w = math.sin(theta / 2), math.cos(theta / 2)
+    return msg
+
+
+def pose_array(msg: PoseStamped, tol: float = 1e-6) -> np.ndarray:
+    """``(x, y, theta)`` of a planar PoseStamped, theta in [-pi, pi]. Raises MessageError
+    unless the quaternion is a unit rotation about z (within ``tol``) and values are finite."""
+    p, o = msg.pose.position, msg.pose.orientation
+    qx, qy, qz, qw = _finite([o.x, o.y, o.z, o.w], "pose orientation")
+    if abs(math.hypot(qx, qy, qz, qw) - 1.0) > tol or math.hypot(qx, qy) > tol:
+        raise MessageError(f"pose orientation {[qx, qy, qz, qw]} is not a unit yaw rotation")
+    if qw < 0:                           # q and -q are the same rotation
+        qz, qw = -qz, -qw
+    return np.array([*_finite([p.x, p.y], "pose position"), 2.0 * math.atan2(qz, qw)])
+
+
+def twist_msg(dx_o, stamp: Time, frame_id: str = WORLD_FRAME) -> TwistStamped:
+    """TwistStamped of a planar velocity ``(x', y', theta')``."""
+    msg = TwistStamped()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    msg.twist.linear.x, msg.twist.linear.y, msg.twist.angular.z = (float(v) for v in dx_o)
+    return msg
+
+
+def twist_array(msg: TwistStamped) -> np.ndarray:
+    """``(x', y', theta')`` of a TwistStamped (the out-of-plane components are ignored)."""
+    t = msg.twist
+    return _finite([t.linear.x, t.linear.y, t.angular.z], "twist")
+
+
+def wrench_msg(F, stamp: Time, frame_id: str = WORLD_FRAME) -> WrenchStamped:
+    """WrenchStamped of a planar wrench ``(fx, fy, mz)``."""
+    msg = WrenchStamped()
+    msg.header.stamp, msg.header.frame_id = stamp, frame_id
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.torque.z = (float(v) for v in F)
+    return msg
+
+
+def wrench_array(msg: WrenchStamped) -> np.ndarray:
+    """``(fx, fy, mz)`` of a WrenchStamped (the out-of-plane components are ignored)."""
+    w = msg.wrench
+    return _finite([w.force.x, w.force.y, w.torque.z], "wrench")
+
+
+# --- commands ---------------------------------------------------------------------------
+def command_msg(tau) -> Float64MultiArray:
+    """Effort command of one arm: its n joint torques."""
+    return Float64MultiArray(data=_floats(tau))
+
+
+def command_array(msg: Float64MultiArray, n: int) -> np.ndarray:
+    """The (n,) torques of a command; MessageError on another length or non-finite values."""
+    if len(msg.data) != n:
+        raise MessageError(f"command has {len(msg.data)} values, expected {n}")
+    return _finite(msg.data, "command")
+
+
+# --- status -----------------------------------------------------------------------------
+def status_msg(event: str, **fields: Any) -> String:
+    """One status event as a JSON object ``{"event": event, **fields}``."""
+    return String(data=json.dumps({"event": event, **fields}, sort_keys=True))
+
+
+def status_fields(msg: String) -> dict[str, Any]:
+    """The JSON object of a status message."""
+    try:
+        fields = json.loads(msg.data)
+    except json.JSONDecodeError as exc:
+        raise MessageError(f"status is not JSON: {exc}") from None
+    if not isinstance(fields, dict) or "event" not in fields:
+        raise MessageError(f"status is not an event object: {msg.data!r}")
+    return fields
+
+
+# --- markers ----------------------------------------------------------------------------
+_ARM_COLOR = ColorRGBA(r=0.2, g=0.4, b=0.9, a=1.0)
+_OBJECT_COLOR = ColorRGBA(r=0.9, g=0.5, b=0.1, a=1.0)
+
+
+def _line_strip(ns: str, index: int, points, color: ColorRGBA, width: float, stamp: Time,
+                frame_id: str) -> Marker:
+    marker = Marker(ns=ns, id=index, type=Marker.LINE_STRIP, action=Marker.ADD, color=color,
+                    points=[Point(x=float(x), y=float(y)) for x, y in points])
+    marker.header.stamp, marker.header.frame_id = stamp, frame_id
+    marker.pose.orientation.w = 1.0
+    marker.scale.x = width
+    return marker
+
+
+def markers_msg(arm_points: Sequence, object_points, stamp: Time,
+                frame_id: str = WORLD_FRAME) -> MarkerArray:
+    """Arms as LINE_STRIPs through their joints and tip (each (k, 2) points in the plane), the
+    object as a closed LINE_STRIP through its grasp points ((m, 2))."""
+    obj = np.asarray(object_points, dtype=float)
+    outline = obj if len(obj) < 3 else np.vstack([obj, obj[:1]])
+    return MarkerArray(markers=[
+        *(_line_strip("arms", i, pts, _ARM_COLOR, 0.04, stamp, frame_id)
+          for i, pts in enumerate(arm_points, 1)),
+        _line_strip("object", 0, outline, _OBJECT_COLOR, 0.08, stamp, frame_id)])
+
+
+# --- controller diagnostics --------------------------------------------------------------
+#: Segments of ``controller/diagnostics``, in order: (label, size) with size "n" (object
+#: coordinates), "mn" (stacked per arm) or 1. ``norm_*`` are Frobenius norms of the
+#: estimates D^_M, C^_M, G^_M and of all network weights.
+DIAGNOSTICS_SEGMENTS: tuple[tuple[str, str | int], ...] = (
+    ("t", 1), ("e_o", "n"), ("de_o", "n"), ("r_o", "n"), ("u_M", "n"), ("F_I", "mn"),
+    ("e_I", "mn"), ("F_Ic", "mn"), ("norm_D_hat", 1), ("norm_C_hat", 1), ("norm_G_hat", 1),
+    ("norm_weights", 1))
+
+
+def _segment_sizes(m: int, n: int) -> list[tuple[str, int]]:
+    return [(label, {"n": n, "mn": m * n}.get(size, size)) for label, size in DIAGNOSTICS_SEGMENTS]
+
+
+def diagnostics_layout(m: int, n: int) -> MultiArrayLayout:
+    """The layout of ``controller/diagnostics``: one dimension per segment of
+    :data:`DIAGNOSTICS_SEGMENTS`, labelled by name, with ``size`` its length and ``stride``
+    its offset in ``data`` (the segments follow each other; not a nested array)."""
+    dims, offset = [], 0
+    for label, size in _segment_sizes(m, n):
+        dims.append(MultiArrayDimension(label=label, size=size, stride=offset))
+        offset += size
+    return MultiArrayLayout(dim=dims, data_offset=0)
+
+
+def diagnostics_msg(values: Mapping[str, Any], m: int, n: int) -> Float64MultiArray:
+    """``controller/diagnostics`` from one array-like per segment label."""
+    parts = []
+    for label, size in _segment_sizes(m, n):
+        part = np.asarray(values[label], dtype=float).ravel()
+        if part.size != size:
+            raise MessageError(f"diagnostics {label}: {part.size} values, expected {size}")
+        parts.append(part)
+    return Float64MultiArray(layout=diagnostics_layout(m, n), data=_floats(np.concatenate(parts)))
+
+
+def diagnostics_arrays(msg: Float64MultiArray) -> dict[str, np.ndarray]:
+    """The segments of a ``controller/diagnostics`` message by label."""
+    data = np.array(msg.data, dtype=float)
+    out = {}
+    for dim in msg.layout.dim:
+        if dim.stride + dim.size > data.size:
+            raise MessageError(f"diagnostics {dim.label}: segment beyond the data")
+        out[dim.label] = data[dim.stride:dim.stride + dim.size]
+    return out

@@ -1,0 +1,88 @@
+"""The package installs into a prefix laid out like colcon's and its executables run from it.
+
+pip installs a copy of the source tree with ``--prefix``: Python packages under
+``lib/pythonX.Y/site-packages``, the ament index, package.xml and parameter files under
+``share/``, executables under ``lib/coord_nn_control/``.
+"""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = "coord_nn_control"
+
+
+@pytest.fixture(scope="module")
+def prefix(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("install")
+    src = tmp / "src"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        ".venv", ".git", "build", "install", "log", "results", "__pycache__", "*.egg-info",
+        ".pytest_cache"))
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                    "--no-build-isolation",
+                    "--disable-pip-version-check", "--prefix", str(tmp / "prefix"), str(src)],
+                   check=True, cwd=tmp, timeout=300)
+    return tmp / "prefix"
+
+
+def site_packages(prefix: Path) -> Path:
+    (path,) = prefix.glob("lib/python*/site-packages")
+    return path
+
+
+def run_installed(prefix: Path, *args: str, timeout: float = 60):
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+           "PYTHONPATH": str(site_packages(prefix)), "AMENT_PREFIX_PATH": str(prefix),
+           "ROS_DOMAIN_ID": str(200 + os.getpid() % 30),
+           "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    return subprocess.run(args, env=env, cwd=prefix, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_layout(prefix):
+    share = prefix / "share" / PACKAGE
+    assert (prefix / "share/ament_index/resource_index/packages" / PACKAGE).is_file()
+    assert (share / "package.xml").is_file()
+    assert (share / "params/section5.yaml").read_text() == \
+        (ROOT / "msg_config/params/section5.yaml").read_text()
+    scripts = sorted(p.name for p in (ROOT / "scripts").iterdir())
+    assert "simulator" in scripts
+    for name in scripts:
+        exe = prefix / "lib" / PACKAGE / name
+        assert exe.is_file() and os.access(exe, os.X_OK), exe
+    assert (site_packages(prefix) / "msg_config/params/section5.yaml").is_file()
+
+
+def test_ament_index_finds_the_package(prefix, monkeypatch):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    assert Path(get_package_prefix(PACKAGE)) == prefix
+    assert Path(get_package_share_directory(PACKAGE)) == prefix / "share" / PACKAGE
+
+
+def test_installed_modules_are_used(prefix):
+    out = run_installed(prefix, sys.executable, "-c",
+                        "import coord_sim.node, msg_config.parameter_file as f; "
+                        "print(coord_sim.node.__file__); print(f.DEFAULT_PARAMETER_FILE)")
+    assert out.returncode == 0, out.stderr
+    assert all(Path(line).is_relative_to(prefix) for line in out.stdout.split())
+
+
+def test_installed_simulator_runs_and_exits_when_done(prefix):
+    params = prefix / "share" / PACKAGE / "params/section5.yaml"
+    out = run_installed(prefix, str(prefix / "lib" / PACKAGE / "simulator"), "--ros-args",
+                        "--params-file", str(params), "-p", "simulator:duration:=0.0")
+    assert out.returncode == 0, out.stderr
+    assert "run complete" in out.stderr
+
+
+def test_installed_simulator_rejects_invalid_parameters(prefix):
+    out = run_installed(prefix, str(prefix / "lib" / PACKAGE / "simulator"), "--ros-args",
+                        "-p", "mode:=bogus")
+    assert out.returncode == 2
+    assert "invalid parameters: mode: 'bogus'" in out.stderr

@@ -1,0 +1,127 @@
+"""Message conversions of msg_config.topics and the generated parameter file (no ROS graph)."""
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+import yaml
+
+from coord_nn_control.params import SHARED_PARAMS, controller_params
+from coord_sim.params import sim_params
+from msg_config import topics as T
+from msg_config.parameter_file import (DEFAULT_PARAMETER_FILE, default_parameters,
+                                       load_node_parameters, write_default_parameter_file)
+from msg_config.schema import ParameterError, load_parameters
+
+NAMES = T.joint_names(2, 3)
+RNG = np.random.default_rng(0)
+
+
+def test_time_stamps_are_exact_nanoseconds():
+    for k in (0, 1, 7, 12345, 10**7):
+        stamp = T.time_msg(k * Fraction(1e-3))
+        assert T.time_nanoseconds(stamp) == k * 1_000_000
+        assert stamp.nanosec < 1_000_000_000
+    assert T.time_nanoseconds(T.time_msg(-0.25)) == -250_000_000
+    assert T.time_seconds(T.time_msg(3.5)) == 3.5
+
+
+def test_joint_state_round_trip_in_any_order():
+    q, dq, tau = (RNG.normal(size=(2, 3)) for _ in range(3))
+    msg = T.joint_state_msg(NAMES, q, dq, tau, T.time_msg(0.5))
+    assert list(msg.name) == ["arm1_joint1", "arm1_joint2", "arm1_joint3",
+                              "arm2_joint1", "arm2_joint2", "arm2_joint3"]
+    for got, want in zip(T.joint_state_arrays(msg, NAMES), (q, dq, tau)):
+        assert np.array_equal(got, want)
+    perm = [4, 0, 5, 2, 1, 3]
+    shuffled = type(msg)(name=[msg.name[i] for i in perm],
+                         position=[msg.position[i] for i in perm],
+                         velocity=[msg.velocity[i] for i in perm],
+                         effort=[msg.effort[i] for i in perm])
+    for got, want in zip(T.joint_state_arrays(shuffled, NAMES), (q, dq, tau)):
+        assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda m: setattr(m, "name", [*m.name[:5], "arm3_joint1"]), "missing joints"),
+    (lambda m: setattr(m, "name", [*m.name[:5], m.name[0]]), "repeated"),
+    (lambda m: setattr(m, "velocity", list(m.velocity)[:5]), "velocity has 5 values"),
+    (lambda m: setattr(m, "effort", []), "effort has 0 values"),
+    (lambda m: setattr(m, "position", [math.nan] + list(m.position)[1:]), "non-finite"),
+])
+def test_joint_state_errors(change, match):
+    msg = T.joint_state_msg(NAMES, np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)),
+                            T.time_msg(0.0))
+    change(msg)
+    with pytest.raises(T.MessageError, match=match):
+        T.joint_state_arrays(msg, NAMES)
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.3, -1.2, math.pi - 1e-9, -math.pi + 1e-9])
+def test_planar_pose_twist_wrench_round_trip(theta):
+    stamp = T.time_msg(1.0)
+    pose = T.pose_msg([0.1, -0.2, theta], stamp)
+    assert pose.header.frame_id == T.WORLD_FRAME and pose.pose.position.z == 0.0
+    assert np.allclose(T.pose_array(pose), [0.1, -0.2, theta], rtol=0, atol=1e-12)
+    pose.pose.orientation.z, pose.pose.orientation.w = (-pose.pose.orientation.z,
+                                                        -pose.pose.orientation.w)
+    assert np.allclose(T.pose_array(pose), [0.1, -0.2, theta], rtol=0, atol=1e-12)
+    assert np.array_equal(T.twist_array(T.twist_msg([1.0, 2.0, 3.0], stamp)), [1.0, 2.0, 3.0])
+    wrench = T.wrench_msg([4.0, 5.0, 6.0], stamp)
+    assert wrench.wrench.force.z == wrench.wrench.torque.x == 0.0
+    assert np.array_equal(T.wrench_array(wrench), [4.0, 5.0, 6.0])
+
+
+def test_non_planar_pose_rejected():
+    pose = T.pose_msg([0.0, 0.0, 0.0], T.time_msg(0.0))
+    pose.pose.orientation.x = 0.1
+    with pytest.raises(T.MessageError, match="yaw"):
+        T.pose_array(pose)
+
+
+def test_command_validation():
+    assert np.array_equal(T.command_array(T.command_msg([1.0, 2.0, 3.0]), 3), [1.0, 2.0, 3.0])
+    with pytest.raises(T.MessageError, match="2 values, expected 3"):
+        T.command_array(T.command_msg([1.0, 2.0]), 3)
+    with pytest.raises(T.MessageError, match="non-finite"):
+        T.command_array(T.command_msg([1.0, math.inf, 3.0]), 3)
+
+
+def test_diagnostics_layout_labels_every_segment():
+    m, n = 2, 3
+    sizes = {label: {"n": n, "mn": m * n}.get(size, size)
+             for label, size in T.DIAGNOSTICS_SEGMENTS}
+    values = {label: RNG.normal(size=size) for label, size in sizes.items()}
+    msg = T.diagnostics_msg(values, m, n)
+    assert [d.label for d in msg.layout.dim] == list(sizes)
+    assert len(msg.data) == sum(sizes.values())
+    back = T.diagnostics_arrays(msg)
+    assert all(np.array_equal(back[k], values[k]) for k in values)
+    with pytest.raises(T.MessageError, match="e_o"):
+        T.diagnostics_msg({**values, "e_o": [0.0]}, m, n)
+
+
+def test_status_json():
+    fields = T.status_fields(T.status_msg("done", step=3))
+    assert fields == {"event": "done", "step": 3}
+
+
+def test_parameter_file_equals_the_tables(tmp_path):
+    """The committed file is what the tables generate (regenerate with
+    ``python -m msg_config.parameter_file``)."""
+    assert yaml.safe_load(DEFAULT_PARAMETER_FILE.read_text()) == default_parameters()
+    path = write_default_parameter_file(tmp_path / "p.yaml")
+    assert path.read_text() == DEFAULT_PARAMETER_FILE.read_text()
+    assert set(load_parameters(path, "/**")) == {p.name for p in SHARED_PARAMS}
+    assert sim_params(load_node_parameters(path, "simulator")) == sim_params()
+    assert controller_params(load_node_parameters(path, "controller")) == controller_params()
+
+
+def test_node_section_overrides_shared_section(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    time_step: 0.002\n    gravity: 1.0\n"
+                    "simulator:\n  ros__parameters:\n    gravity: 2.0\n")
+    assert load_node_parameters(path, "simulator") == {"time_step": 0.002, "gravity": 2.0}
+    assert load_node_parameters(path, "controller") == {"time_step": 0.002, "gravity": 1.0}
+    with pytest.raises(ParameterError, match="not found"):
+        load_node_parameters(tmp_path / "missing.yaml", "simulator")
