@@ -17,7 +17,7 @@ $(STAMP): requirements.txt requirements-ros.txt requirements-test.txt setup.py
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m coord_nn_control.experiment --case all --out $(OUT)
+	$(PY) -m coord_nn_control.launcher --out $(OUT)
 
 test: $(STAMP)
 	$(PY) -m pytest

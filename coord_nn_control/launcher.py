@@ -1,0 +1,245 @@
+"""Plain Python launcher: the Section 5 experiment through the ROS 2 node graph.
+
+    python -m coord_nn_control.launcher [--case CASE ...] [--out DIR] [--params FILE]
+        [--duration S] [--mode lockstep|realtime]
+    ros2 run coord_nn_control launcher ...                       # the same, installed
+
+For each case it writes ``DIR/CASE/params.yaml`` (the parameter file both nodes get), starts
+the simulator and controller nodes as processes from it, records every topic of the graph to
+``DIR/CASE/run.mcap`` (rosbag2's MCAP layout), waits until the simulator finishes, stops the
+controller, and from the recording writes the same figures and ``summary.json`` as the offline
+runner; ``DIR/comparison.md`` and ``DIR/summary.json`` cover the cases.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+import yaml
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
+from coord_nn_control.report import comparison_table, figures_of_merit, plot_run, write_json
+from coord_sim.params import build_chain
+from msg_config import topics as T
+from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+from msg_config.recording import TopicRecorder, read_messages
+from msg_config.recording import summary as recording_summary
+from msg_config.schema import ParameterError, ParamSet
+
+NODES = {"simulator": "coord_sim.node", "controller": "coord_nn_control.node"}
+
+
+def graph_topics(m: int) -> list[tuple[str, type]]:
+    """Every topic of the graph with its type."""
+    return [(T.JOINT_STATES, T.JOINT_STATE_TYPE), (T.OBJECT_POSE, T.POSE_TYPE),
+            (T.OBJECT_TWIST, T.TWIST_TYPE), (T.CLOCK, T.CLOCK_TYPE), (T.MARKERS, T.MARKER_TYPE),
+            (T.SIMULATOR_STATUS, T.STATUS_TYPE),
+            (T.CONTROLLER_DIAGNOSTICS, T.DIAGNOSTICS_TYPE),
+            *((T.wrench_topic(i), T.WRENCH_TYPE) for i in range(1, m + 1)),
+            *((T.command_topic(i), T.COMMAND_TYPE) for i in range(1, m + 1))]
+
+
+def case_overrides(case: str, sim: ParamSet) -> dict[str, Any]:
+    """Controller parameters of a case in the graph; ``exact-model`` gives the model estimator
+    the simulator's own parameters (paper model only)."""
+    overrides = dict(CASES[case])
+    if case == "exact-model":
+        if sim.arm_model != "paper":
+            raise ParameterError("exact-model through the graph needs arm_model 'paper'")
+        overrides.update(nominal_p=sim.paper_p, nominal_object_mass=sim.object_mass,
+                         nominal_object_inertia=sim.object_inertia)
+    return overrides
+
+
+def case_parameter_file(base: Path, case: str, sim: ParamSet, out: Path,
+                        duration: float | None, mode: str) -> Path:
+    """The base file with the case's controller overrides, the run length and mode, and
+    ``use_sim_time`` for every node."""
+    data = copy.deepcopy(yaml.safe_load(base.read_text()))
+    data.setdefault("/**", {}).setdefault("ros__parameters", {})["use_sim_time"] = True
+    sim_section = data.setdefault("simulator", {}).setdefault("ros__parameters", {})
+    sim_section["mode"] = mode
+    if duration is not None:
+        sim_section["duration"] = float(duration)
+    data.setdefault("controller", {}).setdefault("ros__parameters", {}).update(
+        case_overrides(case, sim))
+    path = out / "params.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100))
+    return path
+
+
+def _stop(proc: subprocess.Popen, grace: float = 5.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def run_graph(params_file: Path, out: Path, m: int, timeout: float) -> dict[str, Any]:
+    """Start both nodes from ``params_file``, record the graph to ``out/run.mcap`` until the
+    simulator exits; returns the wall time (with start-up) and the run time (from the first
+    state), exit codes and the recording's summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    context = Context()
+    rclpy.init(context=context)
+    recorder_node = Node("recorder", context=context,
+                         parameter_overrides=[Parameter("use_sim_time", value=True)])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder_node)
+    recorder = TopicRecorder(recorder_node, out / "run.mcap", graph_topics(m),
+                             qos_overrides={T.CLOCK: T.CLOCK_QOS, T.SIMULATOR_STATUS: T.STATUS_QOS})
+    procs, logs = {}, {}
+    start = time.perf_counter()
+    try:
+        for name, module in NODES.items():
+            logs[name] = open(out / f"{name}.log", "w")
+            procs[name] = subprocess.Popen(
+                [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file)],
+                stdout=logs[name], stderr=subprocess.STDOUT, env=os.environ.copy())
+            if name == "simulator":
+                # the simulator starts once the controller is up: by then the recorder must
+                # see the simulator's topics, so that it records from state 0 on
+                sensors = [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST,
+                           *(T.wrench_topic(i) for i in range(1, m + 1))]
+                while not all(recorder_node.count_publishers(t) for t in sensors):
+                    executor.spin_once(timeout_sec=0.05)
+                    if procs[name].poll() is not None or time.perf_counter() - start > timeout:
+                        raise RuntimeError(f"the simulator did not come up; see "
+                                           f"{out / 'simulator.log'}")
+        first_state = None
+        while procs["simulator"].poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+            if first_state is None and recorder.counts.get("/" + T.JOINT_STATES):
+                first_state = time.perf_counter()
+            if time.perf_counter() - start > timeout:
+                raise TimeoutError(f"the run did not finish within {timeout} s")
+            if procs["controller"].poll() is not None:
+                raise RuntimeError(f"the controller exited with {procs['controller'].returncode}"
+                                   f"; see {out / 'controller.log'}")
+        end = time.perf_counter()
+        settle = time.perf_counter()
+        while time.perf_counter() - settle < 0.5:          # the last command in flight
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        codes = {name: _stop(proc) for name, proc in procs.items()}
+        for f in logs.values():
+            f.close()
+        recorder.close()
+        executor.shutdown()
+        recorder_node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    if codes["simulator"] != 0:
+        raise RuntimeError(f"the simulator exited with {codes['simulator']}; see "
+                           f"{out / 'simulator.log'}")
+    return {"wall_time_s": end - start, "run_time_s": end - (first_state or start),
+            "exit_codes": codes, "recording": recording_summary(out / "run.mcap")}
+
+
+def recorded_run(path: Path, sim: ParamSet) -> dict[str, np.ndarray]:
+    """The run's arrays (as :meth:`RunLog.arrays`) from a recording: states by stamp, the
+    controller's diagnostics and commands in order, true model norms from the simulator's
+    parameters."""
+    chain = build_chain(sim)
+    m, n = chain.m, chain.n
+    poses, twists, diags, commands = {}, {}, [], [[] for _ in range(m)]
+    command_topics = {"/" + T.command_topic(i + 1): i for i in range(m)}
+    for topic, _, msg in read_messages(path, native=True):
+        name = topic.lstrip("/")
+        if name == T.OBJECT_POSE:
+            poses[T.time_nanoseconds(msg.header.stamp)] = T.pose_array(msg)
+        elif name == T.OBJECT_TWIST:
+            twists[T.time_nanoseconds(msg.header.stamp)] = T.twist_array(msg)
+        elif name == T.CONTROLLER_DIAGNOSTICS:
+            diags.append(T.diagnostics_arrays(msg))
+        elif topic in command_topics:
+            commands[command_topics[topic]].append(T.command_array(msg, n))
+    steps = min(len(diags), *(len(c) for c in commands))
+    diags = diags[:steps]
+    stamps = [T.to_nanoseconds(float(d["t"][0])) for d in diags]
+    x = np.array([poses[s] for s in stamps])
+    dx = np.array([twists[s] for s in stamps])
+    norms = []
+    for d, xi, dxi in zip(diags, x, dx):
+        model = chain.model(chain.state(xi, dxi))
+        norms.append([np.linalg.norm(model.D_M), d["norm_D_hat"][0],
+                      np.linalg.norm(model.C_M), d["norm_C_hat"][0],
+                      np.linalg.norm(model.G_M), d["norm_G_hat"][0]])
+    return {"t": np.array([d["t"][0] for d in diags]), "x_o": x, "dx_o": dx,
+            "x_d": x + np.array([d["e_o"] for d in diags]),
+            "dx_d": dx + np.array([d["de_o"] for d in diags]),
+            "tau": np.stack([np.array(c[:steps]) for c in commands], axis=1),
+            "F_I": np.array([d["F_I"].reshape(m, n) for d in diags]),
+            "e_I": np.array([d["e_I"].reshape(m, n) for d in diags]),
+            "norms": np.array(norms),
+            "weight_norm": np.array([d["norm_weights"][0] for d in diags])}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--case", action="append", help=f"one of {', '.join(CASES)} or 'all' "
+                    "(repeatable; default: adaptive and non-adaptive, the paper's two runs)")
+    ap.add_argument("--out", type=Path, default=Path("results/graph"))
+    ap.add_argument("--params", type=Path, default=DEFAULT_PARAMETER_FILE)
+    ap.add_argument("--duration", type=float, help="override the run length (s)")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per case")
+    args = ap.parse_args(argv)
+    cases = args.case or ["adaptive", "non-adaptive"]
+    cases = list(CASES) if "all" in cases else cases
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        ap.error(f"unknown case(s) {unknown}; choose from {list(CASES)}")
+    try:
+        sim, _ = load_parameters(args.params)
+    except ParameterError as exc:
+        ap.error(str(exc))
+    summaries = {}
+    for case in cases:
+        out = args.out / case
+        out.mkdir(parents=True, exist_ok=True)
+        print(f"{case}: running through the ROS graph ({args.mode})", file=sys.stderr,
+              flush=True)
+        params_file = case_parameter_file(args.params, case, sim, out, args.duration, args.mode)
+        run_sim, _ = load_parameters(params_file)
+        info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout)
+        arrays = recorded_run(out / "run.mcap", run_sim)
+        merit = figures_of_merit(arrays)
+        summary = {"case": case, "note": CASE_NOTES[case], "loop": f"ros-graph-{args.mode}",
+                   **merit, "wall_time_s": info["wall_time_s"],
+                   "run_time_s": info["run_time_s"],
+                   "steps_per_second": (len(arrays["t"]) - 1) / info["run_time_s"],
+                   "real_time_factor": merit["duration_s"] / info["run_time_s"],
+                   "recording": info["recording"], "parameter_file": str(params_file)}
+        summary["figures"] = plot_run(arrays, out, f"{case} (ROS graph)")
+        write_json(out / "summary.json", summary)
+        summaries[case] = summary
+        print(f"{case}: rms_e_o_tail={merit['rms_e_o_tail']:.3e} m, {len(arrays['t'])} steps "
+              f"in {info['run_time_s']:.1f} s ({summary['steps_per_second']:.0f} steps/s, "
+              f"{info['wall_time_s']:.1f} s with start-up)",
+              file=sys.stderr, flush=True)
+    write_json(args.out / "summary.json", summaries)
+    table = comparison_table(summaries)
+    (args.out / "comparison.md").write_text(table)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
