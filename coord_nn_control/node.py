@@ -144,6 +144,7 @@ class ControllerNode(Node):
         q, dq = entry["joints"]
         meas = Measurement(stamp / 1e9, q, dq, np.array([entry[i] for i in range(self._m)]),
                            entry.get("pose"), entry.get("twist"))
+        used = self.controller.weights             # the weights behind this step's torque
         try:
             out = self.controller.step(meas)
         except ControllerInputError as exc:
@@ -154,14 +155,13 @@ class ControllerNode(Node):
             return
         for pub, tau in zip(self._cmd_pubs, out.tau):
             pub.publish(T.command_msg(tau))
-        weights = self.controller.weights
         est = out.estimate
         self._diag_pub.publish(T.diagnostics_msg({
             "t": meas.t, "e_o": out.e_o, "de_o": out.de_o, "r_o": out.r_o, "u_M": out.u_M,
             "F_I": out.F_I, "e_I": out.e_I, "F_Ic": out.F_Ic,
             "norm_D_hat": np.linalg.norm(est.D), "norm_C_hat": np.linalg.norm(est.C),
             "norm_G_hat": np.linalg.norm(est.G),
-            "norm_weights": weights.norm() if weights is not None else 0.0}, self._m, self._n))
+            "norm_weights": used.norm() if used is not None else 0.0}, self._m, self._n))
         self.steps += 1
         self.last_output = out
 

@@ -1,0 +1,53 @@
+"""The launcher end to end: both nodes as processes, the recording, the report; the recorded
+run equals the offline sampled-data loop."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from coord_nn_control.closed_loop import run_sampled
+from coord_nn_control.controller import build_controller
+from coord_nn_control.experiment import load_parameters
+from coord_nn_control.launcher import graph_topics, main, recorded_run
+from coord_nn_control.params import controller_params
+from coord_sim.params import build_chain
+from msg_config.recording import summary
+
+
+@pytest.fixture(scope="module")
+def launched(tmp_path_factory):
+    out = tmp_path_factory.mktemp("graph")
+    os.environ["ROS_DOMAIN_ID"] = "91"
+    try:
+        assert main(["--case", "adaptive", "--duration", "0.2", "--out", str(out)]) == 0
+    finally:
+        os.environ.pop("ROS_DOMAIN_ID")
+    return out
+
+
+def test_launcher_records_every_topic_and_writes_the_report(launched):
+    case = launched / "adaptive"
+    rec = summary(case / "run.mcap")
+    assert rec["profile"] == "ros2"
+    counts = {topic: t["count"] for topic, t in rec["topics"].items()}
+    assert set(counts) == {"/" + name.lstrip("/") for name, _ in graph_topics(2)}
+    for topic in ("/joint_states", "/object/pose", "/arm1/wrench", "/arm2/wrench",
+                  "/controller/diagnostics", "/arm1/effort_controller/commands"):
+        assert counts[topic] == 201, topic
+    s = json.loads((case / "summary.json").read_text())
+    assert s["duration_s"] == pytest.approx(0.2)
+    assert s["steps_per_second"] > 0 and s["rms_e_o"] > 0
+    for name in s["figures"]:
+        assert (case / name).stat().st_size > 10_000
+    assert "adaptive" in (launched / "comparison.md").read_text()
+
+
+def test_recorded_run_equals_the_offline_sampled_loop(launched):
+    sim, ctrl_overrides = load_parameters(launched / "adaptive" / "params.yaml")
+    graph = recorded_run(launched / "adaptive" / "run.mcap", sim)
+    ctrl, _ = build_controller(controller_params(ctrl_overrides), sim)
+    offline = run_sampled(build_chain(sim), ctrl, sim.initial_pose, sim.initial_velocity,
+                          sim.duration).arrays()
+    for key in ("t", "x_o", "dx_o", "x_d", "tau", "F_I", "weight_norm"):
+        np.testing.assert_allclose(graph[key], offline[key], rtol=0, atol=1e-9, err_msg=key)
