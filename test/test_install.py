@@ -6,8 +6,10 @@ pip installs a copy of the source tree with ``--prefix``: Python packages under
 """
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -36,13 +38,17 @@ def site_packages(prefix: Path) -> Path:
     return path
 
 
+def installed_env(prefix: Path) -> dict[str, str]:
+    """A shell of the venv (python3 on PATH) that sees only the installed package."""
+    return {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
+            "PYTHONPATH": str(site_packages(prefix)), "AMENT_PREFIX_PATH": str(prefix),
+            "ROS_DOMAIN_ID": str(200 + os.getpid() % 30),
+            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+
+
 def run_installed(prefix: Path, *args: str, timeout: float = 60):
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
-           "PYTHONPATH": str(site_packages(prefix)), "AMENT_PREFIX_PATH": str(prefix),
-           "ROS_DOMAIN_ID": str(200 + os.getpid() % 30),
-           "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    return subprocess.run(args, env=env, cwd=prefix, capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(args, env=installed_env(prefix), cwd=prefix, capture_output=True,
+                          text=True, timeout=timeout)
 
 
 def test_layout(prefix):
@@ -86,3 +92,30 @@ def test_installed_simulator_rejects_invalid_parameters(prefix):
                         "-p", "mode:=bogus")
     assert out.returncode == 2
     assert "invalid parameters: mode: 'bogus'" in out.stderr
+
+
+def test_installed_controller_starts_and_validates_its_parameters(prefix):
+    out = run_installed(prefix, str(prefix / "lib" / PACKAGE / "controller"), "--ros-args",
+                        "-p", "K_D:=[1.0, -2.0, 3.0]")
+    assert out.returncode == 2
+    assert "invalid parameters: K_D" in out.stderr
+
+
+def test_installed_controller_runs_until_interrupted(prefix):
+    exe = prefix / "lib" / PACKAGE / "controller"
+    proc = subprocess.Popen([str(exe)], env=installed_env(prefix), cwd=prefix,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(4.0)                      # imports, the weight fit, then spinning
+        assert proc.poll() is None, proc.stderr.read()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_installed_launcher_shows_its_usage(prefix):
+    out = run_installed(prefix, str(prefix / "lib" / PACKAGE / "launcher"), "--help")
+    assert out.returncode == 0, out.stderr
+    assert "--case" in out.stdout and "--mode" in out.stdout
