@@ -7,7 +7,10 @@ header stamps; runs one control step per complete set and publishes ``armI/effor
 commands`` and ``controller/diagnostics``. Malformed input (wrong joint names or count,
 non-finite values, a bad quaternion), stale stamps (older than ``max_measurement_age`` behind
 the node's clock under ``use_sim_time``) and out-of-order stamps are dropped with a throttled
-warning and counted in ``dropped``; no torque is computed from them.
+warning and counted in ``dropped``; no torque is computed from them. A complete instant is
+answered once every command publisher is matched to a subscriber (a command published
+earlier would be lost, and a lock-step simulator would wait for it forever); until then the
+newest complete instant waits, and one superseded while waiting is counted as ``unmatched``.
 
 Every controller parameter is a ROS parameter with a descriptor; runtime gains
 (:data:`~coord_nn_control.controller.RUNTIME_GAINS`) may change while running and are validated
@@ -24,6 +27,7 @@ from collections import Counter
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
@@ -39,6 +43,8 @@ from msg_config.schema import ParameterError
 
 #: Incomplete instants kept while waiting for their other messages.
 PENDING_STAMPS = 50
+#: Seconds between checks whether the command publishers are matched while an instant waits.
+MATCH_POLL = 0.005
 
 
 class ControllerNode(Node):
@@ -88,6 +94,10 @@ class ControllerNode(Node):
                                                T.STATE_QOS)
         self._cmd_pubs = [self.create_publisher(T.COMMAND_TYPE, T.command_topic(i + 1),
                                                 T.COMMAND_QOS) for i in range(self._m)]
+        self._waiting: tuple[int, dict] | None = None      # complete, awaiting matching
+        self._match_timer = self.create_timer(MATCH_POLL, self._answer_waiting,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._match_timer.cancel()
 
     # --- input ------------------------------------------------------------------------------
     def _drop(self, reason: str, text: str) -> None:
@@ -129,13 +139,35 @@ class ControllerNode(Node):
         entry = self._pending.setdefault(stamp, {})
         entry[key] = value
         if self._required() <= entry.keys():
-            self._control(stamp, self._pending.pop(stamp))
+            self._complete(stamp, self._pending.pop(stamp))
         while len(self._pending) > PENDING_STAMPS:
             oldest = min(self._pending)
             self._pending.pop(oldest)
             self._drop("incomplete", f"instant {oldest} ns never completed")
 
     # --- control ----------------------------------------------------------------------------
+    def _matched(self) -> bool:
+        return all(pub.get_subscription_count() > 0 for pub in self._cmd_pubs)
+
+    def _complete(self, stamp: int, entry: dict) -> None:
+        if self._waiting is not None:
+            self._drop("unmatched", f"instant {self._waiting[0]} ns superseded before the "
+                       f"command publishers were matched")
+            self._waiting = None
+        if self._matched():
+            self._control(stamp, entry)
+        else:
+            self._waiting = (stamp, entry)
+            self._match_timer.reset()
+
+    def _answer_waiting(self) -> None:
+        if self._waiting is None:
+            self._match_timer.cancel()
+        elif self._matched():
+            self._match_timer.cancel()
+            waiting, self._waiting = self._waiting, None
+            self._control(*waiting)
+
     def _control(self, stamp: int, entry: dict) -> None:
         for old in [s for s in self._pending if s < stamp]:
             self._pending.pop(old)
@@ -194,14 +226,18 @@ class ControllerNode(Node):
         if weights is None:
             response.success, response.message = False, "this estimator has no weights"
             return response
+        temporary = None
         try:
             directory = os.path.dirname(os.path.abspath(path))
             with tempfile.NamedTemporaryFile(dir=directory, suffix=".npz", delete=False) as f:
+                temporary = f.name
                 np.savez(f, D=weights.D, C=weights.C, G=weights.G)
                 f.flush()
                 os.fsync(f.fileno())
-            os.replace(f.name, path)
+            os.replace(temporary, path)
         except OSError as exc:
+            if temporary is not None and os.path.exists(temporary):
+                os.unlink(temporary)          # a failed save leaves nothing behind
             response.success, response.message = False, f"cannot write {path}: {exc}"
             return response
         response.success, response.message = True, f"weights saved to {path}"

@@ -1,18 +1,14 @@
 """The simulator node in a real ROS graph: the node under test and a probe node share one
-in-process executor on a context (and DDS domain) of their own per test."""
-import itertools
+in-process executor on a context (and DDS domain) of their own per test (the ``graph``
+fixture of conftest.py)."""
 import math
-import os
 import time
 from collections import defaultdict
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
 from coord_sim.integrate import zoh_step
@@ -23,8 +19,6 @@ from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-_DOMAINS = itertools.count()
 NAMES = T.joint_names(2, 3)
 SENSORS = [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST, T.wrench_topic(1), T.wrench_topic(2)]
 
@@ -67,56 +61,9 @@ class Probe(Node):
         return [f for f in fields if f["event"] == event]
 
 
-class Graph:
-    """A context, an executor and helpers to spin it."""
-
-    def __init__(self):
-        self.context = Context()
-        rclpy.init(context=self.context,
-                   domain_id=100 + (7 * os.getpid() + next(_DOMAINS)) % 100)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.nodes = []
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def simulator(self, **overrides) -> SimulatorNode:
-        return self.add(SimulatorNode(context=self.context, parameter_overrides=[
-            Parameter(k, value=v) for k, v in overrides.items()]))
-
-    def probe(self) -> Probe:
-        return self.add(Probe(self.context))
-
-    def spin_until(self, condition, timeout: float = 10.0, what: str = "condition") -> None:
-        end = time.monotonic() + timeout
-        while not condition():
-            assert time.monotonic() < end, f"timed out waiting for {what}"
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def spin_for(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def close(self):
-        self.executor.shutdown()
-        for node in self.nodes:
-            node.destroy_node()
-        self.context.try_shutdown()
-
-
-@pytest.fixture
-def graph():
-    g = Graph()
-    yield g
-    g.close()
-
-
-def start(graph: Graph, **overrides):
+def start(graph, **overrides):
     """A probe and a simulator, commands matched and state 0 received."""
-    probe = graph.probe()
+    probe = graph.add(Probe(graph.context))
     sim = graph.simulator(**overrides)
     graph.spin_until(lambda: all(p.get_subscription_count() for p in probe.commands),
                      what="command publishers matched")
@@ -260,7 +207,7 @@ def test_parameter_file_is_read_by_ros(graph):
 
 def test_realtime_holds_on_command_timeout(graph):
     damping = 10.0
-    probe = graph.probe()
+    probe = graph.add(Probe(graph.context))
     sim = graph.simulator(mode="realtime", rate=200.0, command_timeout=0.3, duration=100.0,
                           hold_damping=damping)
     chain = build_chain(sim_params())

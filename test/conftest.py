@@ -1,0 +1,131 @@
+"""Shared fixtures of the ROS graph tests: a dedicated rclpy Context (so a DDS domain of its own)
+and one in-process executor per test, nodes added to it, helpers to spin it, and a clean
+shutdown whose post-conditions are checked (launch_test style): every node destroyed, the
+executor and the context shut down, no callback raised."""
+import copy
+import itertools
+import os
+import time
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+_DOMAINS = itertools.count()
+
+
+def next_domain_id() -> int:
+    """A DDS domain id unused by the other graphs of this process (and, by the process id,
+    unlikely to be used by a parallel test run)."""
+    return 100 + (7 * os.getpid() + next(_DOMAINS)) % 100
+
+
+def overrides(values: dict) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def is_destroyed(node) -> bool:
+    """True once ``node.destroy_node()`` released its rcl handle."""
+    try:
+        with node.handle:
+            return False
+    except InvalidHandle:
+        return True
+
+
+class Graph:
+    """A context, an executor and helpers to spin it. Exceptions raised by callbacks while
+    spinning are recorded in ``errors`` (and re-raised)."""
+
+    def __init__(self):
+        self.domain_id = next_domain_id()
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=self.domain_id)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+        self.errors: list[BaseException] = []
+        self.closed = False
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def simulator(self, **values):
+        from coord_sim.node import SimulatorNode
+        return self.add(SimulatorNode(context=self.context, parameter_overrides=overrides(values)))
+
+    def controller(self, node_name: str = "controller", **values):
+        from coord_nn_control.node import ControllerNode
+        return self.add(ControllerNode(node_name, context=self.context,
+                                       parameter_overrides=overrides(values)))
+
+    def spin_once(self, timeout_sec: float = 0.01) -> None:
+        try:
+            self.executor.spin_once(timeout_sec=timeout_sec)
+        except Exception as exc:
+            self.errors.append(exc)
+            raise
+
+    def spin_until(self, condition, timeout: float = 10.0, what: str = "condition") -> None:
+        end = time.monotonic() + timeout
+        while not condition():
+            assert time.monotonic() < end, f"timed out waiting for {what}"
+            self.spin_once()
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.spin_once()
+
+    def wait_future(self, future, timeout: float = 10.0, what: str = "a response"):
+        self.spin_until(future.done, timeout, what)
+        return future.result()
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.executor.shutdown()
+        for node in self.nodes:
+            node.destroy_node()
+        self.context.try_shutdown()
+
+    def assert_clean_shutdown(self) -> None:
+        """Post-shutdown checks: nothing raised, nothing left alive."""
+        assert self.closed
+        assert not self.errors, f"callbacks raised: {self.errors!r}"
+        assert self.executor.get_nodes() == []
+        assert all(is_destroyed(node) for node in self.nodes)
+        assert not self.context.ok()
+
+
+@pytest.fixture
+def graph():
+    g = Graph()
+    yield g
+    g.close()
+    g.assert_clean_shutdown()
+
+
+_BUILT: dict = {}
+
+
+@pytest.fixture
+def cached_controller_build(monkeypatch):
+    """ControllerNode builds its core with a copy of one fitted per parameter set (the weight
+    fit takes over a second; the copy is the same controller, bit for bit)."""
+    import coord_nn_control.node as node_module
+    real = node_module.build_controller
+
+    def build(params, *args, **kwargs):
+        key = (repr(sorted(params.as_dict().items())), args, tuple(sorted(kwargs.items())))
+        if key not in _BUILT:
+            _BUILT[key] = real(params, *args, **kwargs)
+        return copy.deepcopy(_BUILT[key])
+
+    monkeypatch.setattr(node_module, "build_controller", build)
