@@ -234,7 +234,13 @@ class ControllerNode(Node):
                 np.savez(f, D=weights.D, C=weights.C, G=weights.G)
                 f.flush()
                 os.fsync(f.fileno())
+            os.chmod(temporary, 0o644)            # as a plain file would be, not 0600
             os.replace(temporary, path)
+            fd = os.open(directory, os.O_RDONLY)    # make the rename itself durable
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         except OSError as exc:
             if temporary is not None and os.path.exists(temporary):
                 os.unlink(temporary)          # a failed save leaves nothing behind
