@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coord_nn_control.controller import (AdaptiveController, ControlOutput, Measurement,
-                                         null_space_projector)
+                                         grasp_maps)
 from coord_sim.closed_chain import ClosedChain
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
@@ -114,10 +114,10 @@ def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np
     s = chain.state(y[:3], y[3:])
     ref, e, de, r, u_M, est, rates = ctrl.motion(t, s.x_o, s.dx_o, s.q, s.dq, weights)
     zero = np.zeros((chain.m, chain.n))
-    tau_u = ctrl.distribute(s.x_o, s.q, u_M, zero)
+    pinv_T, P = grasp_maps(s.J_o_stacked)
+    tau_u = ctrl.torque(s.q, pinv_T, u_M, zero)
     F_I0 = chain.forward_dynamics(s, tau_u).F_I.ravel()
     g = ctrl.gains
-    P = null_space_projector(s.J_o_stacked)
     F_Id = P @ g.F_Id.ravel()
     F_Ic = (P @ (F_Id - g.K_I / (1.0 + g.K_I) * F_I0)).reshape(zero.shape)
     tau = tau_u + (s.J_e.transpose(0, 2, 1) @ F_Ic[..., None])[..., 0]

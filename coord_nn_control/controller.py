@@ -102,10 +102,13 @@ class Gains:
                    p.object_state_source == "measured")
 
 
-def null_space_projector(J_o_stacked: np.ndarray) -> np.ndarray:
-    """``I - (J_o^T)^+ J_o^T``: maps end-effector forces to their internal part (eq 9)."""
+def grasp_maps(J_o_stacked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(J_o^T)^+ = J_o (J_o^T J_o)^-1`` (mn x n), which distributes an object force over the
+    end-effectors (32), and ``I - (J_o^T)^+ J_o^T``, which maps end-effector forces to their
+    internal part (eq 9)."""
     J = J_o_stacked
-    return np.eye(J.shape[0]) - J @ np.linalg.solve(J.T @ J, J.T)
+    pinv_T = J @ np.linalg.inv(J.T @ J)
+    return pinv_T, np.eye(J.shape[0]) - pinv_T @ J.T
 
 
 class AdaptiveController:
@@ -182,17 +185,22 @@ class AdaptiveController:
             rates = self.estimator.rates(est, r, xr1, xr2, g.gammas)
         return ref, e, de, r, u_M, est, rates
 
-    def distribute(self, x, q, u_M, F_Ic):
-        """Torque (32): ``tau = J_e^T ((J_o^T)^+ u_M + F_Ic)``, and ``J_e, J_o``."""
+    def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`grasp_maps` at object pose ``x``."""
+        obj = self.kin.obj
+        return grasp_maps(obj._grasp_jacobians(obj._lever(x[2])).reshape(-1, self.kin.n))
+
+    def torque(self, q: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
+        """Torque (32): ``tau = J_e^T ((J_o^T)^+ u_M + F_Ic)``; raises
+        SingularConfigurationError near a singular arm."""
         J_e = tip_jacobians(self.kin._lengths, q)
         self.kin.check_singular(J_e)
-        J_o = self.kin.obj.grasp_jacobians(x)
-        Jo = J_o.reshape(-1, J_o.shape[-1])
-        F = (Jo @ np.linalg.solve(Jo.T @ Jo, u_M)).reshape(F_Ic.shape) + F_Ic
+        F = (pinv_T @ u_M).reshape(F_Ic.shape) + F_Ic
         return (J_e.transpose(0, 2, 1) @ F[..., None])[..., 0]
 
-    def internal_force_command(self, P: np.ndarray, F_I: np.ndarray) -> np.ndarray:
-        """F_Ic from the measured internal force F_I (m, n): (33) or the filtered law.
+    def internal_force_command(self, P: np.ndarray, F_I: np.ndarray):
+        """``(F_Ic, e_I)`` from the measured internal force F_I (m, n): (33) or the filtered
+        law, with ``e_I = F_Id - F_I`` (F_Id projected onto the internal forces).
 
         ``filtered``: ``F_Ic(k) = F_Ic(k-1) + (I + K_I)^-1 (F_Id + K_I e_I(k) - F_Ic(k-1))``.
         Its fixed point is the paper's (33) solved with ``F_I = F_Ic + w``; in the sampled
@@ -200,13 +208,14 @@ class AdaptiveController:
         while (33) multiplies the error by ``-K_I`` every step.
         """
         g = self.gains
-        F_Id = (P @ g.F_Id.ravel())
+        F_Id = P @ g.F_Id.ravel()
         e_I = F_Id - F_I.ravel()
         paper = F_Id + g.K_I * e_I
         if g.law == "paper":
-            return (P @ paper).reshape(F_I.shape)
+            return (P @ paper).reshape(F_I.shape), e_I.reshape(F_I.shape)
         prev = self._F_Ic_prev.ravel()
-        return (P @ (prev + (paper - prev) / (1.0 + g.K_I))).reshape(F_I.shape)
+        return (P @ (prev + (paper - prev) / (1.0 + g.K_I))).reshape(F_I.shape), \
+            e_I.reshape(F_I.shape)
 
     def step(self, meas: Measurement) -> ControlOutput:
         """One sampled-data control step: torque to hold over the next period, then the
@@ -214,17 +223,16 @@ class AdaptiveController:
         SingularConfigurationError near a singular arm; never returns a non-finite torque."""
         t, q, dq, F_e, x, dx = self._check(meas)
         ref, e, de, r, u_M, est, rates = self.motion(t, x, dx, q, dq, self.weights)
-        P = null_space_projector(self.kin.obj.grasp_jacobians(x).reshape(-1, self.kin.n))
+        pinv_T, P = self.grasp_maps(x)
         F_I = (P @ F_e.ravel()).reshape(F_e.shape)
-        F_Ic = self.internal_force_command(P, F_I)
-        tau = self.distribute(x, q, u_M, F_Ic)
-        if not np.all(np.isfinite(tau)):
+        F_Ic, e_I = self.internal_force_command(P, F_I)
+        tau = self.torque(q, pinv_T, u_M, F_Ic)
+        if not np.isfinite(tau).all():
             raise ControllerInputError(f"non-finite torque from finite input at t={t}")
         self._F_Ic_prev = F_Ic
         if rates is not None:
             self.weights = self.weights.axpy(self.dt, rates)
-        return ControlOutput(tau, u_M, F_Ic, x, dx, ref, e, de, r, F_I,
-                             (P @ self.gains.F_Id.ravel()).reshape(F_I.shape) - F_I, est)
+        return ControlOutput(tau, u_M, F_Ic, x, dx, ref, e, de, r, F_I, e_I, est)
 
 
 def build_controller(p: ParamSet, sim: ParamSet | None = None, true_chain: ClosedChain | None = None):

@@ -65,25 +65,28 @@ class NetworkEstimator:
         self.families = (fam_D, fam_C, fam_G)
         self.initial = initial
         self.joint_inputs = joint_inputs
+        # D and G networks with the same centres share their activations
+        self._shared_xi = (fam_D.variance, fam_D.convention) == (fam_G.variance, fam_G.convention) \
+            and np.array_equal(fam_D.centres, fam_G.centres)
 
     def estimate(self, x, dx, q_ref, dq_ref, weights: Weights) -> Estimate:
+        """Eqs (29)-(31) at checked float inputs: one activation vector per family and one
+        ``theta @ xi`` per matrix (the GL product of eq 4)."""
         fam_D, fam_C, fam_G = self.families
-        z = (q_ref, dq_ref) if self.joint_inputs else (x, dx)
-        xi_D = fam_D.activations(z[0])
-        xi_C = fam_C.activations(np.concatenate(z))
-        xi_G = xi_D if fam_G is fam_D else fam_G.activations(z[0])
-        return Estimate(fam_D.evaluate(weights.D, xi_D), fam_C.evaluate(weights.C, xi_C),
-                        fam_G.evaluate(weights.G, xi_G), (xi_D, xi_C, xi_G))
+        z, dz = (q_ref, dq_ref) if self.joint_inputs else (x, dx)
+        xi_D = fam_D.xi(z)
+        xi_C = fam_C.xi(np.concatenate((z, dz)))
+        xi_G = xi_D if self._shared_xi else fam_G.xi(z)
+        return Estimate(weights.D @ xi_D, weights.C @ xi_C, weights.G @ xi_G, (xi_D, xi_C, xi_G))
 
     def rates(self, est: Estimate, r, xr1, xr2, gammas) -> Weights:
         """Adaptive laws (35)-(37): ``theta_Dkj' = Gamma_D xi_D x_or''_j r_k``,
         ``theta_Ckj' = Gamma_C xi_C x_or'_j r_k``, ``theta_Gk' = Gamma_G xi_G r_k``."""
-        fam_D, fam_C, fam_G = self.families
         xi_D, xi_C, xi_G = est.xi
         g_D, g_C, g_G = gammas
-        return Weights(g_D * fam_D.update_direction(xi_D, r, xr2),
-                       g_C * fam_C.update_direction(xi_C, r, xr1),
-                       g_G * fam_G.update_direction(xi_G, r))
+        return Weights(g_D * RBFFamily.direction(xi_D, r, xr2),
+                       g_C * RBFFamily.direction(xi_C, r, xr1),
+                       g_G * RBFFamily.direction(xi_G, r))
 
 
 class ModelEstimator:

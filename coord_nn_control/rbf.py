@@ -241,13 +241,23 @@ class RBFFamily:
         zz = _array(z, "z")
         d = self._centres.shape[1]
         if zz.shape == (d,):
-            arg = self._b @ zz
-            arg += self._a
-            arg -= self._inv_scale * (zz @ zz)
-            return np.exp(np.minimum(arg, 0.0, out=arg), out=arg)
+            return self.xi(zz)
         if zz.ndim == 2 and zz.shape[1] == d:
             return np.exp(cdist(zz, self._centres, "sqeuclidean") * -self._inv_scale)
         raise RBFInputError(f"z: expected shape ({d},) or (S, {d}), got {zz.shape}")
+
+    def xi(self, z: np.ndarray) -> np.ndarray:
+        """:meth:`activations` of one float input (d,) without input checks: the control
+        loop's fast path, for inputs its caller has checked."""
+        arg = self._b @ z
+        arg += self._a
+        arg -= self._inv_scale * (z @ z)
+        return np.exp(np.minimum(arg, 0.0, out=arg), out=arg)
+
+    @staticmethod
+    def direction(xi: np.ndarray, r: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`update_direction` without checks: ``r_k v_j xi`` or ``r_k xi``."""
+        return np.multiply.outer(r if v is None else np.outer(r, v), xi)
 
     def evaluate(self, weights: np.ndarray, xi: np.ndarray) -> np.ndarray:
         """GL product [{Theta}^T . {Xi}], eqs (4), (29)-(31): out[k, j] = theta_kj^T xi.
@@ -289,11 +299,10 @@ class RBFFamily:
         if len(self._out_shape) == 1:
             if v is not None:
                 raise RBFInputError("v: a vector family (37) takes no v")
-            return rr[:, None] * xi
+            return self.direction(xi, rr)
         if v is None:
             raise RBFInputError("v: a matrix family (35)/(36) needs v")
-        vv = _shaped(v, self._out_shape[1:], "v")
-        return (rr[:, None] * vv)[:, :, None] * xi
+        return self.direction(xi, rr, _shaped(v, self._out_shape[1:], "v"))
 
 
 # --------------------------------------------------------------------------- fitting

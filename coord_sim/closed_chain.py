@@ -191,7 +191,7 @@ class ClosedChain:
         rhs = (At @ (tau - bias - (D @ drift[..., None])[..., 0])[..., None]).sum(axis=0)[:, 0] \
             - self.obj.gravity_vector() - self.obj.coriolis_matrix() @ s.dx_o
         ddx = np.linalg.solve(D_M, rhs)
-        if not np.all(np.isfinite(ddx)):
+        if not np.isfinite(ddx).all():
             raise SingularConfigurationError(f"non-finite dynamics at x_o={s.x_o.tolist()}")
         return ddx, D, bias, drift
 

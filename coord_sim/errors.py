@@ -32,6 +32,6 @@ def finite_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
         raise InvalidInputError(f"{name}: not a numeric array ({exc})") from None
     if arr.shape != shape:
         raise InvalidInputError(f"{name}: expected shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InvalidInputError(f"{name}: contains non-finite values {arr.tolist()}")
     return arr

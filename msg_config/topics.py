@@ -89,7 +89,7 @@ def _floats(values) -> array.array:
 
 def _finite(values, what: str) -> np.ndarray:
     arr = np.array(values, dtype=float)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise MessageError(f"{what}: non-finite values {arr.tolist()}")
     return arr
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from coord_nn_control.controller import (AdaptiveController, ControllerInputError, Measurement,
-                                         build_controller, null_space_projector)
+                                         build_controller, grasp_maps)
 from coord_nn_control.estimators import NetworkEstimator, Weights
 from coord_nn_control.params import controller_params
 from coord_nn_control.rbf import RBFFamily
@@ -146,7 +146,7 @@ def test_motion_law_and_torque_distribution(section5):
     np.testing.assert_allclose(out.u_M, u_M, atol=1e-10)
     # (21): the torque's object-space force is u_M; its internal part is F_Ic (32)
     np.testing.assert_allclose(chain.object_force(s, out.tau), u_M, atol=1e-9)
-    P = null_space_projector(s.J_o_stacked)
+    _, P = grasp_maps(s.J_o_stacked)
     F_cmd = np.linalg.solve(s.J_e.transpose(0, 2, 1), out.tau[..., None])[..., 0]
     np.testing.assert_allclose(P @ F_cmd.ravel(), out.F_Ic.ravel(), atol=1e-9)
     # first step from F_Ic(-1) = 0: the filtered law takes (I + K_I)^-1 of (33)'s command
