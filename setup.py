@@ -23,6 +23,7 @@ setup(
         (f"share/{PACKAGE}/params", glob("msg_config/params/*.yaml")),
         (f"lib/{PACKAGE}", glob("scripts/*")),
     ],
-    install_requires=["numpy>=1.26,<3", "scipy>=1.11,<2", "matplotlib>=3.7,<4", "pyyaml>=6,<7"],
+    install_requires=["numpy>=1.26,<3", "scipy>=1.11,<2", "matplotlib>=3.7,<4", "pyyaml>=6,<7",
+                      "numba>=0.60,<1"],
     zip_safe=True,
 )

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coord_sim.arm import (PlanarArm, inverse_kinematics_3r, tip_jacobians, tip_jacobians_dot,
-                           wrap_angle)
+from coord_sim import kernels
+from coord_sim.arm import (PaperArm, PhysicalArm, PlanarArm, inverse_kinematics_3r,
+                           paper_parameters, tip_jacobians, tip_jacobians_dot, wrap_angle)
 from coord_sim.errors import (InvalidInputError, SingularConfigurationError, finite_array)
 from coord_sim.rigid_object import RigidObject
 
@@ -92,6 +93,24 @@ class ClosedChain:
         self._lengths = np.array([arm.lengths for arm in self.arms])
         self._bases = np.array([arm.base for arm in self.arms])
         self._elbows = np.array([float(arm.elbow) for arm in self.arms])
+        self._kernel_args = self._kernel_parameters()
+
+    def _kernel_parameters(self) -> tuple | None:
+        """The compiled kernels' view of the chain: every arm in P form with p7..p9 at its
+        gravity (None if an arm is neither model, then integration stays in numpy)."""
+        P, printed = [], []
+        for arm in self.arms:
+            if isinstance(arm, PaperArm):
+                P.append(np.concatenate([arm.P[:6], arm._pg]))
+                printed.append(arm.coriolis == "printed")
+            elif isinstance(arm, PhysicalArm):
+                P.append(paper_parameters(arm.links, arm.gravity))
+                printed.append(False)
+            else:
+                return None
+        o = self.obj
+        return (np.array(P), np.array(printed), self._lengths, self._bases, self._elbows,
+                o.points, o.angles, o.mass, o.inertia, o.gravity, self.min_singular_value)
 
     # --- kinematics ---------------------------------------------------------------------
     def joint_positions(self, x_o) -> np.ndarray:
@@ -201,6 +220,45 @@ class ClosedChain:
         wrench = tau - (D @ ddq[..., None])[..., 0] - bias
         F_e = np.linalg.solve(s.J_e.transpose(0, 2, 1), wrench[..., None])[..., 0]
         return ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e))
+
+    # --- compiled evaluation (coord_sim.kernels) ----------------------------------------------
+    def sampled(self, y: np.ndarray, tau: np.ndarray) -> tuple[ChainState, ChainDynamics]:
+        """State and dynamics at ``y = [x_o, x_o']`` under ``tau`` in one compiled call
+        (``state`` and ``forward_dynamics`` give the same to rounding)."""
+        if self._kernel_args is None:
+            s = self._state(y[:3], y[3:])
+            return s, self._forward_dynamics(s, tau)
+        m = self.m
+        q, dq, ddq, F_e = (np.empty((m, 3)) for _ in range(4))
+        J_e, dJ_e, J_o, dJ_o, A, dA = (np.empty((m, 3, 3)) for _ in range(6))
+        ddx = np.empty(3)
+        if kernels.chain(*self._kernel_args, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA,
+                         ddx, ddq, F_e) != kernels.OK:
+            s = self._state(y[:3], y[3:])          # raises the detailed error
+            return s, self._forward_dynamics(s, tau)
+        s = ChainState(y[:3].copy(), y[3:].copy(), q, dq, J_e, dJ_e, J_o, dJ_o, A, dA)
+        return s, ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e))
+
+    def rk4(self, y: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
+        """One compiled RK4 step of ``dt`` from ``y`` with ``tau`` held."""
+        out = np.empty(6)
+        if self._kernel_args is not None and \
+                kernels.rk4(*self._kernel_args, y, tau, dt, out) == kernels.OK:
+            return out
+        return self._rk4_numpy(y, tau, dt)         # no kernel, or raise the detailed error
+
+    def _rk4_numpy(self, y: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
+        def f(z):
+            return np.concatenate([z[3:], self._object_acceleration(
+                self._state(z[:3], z[3:]), tau)[0]])
+        k1 = f(y)
+        k2 = f(y + 0.5 * dt * k1)
+        k3 = f(y + 0.5 * dt * k2)
+        k4 = f(y + dt * k3)
+        out = y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if not np.isfinite(out).all():
+            raise SingularConfigurationError(f"non-finite state after a step from {y.tolist()}")
+        return out
 
     # --- energy -------------------------------------------------------------------------
     def kinetic_energy(self, s: ChainState) -> float:

@@ -20,16 +20,13 @@ TorqueLaw = Callable[[float, ChainState], np.ndarray]
 
 def derivative(chain: ClosedChain, y: np.ndarray, tau) -> np.ndarray:
     """``y' = [x_o', x_o'']`` under joint torques ``tau`` (m, n)."""
-    return np.concatenate([y[3:], chain._object_acceleration(chain._state(y[:3], y[3:]), tau)[0]])
+    return np.concatenate([y[3:], chain.sampled(np.asarray(y, dtype=float),
+                                                np.asarray(tau, dtype=float))[1].ddx_o])
 
 
 def rk4_step(chain: ClosedChain, y, tau, dt: float) -> np.ndarray:
     """One classical Runge-Kutta step of length ``dt`` with ``tau`` held constant."""
-    k1 = derivative(chain, y, tau)
-    k2 = derivative(chain, y + 0.5 * dt * k1, tau)
-    k3 = derivative(chain, y + 0.5 * dt * k2, tau)
-    k4 = derivative(chain, y + dt * k3, tau)
-    return y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return chain.rk4(np.asarray(y, dtype=float), np.asarray(tau, dtype=float), dt)
 
 
 @dataclass(frozen=True)
@@ -47,9 +44,7 @@ def zoh_step(chain: ClosedChain, x_o, dx_o, tau, dt: float) -> SampledStep:
         raise InvalidInputError(f"dt must be positive and finite, got {dt}")
     x_o, dx_o = finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o")
     tau = finite_array(tau, (chain.m, chain.n), "tau")
-    y = rk4_step(chain, np.concatenate([x_o, dx_o]), tau, dt)
-    s = chain.state(y[:3], y[3:])
-    return SampledStep(s, chain.forward_dynamics(s, tau))
+    return SampledStep(*chain.sampled(chain.rk4(np.concatenate([x_o, dx_o]), tau, dt), tau))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,48 @@
+"""The compiled kernels equal the numpy implementation of the closed chain."""
+import numpy as np
+import pytest
+
+from coord_sim.errors import SingularConfigurationError, UnreachablePoseError
+from coord_sim.integrate import zoh_step
+from coord_sim.params import build_chain, sim_params
+
+THREE_ARMS = {"arm_bases": [-1.3, 0.0, 1.3, 0.0, 0.0, 2.2], "elbows": [-1.0, 1.0, 1.0],
+              "grasp_points": [-0.2, 0.0, 0.2, 0.0, 0.0, 0.15],
+              "grasp_angles": [0.0, np.pi, np.pi / 2]}
+CHAINS = {"paper": {}, "physical": {"arm_model": "physical"},
+          "printed": {"coriolis": "printed"}, "three-arms": THREE_ARMS,
+          "no-gravity": {"gravity": 0.0}}
+
+
+@pytest.mark.parametrize("overrides", CHAINS.values(), ids=CHAINS.keys())
+def test_compiled_state_and_dynamics_equal_numpy(overrides):
+    chain = build_chain(sim_params(overrides))
+    assert chain._kernel_args is not None
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        x = np.array([-0.3, 0.55, -0.06]) + rng.uniform(-0.15, 0.15, 3)
+        y = np.concatenate([x, rng.normal(scale=0.5, size=3)])
+        tau = rng.normal(scale=20.0, size=(chain.m, 3))
+        s_k, d_k = chain.sampled(y, tau)
+        s = chain.state(y[:3], y[3:])
+        d = chain.forward_dynamics(s, tau)
+        for name in ("q", "dq", "J_e", "dJ_e", "J_o", "dJ_o", "A", "dA"):
+            np.testing.assert_allclose(getattr(s_k, name), getattr(s, name), rtol=0,
+                                       atol=1e-12, err_msg=name)
+        for name in ("ddx_o", "ddq", "F_e", "F_I"):
+            np.testing.assert_allclose(getattr(d_k, name), getattr(d, name), rtol=1e-11,
+                                       atol=1e-11, err_msg=name)
+        np.testing.assert_allclose(chain.rk4(y, tau, 1e-3), chain._rk4_numpy(y, tau, 1e-3),
+                                   rtol=0, atol=1e-14)
+
+
+def test_compiled_errors_are_the_numpy_errors():
+    chain = build_chain(sim_params())
+    with pytest.raises(UnreachablePoseError, match="out of reach"):
+        chain.rk4(np.array([0.0, 3.0, 0.0, 0, 0, 0]), np.zeros((2, 3)), 1e-3)
+    wrist = np.array([-1.3 + 2.0 * np.cos(0.4), 2.0 * np.sin(0.4)])
+    y = np.array([*(wrist + 0.4 * np.array([1.0, 0.0])), 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(SingularConfigurationError):
+        chain.sampled(y, np.zeros((2, 3)))
+    with pytest.raises(SingularConfigurationError):
+        zoh_step(chain, y[:3], y[3:], np.zeros((2, 3)), 1e-3)
