@@ -45,7 +45,7 @@ class RunLog:
     wall_time_s: float = 0.0
 
     def add(self, chain: ClosedChain, t: float, out, weight_norm: float) -> None:
-        model = chain.model(chain.state(out.x_o, out.dx_o))
+        model = chain.sampled(np.concatenate([out.x_o, out.dx_o]), out.tau)[2]
         est = out.estimate
         self.t.append(t)
         self.x_o.append(out.x_o), self.dx_o.append(out.dx_o)

@@ -222,22 +222,26 @@ class ClosedChain:
         return ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e))
 
     # --- compiled evaluation (coord_sim.kernels) ----------------------------------------------
-    def sampled(self, y: np.ndarray, tau: np.ndarray) -> tuple[ChainState, ChainDynamics]:
-        """State and dynamics at ``y = [x_o, x_o']`` under ``tau`` in one compiled call
-        (``state`` and ``forward_dynamics`` give the same to rounding)."""
+    def sampled(self, y: np.ndarray, tau: np.ndarray):
+        """State, dynamics and object-space model at ``y = [x_o, x_o']`` under ``tau`` in one
+        compiled call (``state``, ``forward_dynamics`` and ``model`` give the same to
+        rounding)."""
         if self._kernel_args is None:
-            s = self._state(y[:3], y[3:])
-            return s, self._forward_dynamics(s, tau)
+            return self._numpy_sampled(y, tau)
         m = self.m
         q, dq, ddq, F_e = (np.empty((m, 3)) for _ in range(4))
         J_e, dJ_e, J_o, dJ_o, A, dA = (np.empty((m, 3, 3)) for _ in range(6))
-        ddx = np.empty(3)
+        ddx, D_M, C_M, G_M = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
         if kernels.chain(*self._kernel_args, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA,
-                         ddx, ddq, F_e) != kernels.OK:
-            s = self._state(y[:3], y[3:])          # raises the detailed error
-            return s, self._forward_dynamics(s, tau)
+                         ddx, ddq, F_e, D_M, C_M, G_M) != kernels.OK:
+            return self._numpy_sampled(y, tau)     # raises the detailed error
         s = ChainState(y[:3].copy(), y[3:].copy(), q, dq, J_e, dJ_e, J_o, dJ_o, A, dA)
-        return s, ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e))
+        return (s, ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e)),
+                ObjectSpaceModel(D_M, C_M, G_M))
+
+    def _numpy_sampled(self, y: np.ndarray, tau: np.ndarray):
+        s = self._state(y[:3], y[3:])
+        return s, self._forward_dynamics(s, tau), self.model(s)
 
     def rk4(self, y: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
         """One compiled RK4 step of ``dt`` from ``y`` with ``tau`` held."""

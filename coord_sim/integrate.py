@@ -44,7 +44,8 @@ def zoh_step(chain: ClosedChain, x_o, dx_o, tau, dt: float) -> SampledStep:
         raise InvalidInputError(f"dt must be positive and finite, got {dt}")
     x_o, dx_o = finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o")
     tau = finite_array(tau, (chain.m, chain.n), "tau")
-    return SampledStep(*chain.sampled(chain.rk4(np.concatenate([x_o, dx_o]), tau, dt), tau))
+    state, dynamics, _ = chain.sampled(chain.rk4(np.concatenate([x_o, dx_o]), tau, dt), tau)
+    return SampledStep(state, dynamics)
 
 
 @dataclass(frozen=True)

@@ -42,9 +42,10 @@ def _inv3(M, out):
 
 @njit(cache=True)
 def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
-          min_sv, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e):
+          min_sv, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, DM, CM, GM):
     """Evaluate the chain at ``y = [x_o, x_o']`` under ``tau`` (m, 3), filling the outputs
-    (as :class:`ChainState` and :class:`ChainDynamics` hold them). Returns a status code.
+    (as :class:`ChainState`, :class:`ChainDynamics` and :class:`ObjectSpaceModel` hold
+    them). Returns a status code.
 
     ``P`` (m, 9) with p7..p9 at the chain's gravity; ``printed`` (m,) selects the printed
     Coriolis matrix per arm.
@@ -52,7 +53,9 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     m = P.shape[0]
     th, w = y[2], y[5]
     ct, st = math.cos(th), math.sin(th)
-    DM = np.zeros((3, 3))
+    DM[:, :] = 0.0
+    CM[:, :] = 0.0
+    GM[:] = 0.0
     rhs = np.zeros(3)
     Jinvs = np.empty((m, 3, 3))
     D = np.empty((3, 3))
@@ -166,11 +169,14 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
         bias[i] = C @ dq[i] + G
         Ds[i] = D
         DM += Ai.T @ D @ Ai
+        CM += Ai.T @ (D @ dA[i] + C @ Ai)
+        GM += Ai.T @ G
         rhs += Ai.T @ (tau[i] - bias[i] - D @ drift[i])
     DM[0, 0] += mass
     DM[1, 1] += mass
     DM[2, 2] += inertia
     rhs[1] -= mass * gravity
+    GM[1] += mass * gravity
     ddx[:] = np.linalg.solve(DM, rhs)
     for i in range(m):
         ddq[i] = A[i] @ ddx + drift[i]
@@ -190,7 +196,7 @@ def rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravi
     q, dq, ddq, F_e = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
     J_e, dJ_e, J_o = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
     dJ_o, A, dA = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
-    ddx = np.empty(3)
+    ddx, DM, CM, GM = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     k = np.empty((4, 6))
     z = y.copy()
     for stage in range(4):
@@ -199,7 +205,7 @@ def rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravi
             z[:] = y + h * k[stage - 1]
         status = chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia,
                        gravity, min_sv, z, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq,
-                       F_e)
+                       F_e, DM, CM, GM)
         if status != OK:
             return status
         k[stage, :3] = z[3:]

@@ -23,9 +23,13 @@ def test_compiled_state_and_dynamics_equal_numpy(overrides):
         x = np.array([-0.3, 0.55, -0.06]) + rng.uniform(-0.15, 0.15, 3)
         y = np.concatenate([x, rng.normal(scale=0.5, size=3)])
         tau = rng.normal(scale=20.0, size=(chain.m, 3))
-        s_k, d_k = chain.sampled(y, tau)
+        s_k, d_k, M_k = chain.sampled(y, tau)
         s = chain.state(y[:3], y[3:])
         d = chain.forward_dynamics(s, tau)
+        M = chain.model(s)
+        for name in ("D_M", "C_M", "G_M"):
+            np.testing.assert_allclose(getattr(M_k, name), getattr(M, name), rtol=1e-12,
+                                       atol=1e-12, err_msg=name)
         for name in ("q", "dq", "J_e", "dJ_e", "J_o", "dJ_o", "A", "dA"):
             np.testing.assert_allclose(getattr(s_k, name), getattr(s, name), rtol=0,
                                        atol=1e-12, err_msg=name)
