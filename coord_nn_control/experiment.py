@@ -16,7 +16,7 @@ from typing import Any, Mapping
 from coord_nn_control.closed_loop import RunLog, run_continuous, run_sampled
 from coord_nn_control.controller import build_controller
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
-from coord_nn_control.report import comparison_table, figures_of_merit, plot_run, write_json
+from coord_nn_control.report import figures_of_merit, write_case, write_comparison
 from coord_sim.params import SIM_PARAMS, build_chain, sim_params
 from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
 from msg_config.schema import ParamSet, load_node_parameters
@@ -88,17 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     for case in cases:
         print(f"{case}: running {args.loop} loop", file=sys.stderr, flush=True)
         log, summary = run_case(case, sim, ctrl, args.loop, args.duration, progress=True)
-        out = args.out / case
-        summary["figures"] = plot_run(log.arrays(), out, case)
-        write_json(out / "summary.json", summary)
+        write_case(args.out / case, log.arrays(), summary, case)
         summaries[case] = summary
         print(f"{case}: rms_e_o_tail={summary['rms_e_o_tail']:.3e} m, "
               f"rms_e_I={summary['rms_e_I']:.3e} N, wall {summary['wall_time_s']:.1f} s",
               file=sys.stderr, flush=True)
-    write_json(args.out / "summary.json", summaries)
-    table = comparison_table(summaries)
-    (args.out / "comparison.md").write_text(table)
-    print(table)
+    print(write_comparison(args.out, summaries))
     return 0
 
 

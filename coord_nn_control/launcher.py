@@ -31,7 +31,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
-from coord_nn_control.report import comparison_table, figures_of_merit, plot_run, write_json
+from coord_nn_control.report import figures_of_merit, write_case, write_comparison
 from coord_sim.params import build_chain
 from msg_config import topics as T
 from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
@@ -227,17 +227,13 @@ def main(argv: list[str] | None = None) -> int:
                    "steps_per_second": (len(arrays["t"]) - 1) / info["run_time_s"],
                    "real_time_factor": merit["duration_s"] / info["run_time_s"],
                    "recording": info["recording"], "parameter_file": str(params_file)}
-        summary["figures"] = plot_run(arrays, out, f"{case} (ROS graph)")
-        write_json(out / "summary.json", summary)
+        write_case(out, arrays, summary, f"{case} (ROS graph)")
         summaries[case] = summary
         print(f"{case}: rms_e_o_tail={merit['rms_e_o_tail']:.3e} m, {len(arrays['t'])} steps "
               f"in {info['run_time_s']:.1f} s ({summary['steps_per_second']:.0f} steps/s, "
               f"{info['wall_time_s']:.1f} s with start-up)",
               file=sys.stderr, flush=True)
-    write_json(args.out / "summary.json", summaries)
-    table = comparison_table(summaries)
-    (args.out / "comparison.md").write_text(table)
-    print(table)
+    print(write_comparison(args.out, summaries))
     return 0
 
 

@@ -25,10 +25,8 @@ import tempfile
 from collections import Counter
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
@@ -38,6 +36,7 @@ from coord_nn_control.params import CONTROLLER_PARAMS
 from coord_sim.errors import CoordSimError
 from msg_config import topics as T
 from msg_config.node_params import CONTROLLER_NODE_PARAMS
+from msg_config.node_main import run_node
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 
@@ -252,23 +251,7 @@ class ControllerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Run the controller until shut down; exit status 2 for invalid parameters."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-        return 0
-    except ParameterError as exc:
-        print(f"controller: invalid parameters: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node("controller", ControllerNode, args)
 
 
 if __name__ == "__main__":

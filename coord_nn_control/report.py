@@ -121,3 +121,18 @@ def comparison_table(summaries: dict[str, dict[str, Any]]) -> str:
                                   if s.get("diverged_at") is not None else "")
         rows.append(f"| {name} | " + " | ".join(cells) + f" | {note} |")
     return "\n".join(rows) + "\n"
+
+
+def write_case(out: Path, arrays: dict[str, np.ndarray], summary: dict[str, Any],
+               title: str) -> None:
+    """A case's figures and ``summary.json`` (with the figures' names) in ``out``."""
+    summary["figures"] = plot_run(arrays, out, title)
+    write_json(out / "summary.json", summary)
+
+
+def write_comparison(out: Path, summaries: dict[str, dict[str, Any]]) -> str:
+    """``summary.json`` over the cases and ``comparison.md``; returns the table."""
+    write_json(out / "summary.json", summaries)
+    table = comparison_table(summaries)
+    (out / "comparison.md").write_text(table)
+    return table

@@ -35,10 +35,8 @@ import sys
 from fractions import Fraction
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from coord_sim.arm import PlanarArm
@@ -48,6 +46,7 @@ from coord_sim.integrate import zoh_step
 from coord_sim.params import SIM_PARAMS, build_chain
 from msg_config import topics as T
 from msg_config.node_params import SIMULATOR_NODE_PARAMS
+from msg_config.node_main import run_node
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 
@@ -251,6 +250,13 @@ class SimulatorNode(Node):
             rejected_commands=self.rejected_commands, ignored_commands=self.ignored_commands,
             command_timeouts=self.command_timeouts, **fields))
 
+    def finish(self) -> int:
+        """Exit status of a run that ended: what was sent is delivered first (if done), then
+        1 after a physics error, else 0."""
+        if self.done:
+            self.flush()
+        return 1 if self.error else 0
+
     def flush(self, timeout_sec: float = 1.0) -> None:
         """Wait (up to ``timeout_sec`` each) until subscribers acknowledged what was sent."""
         for pub in (self._clock_pub, self._marker_pub, self._status_pub, *self._sensor_pubs):
@@ -260,26 +266,7 @@ class SimulatorNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Run the simulator until its run is done; exit status 0 when done, 1 after a physics
     error, 2 for invalid parameters."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimulatorNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not node.done:
-            executor.spin_once(timeout_sec=0.1)
-        if node.done:
-            node.flush()
-        return 1 if node.error else 0
-    except ParameterError as exc:
-        print(f"simulator: invalid parameters: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node("simulator", SimulatorNode, args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,36 @@
+"""The ``main()`` of every node of the package: init, build, spin, clean shutdown."""
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from msg_config.schema import ParameterError
+
+
+def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Build the node and spin it until it is ``done`` (a node may have that property) or
+    the process is interrupted (SIGINT) or shut down. Returns the exit status: the node's
+    ``finish()`` if it has one, else 0; 2 for invalid parameters (the message names the
+    parameter)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, "done", False):
+            executor.spin_once(timeout_sec=0.1)
+        return node.finish() if hasattr(node, "finish") else 0
+    except ParameterError as exc:
+        print(f"{label}: invalid parameters: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
