@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= results/demo
 
-.PHONY: demo test venv clean
+.PHONY: demo test bench venv clean
 
 venv: $(STAMP)
 
@@ -21,6 +21,10 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+# The benchmark suite (minutes; not part of `make test`): table on stdout, JSON in results/.
+bench: $(STAMP)
+	$(PY) -m benchmarks --out results/bench.json
 
 clean:
 	rm -rf $(VENV) results build install log
