@@ -9,20 +9,36 @@ Per control step (period dt, torque held over the step):
 4. internal force (33): ``F_Ic = F_Id + K_I e_I``, ``e_I = F_Id - F_I`` with the measured
    ``F_I = (I - (J_o^T)^+ J_o^T) F_e`` (9), or the sampled-data ``filtered`` law;
 5. torque (32): ``tau = J_e^T ((J_o^T)^+ u_M + F_Ic)``;
-6. adaptation (35)-(37), one Euler step of length dt.
+6. adaptation (35)-(37), one Euler step of length dt (optionally with a remedy against drift,
+   ``adaptation_robustness``, see :mod:`coord_nn_control.estimators`).
+
+Safety guards (:mod:`coord_nn_control.safety`, README "Safety guards (core)"): ``step`` never
+raises for bad numbers. A non-finite measurement field, gain, trajectory parameter, reference
+or weight, a non-finite result, a singular arm (condition number of J_e past
+``singular_hold``, or its smallest singular value below ``min_singular_value``) make it return
+the safe hold in the same cycle and report a :class:`~coord_nn_control.safety.Fault`
+(``fault_status``), latched until :meth:`AdaptiveController.clear_faults` (with
+``latch_faults``). Near a singularity the reference slows down first. Every command, hold or
+not, passes the torque limit and the torque-rate limit. Wrong shapes or types are programming
+errors and still raise ControllerInputError.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Weights,
-                                         build_families, fit_summary, fit_to_model, input_boxes)
+from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
+                                         Weights, build_families, fit_summary, fit_to_model,
+                                         input_boxes)
+from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus, SafetyReport,
+                                     TorqueLimiter, condition_numbers, hold_force, per_joint,
+                                     time_scale)
 from coord_nn_control.trajectory import Reference, SinusoidTrajectory
 from coord_sim.arm import tip_jacobians
 from coord_sim.closed_chain import ClosedChain
-from coord_sim.errors import CoordSimError, finite_array
+from coord_sim.errors import CoordSimError, SingularConfigurationError
 from coord_sim.params import build_chain, sim_params
 from msg_config.schema import ParamSet
 
@@ -30,11 +46,22 @@ from msg_config.schema import ParamSet
 RUNTIME_GAINS = ("K_D", "Lambda", "k_s", "boundary_layer", "K_I", "internal_force_law",
                  "adapt", "gamma_D", "gamma_C", "gamma_G", "desired_internal_force",
                  "trajectory_offset", "trajectory_amplitude", "trajectory_omega",
-                 "trajectory_phase", "object_state_source")
+                 "trajectory_phase", "object_state_source", "hold_K_p", "hold_K_d",
+                 "hold_joint_damping",
+                 "adaptation_robustness", "sigma", "e_modification_gain", "weight_bound",
+                 "dead_zone")
+
+
+#: The reference's look-ahead condition number (:meth:`AdaptiveController._reference_condition`)
+#: is computed once the measured one reaches this fraction of ``singular_slowdown`` (it costs
+#: an inverse kinematics per step; far from singularities both are small).
+LOOKAHEAD = 0.5
 
 
 class ControllerInputError(CoordSimError, ValueError):
-    """A measurement is malformed or non-finite; no torque is computed from it."""
+    """A measurement is malformed (wrong shape or type, object state missing): a programming
+    error, raised before any state changes. Non-finite values are not errors but faults:
+    ``step`` returns the safe hold."""
 
 
 @dataclass(frozen=True)
@@ -67,6 +94,7 @@ class ControlOutput:
     F_I: np.ndarray
     e_I: np.ndarray
     estimate: Estimate
+    safety: SafetyReport = SafetyReport()
 
 
 @dataclass(frozen=True)
@@ -84,6 +112,20 @@ class Gains:
     F_Id: np.ndarray
     trajectory: SinusoidTrajectory
     measured_object: bool
+    hold_K_p: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    hold_K_d: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    hold_K_q: float = 0.0
+    robustness: Robustness = Robustness()
+
+    def finite(self) -> bool:
+        """Every number of the law is finite (set_params guarantees it; a corrupted array
+        in memory does not)."""
+        tr = self.trajectory
+        arrays = (self.K_D, self.Lambda, self.K_I, self.F_Id, self.hold_K_p, self.hold_K_d,
+                  tr.offset, tr.amplitude, tr.omega, tr.phase,
+                  np.asarray([self.k_s, self.boundary_layer, self.hold_K_q, *self.gammas],
+                             dtype=float))
+        return _finite(*arrays) and self.robustness.finite()
 
     @classmethod
     def from_params(cls, p: ParamSet, m: int, n: int) -> "Gains":
@@ -99,7 +141,59 @@ class Gains:
                    SinusoidTrajectory(*(np.asarray(v, dtype=float) for v in (
                        p.trajectory_offset, p.trajectory_amplitude, p.trajectory_omega,
                        p.trajectory_phase))),
-                   p.object_state_source == "measured")
+                   p.object_state_source == "measured",
+                   np.asarray(p.hold_K_p, dtype=float), np.asarray(p.hold_K_d, dtype=float),
+                   p.hold_joint_damping,
+                   Robustness(p.adaptation_robustness, p.sigma, p.e_modification_gain,
+                              tuple(np.broadcast_to(np.asarray(p.weight_bound, dtype=float),
+                                                    (3,)).tolist()), p.dead_zone))
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """The read-only guards: torque and rate limits (m, n, inf = off), the condition numbers
+    of the singularity guard and whether faults latch the hold."""
+
+    torque_limit: np.ndarray
+    torque_rate_limit: np.ndarray
+    singular_slowdown: float
+    singular_hold: float
+    latch: bool
+
+    @classmethod
+    def from_params(cls, p: ParamSet, m: int, n: int) -> "SafetyConfig":
+        if p.singular_hold > 0 and not p.singular_slowdown < p.singular_hold:
+            raise ValueError(f"singular_slowdown ({p.singular_slowdown}) must be below "
+                             f"singular_hold ({p.singular_hold})")
+        return cls(per_joint(p.torque_limit, m, n, "torque_limit"),
+                   per_joint(p.torque_rate_limit, m, n, "torque_rate_limit"),
+                   p.singular_slowdown, p.singular_hold, p.latch_faults)
+
+
+@dataclass(frozen=True)
+class _Pose:
+    """A usable measured state: joints q, q' (m, n), object pose and velocity (n,)."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    x: np.ndarray
+    dx: np.ndarray
+
+
+@dataclass(frozen=True)
+class _HoldTarget:
+    """Where the hold holds: the last good pose and G^_M estimated there."""
+
+    q: np.ndarray
+    x: np.ndarray
+    G: np.ndarray
+
+
+def _finite(*arrays) -> bool:
+    """Every element of every array is finite."""
+    if len(arrays) == 1:
+        return bool(np.isfinite(arrays[0]).all())
+    return bool(np.isfinite(np.concatenate([a.ravel() for a in arrays])).all())
 
 
 def grasp_maps(J_o_stacked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -130,6 +224,16 @@ class AdaptiveController:
                              f"{kinematics.m} arms")
         self.weights = estimator.initial
         self._F_Ic_prev = np.zeros((kinematics.m, kinematics.n))   # nothing commanded yet
+        self.safety = SafetyConfig.from_params(p, kinematics.m, kinematics.n)
+        self.limiter = TorqueLimiter(self.safety.torque_limit, self.safety.torque_rate_limit,
+                                     self.dt)
+        self.faults = FaultMonitor()
+        self._t_last: float | None = None       # time of the last measurement with finite t
+        self._lag = 0.0                          # t minus the reference clock (slowdown, hold)
+        self._speed_prev = 1.0                   # the clock's rate in the last step
+        self._last_state: _Pose | None = None    # latest usable measured state
+        self._last_good: _HoldTarget | None = None   # state of the last tracking step
+        self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
 
     # --- runtime changes ------------------------------------------------------------------
     def set_params(self, **changes) -> None:
@@ -142,37 +246,71 @@ class AdaptiveController:
         self.params = p
 
     def reset(self) -> None:
-        """Weights back to their initial values and the internal-force filter cleared."""
+        """Weights back to their initial values; the internal-force filter, the torque-rate
+        memory and the reference clock cleared (a fresh start). Latched faults stay until
+        :meth:`clear_faults`."""
         self.weights = self.estimator.initial
         self._F_Ic_prev = np.zeros_like(self._F_Ic_prev)
+        self.limiter.reset()
+        self._t_last, self._lag, self._speed_prev = None, 0.0, 1.0
+
+    def clear_faults(self) -> None:
+        """Acknowledge the faults: the latch opens and the next clean step tracks again (the
+        reference resumes where its clock stopped)."""
+        self.faults.clear()
+        self._hold_target = None
+
+    @property
+    def fault_status(self) -> FaultStatus:
+        """Latched flag, first and last fault and counts per kind, for a node to report."""
+        return self.faults.status()
+
+    def set_weights(self, weights: Weights) -> None:
+        """Replace the weights (e.g. from a checkpoint): same shapes as the initial weights and
+        finite, else ValueError and nothing changes."""
+        init = self.estimator.initial
+        if init is None:
+            raise ValueError("this estimator has no weights")
+        for name in "DCG":
+            w, w0 = getattr(weights, name), getattr(init, name)
+            if np.shape(w) != w0.shape:
+                raise ValueError(f"weights {name}: shape {np.shape(w)}, expected {w0.shape}")
+            if not np.isfinite(w).all():
+                raise ValueError(f"weights {name}: non-finite values")
+        self.weights = Weights(*(np.array(getattr(weights, k), dtype=float) for k in "DCG"))
 
     # --- the law --------------------------------------------------------------------------
-    def _check(self, meas: Measurement):
+    def _parse(self, meas: Measurement) -> dict[str, np.ndarray]:
+        """The measurement's fields as float arrays of the right shapes (finite or not);
+        ControllerInputError on a wrong shape or type or a missing object state."""
         m, n = self.kin.m, self.kin.n
-        try:
-            q = finite_array(meas.q, (m, n), "q")
-            dq = finite_array(meas.dq, (m, n), "dq")
-            F_e = finite_array(meas.F_e, (m, n), "F_e")
-            t = float(finite_array(meas.t, (), "t"))
-            if self.gains.measured_object:
-                if meas.x_o is None or meas.dx_o is None:
-                    raise ControllerInputError("object_state_source is 'measured' but the "
-                                               "measurement has no object state")
-                x, dx = finite_array(meas.x_o, (n,), "x_o"), finite_array(meas.dx_o, (n,), "dx_o")
-            else:
-                x, dx = self.kin.object_state_from_arm(self.ref_arm, q[self.ref_arm],
-                                                       dq[self.ref_arm])
-        except CoordSimError as exc:
-            if isinstance(exc, ControllerInputError):
-                raise
-            raise ControllerInputError(str(exc)) from None
-        return t, q, dq, F_e, x, dx
+        shapes = {"t": (), "q": (m, n), "dq": (m, n), "F_e": (m, n)}
+        if self.gains.measured_object:
+            if meas.x_o is None or meas.dx_o is None:
+                raise ControllerInputError("object_state_source is 'measured' but the "
+                                           "measurement has no object state")
+            shapes.update(x_o=(n,), dx_o=(n,))
+        out = {}
+        for name, shape in shapes.items():
+            try:
+                arr = np.asarray(getattr(meas, name), dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise ControllerInputError(f"{name}: not a numeric array ({exc})") from None
+            if arr.shape != shape:
+                raise ControllerInputError(f"{name}: expected shape {shape}, got {arr.shape}")
+            out[name] = arr
+        return out
 
-    def motion(self, t: float, x, dx, q, dq, weights: Weights | None):
+    def motion(self, t: float, x, dx, q, dq, weights: Weights | None, speed: float = 1.0,
+               dspeed: float = 0.0):
         """Reference signals (25)-(28), estimate (29)-(31) and motion law (34); with the
-        weight rates (35)-(37) when adaptation is on (else None)."""
+        weight rates (35)-(37) when adaptation is on (else None; None also inside the dead
+        zone). ``t`` is the reference's clock; ``speed`` its rate s (the singularity guard),
+        which scales x_od' by s and x_od'' by s^2."""
         g = self.gains
         ref = g.trajectory(t)
+        if speed != 1.0 or dspeed != 0.0:
+            ref = Reference(ref.x, speed * ref.dx, speed * speed * ref.ddx + dspeed * ref.dx)
         e, de = ref.x - x, ref.dx - dx
         xr1 = ref.dx + g.Lambda * e
         xr2 = ref.ddx + g.Lambda * de
@@ -183,6 +321,8 @@ class AdaptiveController:
         rates = None
         if g.adapt and self.estimator.adaptive:
             rates = self.estimator.rates(est, r, xr1, xr2, g.gammas)
+            if g.robustness.kind != "none":
+                rates = self.estimator.robust_rates(rates, r, weights, g.robustness)
         return ref, e, de, r, u_M, est, rates
 
     def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,9 +332,14 @@ class AdaptiveController:
 
     def torque(self, q: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
         """Torque (32): ``tau = J_e^T ((J_o^T)^+ u_M + F_Ic)``; raises
-        SingularConfigurationError near a singular arm."""
+        SingularConfigurationError near a singular arm (the continuous loop's check; ``step``
+        holds instead)."""
         J_e = tip_jacobians(self.kin._lengths, q)
         self.kin.check_singular(J_e)
+        return self._torque(J_e, pinv_T, u_M, F_Ic)
+
+    @staticmethod
+    def _torque(J_e: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
         F = (pinv_T @ u_M).reshape(F_Ic.shape) + F_Ic
         return (J_e.transpose(0, 2, 1) @ F[..., None])[..., 0]
 
@@ -218,21 +363,261 @@ class AdaptiveController:
             e_I.reshape(F_I.shape)
 
     def step(self, meas: Measurement) -> ControlOutput:
-        """One sampled-data control step: torque to hold over the next period, then the
-        weights advance one Euler step. Raises ControllerInputError on malformed input and
-        SingularConfigurationError near a singular arm; never returns a non-finite torque."""
-        t, q, dq, F_e, x, dx = self._check(meas)
-        ref, e, de, r, u_M, est, rates = self.motion(t, x, dx, q, dq, self.weights)
-        pinv_T, P = self.grasp_maps(x)
+        """One sampled-data control step: the torque to hold over the next period, then the
+        weights advance one Euler step.
+
+        Never raises for bad numbers and never returns a non-finite torque or one beyond the
+        limits: a fault (non-finite measurement field, gain, trajectory parameter, reference,
+        weight or result; singular arm; invalid state) gives the safe hold in this same step,
+        reported in ``out.safety`` and :attr:`fault_status`. Raises ControllerInputError only
+        for a wrong shape or type or a missing object state (programming errors)."""
+        fields = self._parse(meas)
+        with np.errstate(all="ignore"):
+            return self._step(fields)
+
+    def safe_hold(self, t: float | None = None, kind: FaultKind = FaultKind.STALE,
+                  message: str = "no fresh measurement") -> ControlOutput:
+        """The safe hold without a new measurement (for a node whose inputs are stale or
+        missing): reports ``kind`` and holds at the last good pose, computed from the last
+        usable measured state."""
+        t_f = t if t is not None and math.isfinite(t) else self._fault_time()
+        with np.errstate(all="ignore"):
+            elapsed = self._elapsed(t_f)
+            faults = [Fault(kind, t_f, message)]
+            parts = self._hold(None, None, faults, t_f)
+            for fault in faults:
+                self.faults.report(fault)
+            if math.isfinite(t_f):
+                self._t_last = t_f
+            return self._finish(parts, t_f, elapsed, 0.0, math.nan, tuple(faults), True,
+                                "frozen", False)
+
+    # --- step internals -------------------------------------------------------------------
+    def _fault_time(self) -> float:
+        return self._t_last if self._t_last is not None else math.nan
+
+    def _elapsed(self, t: float) -> float:
+        """Time since the last measurement (0 for the first; one period if t is unknown)."""
+        if not math.isfinite(t):
+            return self.dt
+        return max(t - self._t_last, 0.0) if self._t_last is not None else 0.0
+
+    def _step(self, f: dict[str, np.ndarray]) -> ControlOutput:
+        g, kin, cfg = self.gains, self.kin, self.safety
+        t = float(f["t"])
+        t_f = t if math.isfinite(t) else self._fault_time()
+        elapsed = self._elapsed(t)
+        faults: list[Fault] = []
+        bad = [] if _finite(*f.values()) else \
+            [name for name, v in f.items() if not np.isfinite(v).all()]
+        if bad:
+            faults.append(Fault(FaultKind.NON_FINITE_INPUT, t_f,
+                                f"non-finite measurement field(s) {', '.join(bad)}"))
+        # the measured state, if usable (q, q' and, when measured, x_o, x_o' finite)
+        q, dq = f["q"], f["dq"]
+        state = None
+        if "q" not in bad and "dq" not in bad:
+            if g.measured_object:
+                if "x_o" not in bad and "dx_o" not in bad:
+                    state = _Pose(q, dq, f["x_o"], f["dx_o"])
+            else:
+                try:
+                    x, dx = kin.object_state_from_arm(self.ref_arm, q[self.ref_arm],
+                                                      dq[self.ref_arm])
+                    if _finite(x, dx):
+                        state = _Pose(q, dq, x, dx)
+                except (CoordSimError, np.linalg.LinAlgError) as exc:
+                    faults.append(Fault(FaultKind.INVALID_STATE, t_f, str(exc)))
+        if state is not None:
+            self._last_state = state
+        if not g.finite():
+            faults.append(Fault(FaultKind.NON_FINITE_PARAMETER, t_f,
+                                "a gain or trajectory parameter is non-finite"))
+        # singularity guard
+        kappa, speed, J_e = math.nan, 1.0, None
+        if "q" not in bad:
+            J_e = tip_jacobians(kin._lengths, q)
+            kappas, smallest = condition_numbers(J_e)
+            kappa = float(kappas.max())
+            worst = int(np.argmax(kappas))
+            if smallest.min() < kin.min_singular_value or \
+                    (cfg.singular_hold > 0 and kappa >= cfg.singular_hold):
+                faults.append(Fault(FaultKind.SINGULAR, t_f,
+                                    f"arm {worst + 1}: condition number of J_e {kappa:.4g}, "
+                                    f"smallest singular value {smallest[worst]:.3g}"))
+            speed = time_scale(kappa, cfg.singular_slowdown, cfg.singular_hold)
+        kappa_ref = math.nan
+        if cfg.singular_hold > 0 and not faults and kappa >= LOOKAHEAD * cfg.singular_slowdown:
+            kappa_ref = self._reference_condition(t - self._lag)
+            if math.isnan(kappa_ref):
+                faults.append(Fault(FaultKind.NON_FINITE_REFERENCE, t_f,
+                                    f"non-finite reference at clock {t - self._lag}"))
+            else:
+                speed = min(speed, time_scale(kappa_ref, cfg.singular_slowdown,
+                                              cfg.singular_hold))
+        holding = bool(faults) or (cfg.latch and self.faults.latched)
+        adaptation, projected = "frozen", False
+        parts = None
+        if not holding:
+            dspeed = (speed - self._speed_prev) / elapsed \
+                if elapsed > 0 and self._speed_prev > 0 else 0.0
+            parts, fault = self._track(t - (self._lag + (1.0 - speed) * elapsed), t_f, state,
+                                       f["F_e"], J_e, speed, dspeed)
+            if fault is not None:
+                faults.append(fault)
+                holding, parts = True, None
+        if not holding:
+            rates, est = parts.pop("rates"), parts["estimate"]
+            self._F_Ic_prev = parts["F_Ic"]
+            self._last_good = _HoldTarget(state.q.copy(), state.x.copy(), est.G.copy())
+            self._hold_target = None
+            if not (g.adapt and self.estimator.adaptive):
+                adaptation = "off"
+            elif rates is None:
+                adaptation = "dead_zone"
+            else:
+                new, projected = self.estimator.advance(self.weights, self.dt, rates,
+                                                        g.robustness)
+                if _finite(new.D, new.C, new.G):
+                    self.weights, adaptation = new, "on"
+                else:                                 # keep the last finite weights
+                    faults.append(Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
+                                        "the weight update gave non-finite weights; not applied"))
+        if holding:
+            parts = self._hold(state, f["F_e"] if "F_e" not in bad else None, faults, t_f)
+        for fault in faults:
+            self.faults.report(fault)
+        if math.isfinite(t):
+            self._t_last = t
+        return self._finish(parts, t_f, elapsed, 0.0 if holding else speed, kappa,
+                            tuple(faults), holding, adaptation, projected, kappa_ref)
+
+    def _reference_condition(self, t_ref: float) -> float:
+        """Largest condition number of J_e at the reference pose the clock would reach at full
+        speed (inf if out of reach): the slowdown looks ahead, so the reference stops short
+        of a singularity the object, lagging behind, has not reached yet."""
+        x = self.gains.trajectory(t_ref).x
+        if not _finite(x):
+            return math.nan                       # reported as a reference fault by _track
+        try:
+            q = self.kin.joint_positions(x)
+        except CoordSimError:
+            return math.inf
+        return float(condition_numbers(tip_jacobians(self.kin._lengths, q))[0].max())
+
+    def _track(self, t_ref: float, t_f: float, state: _Pose, F_e, J_e, speed: float,
+               dspeed: float):
+        """The control law at a usable state: the output's parts (with the weight rates) or
+        the fault that stops it."""
+        try:
+            ref, e, de, r, u_M, est, rates = self.motion(t_ref, state.x, state.dx, state.q,
+                                                         state.dq, self.weights, speed,
+                                                         dspeed)
+        except SingularConfigurationError as exc:
+            return None, Fault(FaultKind.SINGULAR, t_f, str(exc))
+        except (CoordSimError, np.linalg.LinAlgError) as exc:
+            return None, Fault(FaultKind.INVALID_STATE, t_f, str(exc))
+        pinv_T, P = self.grasp_maps(state.x)
         F_I = (P @ F_e.ravel()).reshape(F_e.shape)
         F_Ic, e_I = self.internal_force_command(P, F_I)
-        tau = self.torque(q, pinv_T, u_M, F_Ic)
-        if not np.isfinite(tau).all():
-            raise ControllerInputError(f"non-finite torque from finite input at t={t}")
+        tau = self._torque(J_e, pinv_T, u_M, F_Ic)
+        if not _finite(tau, u_M, F_Ic, est.G, ref.x, ref.dx, ref.ddx):
+            # one check on the fast path; the cause is looked for only when it fails (a
+            # non-finite weight always shows here: every activation is positive)
+            w = self.weights
+            if w is not None and not _finite(w.D, w.C, w.G):
+                return None, Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
+                                   "non-finite network weights")
+            if not _finite(ref.x, ref.dx, ref.ddx):
+                return None, Fault(FaultKind.NON_FINITE_REFERENCE, t_f,
+                                   f"non-finite reference at clock {t_ref}")
+            return None, Fault(FaultKind.NON_FINITE_OUTPUT, t_f,
+                               "the control law gave non-finite values from finite input")
+        return dict(tau=tau, u_M=u_M, F_Ic=F_Ic, x=state.x, dx=state.dx, ref=ref, e=e, de=de,
+                    r=r, F_I=F_I, e_I=e_I, estimate=est, rates=rates), None
+
+    def _hold_gravity(self, state: _Pose) -> np.ndarray:
+        """G^_M at a state, from the current weights, else the initial ones (corrupted
+        weights), else zero."""
+        n = self.kin.n
+        candidates = [self.weights] if self.estimator.initial is None else \
+            [w for w in (self.weights, self.estimator.initial) if _finite(w.D, w.C, w.G)]
+        for w in candidates:
+            try:
+                G = self.estimator.estimate(state.x, np.zeros(n), state.q[self.ref_arm],
+                                            np.zeros(n), w).G
+            except (CoordSimError, np.linalg.LinAlgError):
+                continue
+            if _finite(G):
+                return G
+        return np.zeros(n)
+
+    def _hold(self, state: _Pose | None, F_e, faults: list, t_f: float) -> dict:
+        """The safe hold's parts: ``u_M = G^_M(x_hold) + K_hold_p (x_hold - x) - K_hold_d x'``,
+        ``F_Ic = F_Id``, the torque by (32) minus the joint damping ``K_hold_q q'``.
+
+        ``x_hold`` is the pose of the last tracking step (fixed while the hold lasts; the
+        current pose if there was none) with G^_M as estimated there. ``x, x'`` is the current
+        state if usable, else the last usable measured state at rest (x' = 0: no damping from
+        a velocity that is not known), so the hold is then gravity compensation at the last
+        good pose. With no usable state ever, the torque is zero.
+
+        The joint damping is not in the object-space formula: near a singularity the arms'
+        inertia seen from the object grows like 1/sigma_min^2 and K_hold_d x' cannot stop them
+        (measured: the hold drifted into the singular configuration), while ``K_hold_q q'``
+        grows with it (q' = J_e^-1 J_o x_o')."""
+        g, n, m = self.gains, self.kin.n, self.kin.m
+        zero = np.zeros((m, n))
+        current = state or (None if self._last_state is None else _Pose(
+            self._last_state.q, np.zeros((m, n)), self._last_state.x, np.zeros(n)))
+        if self._hold_target is None:
+            if self._last_good is not None:
+                self._hold_target = self._last_good
+            elif current is not None:
+                self._hold_target = _HoldTarget(current.q.copy(), current.x.copy(),
+                                                self._hold_gravity(current))
+        target = self._hold_target
+        if target is None or current is None:
+            faults.append(Fault(FaultKind.NO_HOLD_POSE, t_f,
+                                "no usable state to hold at: zero torque"))
+            x = np.zeros(n) if current is None else current.x
+            return dict(tau=zero, u_M=np.zeros(n), F_Ic=zero, x=x, dx=np.zeros(n),
+                        ref=Reference(x, np.zeros(n), np.zeros(n)), e=np.zeros(n),
+                        de=np.zeros(n), r=np.zeros(n), F_I=zero, e_I=zero,
+                        estimate=Estimate(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n)))
+        x, dx = current.x, current.dx
+        u_M = hold_force(target.G, target.x, x, dx, g.hold_K_p, g.hold_K_d)
+        pinv_T, P = self.grasp_maps(x)
+        F_Id = P @ g.F_Id.ravel()
+        F_Ic = (F_Id if _finite(F_Id) else np.zeros(m * n)).reshape(m, n)
+        tau = self._torque(tip_jacobians(self.kin._lengths, current.q), pinv_T, u_M, F_Ic)
+        tau = tau - np.where(np.isfinite(g.hold_K_q), g.hold_K_q, 0.0) * current.dq
+        if not _finite(tau):
+            tau = zero
         self._F_Ic_prev = F_Ic
-        if rates is not None:
-            self.weights = self.weights.axpy(self.dt, rates)
-        return ControlOutput(tau, u_M, F_Ic, x, dx, ref, e, de, r, F_I, e_I, est)
+        F_I = (P @ F_e.ravel()).reshape(m, n) if F_e is not None else zero
+        e = target.x - x
+        return dict(tau=tau, u_M=u_M, F_Ic=F_Ic, x=x, dx=dx,
+                    ref=Reference(target.x, np.zeros(n), np.zeros(n)), e=e, de=-dx, r=-dx,
+                    F_I=F_I, e_I=F_Ic - F_I,
+                    estimate=Estimate(np.zeros((n, n)), np.zeros((n, n)), target.G))
+
+    def _finish(self, parts: dict, t_f: float, elapsed: float, speed: float, kappa: float,
+                faults: tuple, holding: bool, adaptation: str, projected: bool,
+                kappa_ref: float = math.nan) -> ControlOutput:
+        """Torque limits on the command, the reference clock advanced, the output assembled."""
+        tau = parts["tau"]
+        if holding and not _finite(tau):             # cannot happen; the last line of defence
+            tau = np.zeros_like(tau)
+        tau, rate_limited, clamped = self.limiter.apply(tau)
+        if speed != 1.0:
+            self._lag += (1.0 - speed) * elapsed      # the reference clock ran at s (0: stopped)
+        self._speed_prev = speed
+        report = SafetyReport(holding, faults, self.faults.latched, speed, kappa, kappa_ref,
+                              clamped, rate_limited, adaptation, projected)
+        return ControlOutput(tau, parts["u_M"], parts["F_Ic"], parts["x"], parts["dx"],
+                             parts["ref"], parts["e"], parts["de"], parts["r"], parts["F_I"],
+                             parts["e_I"], parts["estimate"], report)
 
 
 def build_controller(p: ParamSet, sim: ParamSet | None = None, true_chain: ClosedChain | None = None):

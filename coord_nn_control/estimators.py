@@ -3,9 +3,27 @@
 * :class:`NetworkEstimator`: the RBF networks of eqs (29)-(31), adapted by (35)-(37);
 * :class:`ModelEstimator`: the analytic model of a closed chain (exact or nominal parameters),
   or only its gravity term (the PD-plus-gravity baseline); it does not adapt.
+
+Robust adaptation (:class:`Robustness`, parameter ``adaptation_robustness``): the paper's laws
+(35)-(37) integrate every correlation of r_o with the activations, so measurement noise and
+disturbances the networks cannot represent make the weights drift. The classical remedies,
+each with ``theta0`` the initial weights (the fit to the nominal model, or zero) and
+``Gamma xi r`` the paper's rate of one weight:
+
+* ``sigma``: leakage ``theta' = Gamma xi r - sigma (theta - theta0)`` (sigma in 1/s);
+* ``e_modification``: ``theta' = Gamma xi r - nu |r_o| (theta - theta0)`` (nu =
+  ``e_modification_gain``), a leak that vanishes with the tracking error;
+* ``projection``: after each Euler step, each family's deviation ``theta_F - theta0_F`` is
+  scaled back onto the ball of radius ``weight_bound`` (Frobenius norm, one radius per
+  family D, C, G): a radius around the initial weights, not a bound on ``|theta_F|``, so the
+  prior knowledge in theta0 is kept whatever its norm (~4000 for the Section 5 fit). Scaling
+  onto a ball is the projection onto a convex set, so it never moves the weights away from
+  any true weights inside the ball (the Lyapunov argument survives);
+* ``dead_zone``: no adaptation while ``|r_o| < dead_zone`` (Euclidean norm).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +57,31 @@ class Weights:
         a, b = self.D.size, self.D.size + self.C.size
         return Weights(v[:a].reshape(self.D.shape), v[a:b].reshape(self.C.shape),
                        v[b:].reshape(self.G.shape))
+
+
+#: Values of the parameter ``adaptation_robustness``.
+ROBUSTNESS = ("none", "sigma", "e_modification", "projection", "dead_zone")
+
+
+@dataclass(frozen=True)
+class Robustness:
+    """Which remedy against weight drift (see the module docstring) and its constants."""
+
+    kind: str = "none"
+    sigma: float = 0.0
+    e_gain: float = 0.0
+    bound: tuple[float, float, float] = (math.inf, math.inf, math.inf)
+    dead_zone: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ROBUSTNESS:
+            raise ValueError(f"adaptation_robustness: {self.kind!r} is not one of "
+                             f"{list(ROBUSTNESS)}")
+
+    def finite(self) -> bool:
+        """The constants the chosen remedy uses are finite (a bound may be inf)."""
+        return all(math.isfinite(v) for v in (self.sigma, self.e_gain, self.dead_zone)) \
+            and not any(math.isnan(b) for b in self.bound)
 
 
 @dataclass(frozen=True)
@@ -87,6 +130,41 @@ class NetworkEstimator:
         return Weights(g_D * RBFFamily.direction(xi_D, r, xr2),
                        g_C * RBFFamily.direction(xi_C, r, xr1),
                        g_G * RBFFamily.direction(xi_G, r))
+
+    def robust_rates(self, rates: Weights, r: np.ndarray, weights: Weights,
+                     rob: Robustness) -> Weights | None:
+        """The paper's ``rates`` with the leakage of ``sigma`` / ``e_modification``; None in
+        the dead zone (no update). ``projection`` acts in :meth:`advance` instead."""
+        if rob.kind == "dead_zone":
+            return None if float(np.linalg.norm(r)) < rob.dead_zone else rates
+        if rob.kind == "sigma":
+            leak = rob.sigma
+        elif rob.kind == "e_modification":
+            leak = rob.e_gain * float(np.linalg.norm(r))
+        else:
+            return rates
+        w0 = self.initial
+        return Weights(rates.D - leak * (weights.D - w0.D), rates.C - leak * (weights.C - w0.C),
+                       rates.G - leak * (weights.G - w0.G))
+
+    def advance(self, weights: Weights, dt: float, rates: Weights,
+                rob: Robustness) -> tuple[Weights, bool]:
+        """One Euler step of the adaptive laws and, with ``projection``, each family's
+        deviation from the initial weights scaled back to ``weight_bound``; returns the new
+        weights and whether the projection acted."""
+        new = weights.axpy(dt, rates)
+        if rob.kind != "projection":
+            return new, False
+        out, acted = [], False
+        for w, w0, bound in zip((new.D, new.C, new.G), (self.initial.D, self.initial.C,
+                                                        self.initial.G), rob.bound):
+            dev = w - w0
+            size = float(np.sqrt(np.sum(dev * dev)))
+            if size > bound:
+                w = w0 + dev * (bound / size)
+                acted = True
+            out.append(w)
+        return Weights(*out), acted
 
 
 class ModelEstimator:

@@ -92,6 +92,43 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
           "reference arm's q (and q') (Remark 4.1)", choices=("object", "joints"),
           read_only=True),
     Param("reference_arm", 1, "arm (1-based) used by Remark 4.1", low=1, read_only=True),
+    # safety guards (coord_nn_control.safety; README "Safety guards (core)")
+    Param("torque_limit", [300.0], "joint torque limit: every command is clamped to |tau| <= "
+          "this, N m (one value, one per joint or one per joint of every arm; 0: no limit)",
+          low=0.0, read_only=True),
+    Param("torque_rate_limit", [30000.0], "limit on the change of a joint torque between "
+          "consecutive commands, N m/s: at most this times time_step per step (one value, one "
+          "per joint or one per joint of every arm; 0: no limit)", low=0.0, read_only=True),
+    Param("singular_slowdown", 10.0, "condition number of J_e (worst arm) above which the "
+          "reference slows down: its clock runs at s = (singular_hold - kappa) / "
+          "(singular_hold - singular_slowdown)", low=1.0, read_only=True),
+    Param("singular_hold", 30.0, "condition number of J_e (worst arm) from which the controller "
+          "holds instead of tracking; 0 switches the slowdown and this hold off (J_e below "
+          "min_singular_value still holds)", low=0.0, read_only=True),
+    Param("hold_K_p", [200.0, 200.0, 20.0], "safe hold: stiffness K_hold_p of u_M = "
+          "G^_M(x_hold) + K_hold_p (x_hold - x_o) - K_hold_d x_o', N/m, N/m, N m/rad", low=0.0,
+          lengths=(3,)),
+    Param("hold_K_d", [60.0, 60.0, 6.0], "safe hold: damping K_hold_d, N s/m, N s/m, N m s/rad",
+          low=0.0, lengths=(3,)),
+    Param("hold_joint_damping", 20.0, "safe hold: joint damping K_hold_q, tau = (32) - "
+          "K_hold_q q'; it scales with the arms' inertia near a singularity, where the "
+          "object-space damping cannot stop them, N m s/rad", low=0.0),
+    Param("latch_faults", True, "a fault latches the safe hold until clear_faults() "
+          "(acknowledge); false: tracking resumes with the first clean step", read_only=True),
+    Param("adaptation_robustness", "none", "remedy against weight drift: 'none' (the paper's "
+          "(35)-(37)), 'sigma' (leakage), 'e_modification' (leakage times norm(r_o)), "
+          "'projection' (deviation from the initial weights bounded), 'dead_zone'",
+          choices=("none", "sigma", "e_modification", "projection", "dead_zone")),
+    Param("sigma", 0.1, "'sigma': leakage rate of every weight towards its initial value, "
+          "theta' = Gamma xi r - sigma (theta - theta0), 1/s", low=0.0),
+    Param("e_modification_gain", 1.0, "'e_modification': theta' = Gamma xi r - nu norm(r_o) "
+          "(theta - theta0), nu in 1/m", low=0.0),
+    Param("weight_bound", [5.0, 2.0, 30.0], "'projection': radius of each family's weight "
+          "deviation norm(theta_F - theta0_F) (Frobenius) from its initial weights, for D, C, G "
+          "(one value: all three); the default is twice the largest deviation of the Section 5 "
+          "runs", low=0.0, lengths=(1, 3)),
+    Param("dead_zone", 0.01, "'dead_zone': no adaptation while norm(r_o) (Euclidean) is "
+          "below this; set it to the error that noise and disturbances alone cause", low=0.0),
 )
 
 

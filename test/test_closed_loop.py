@@ -59,13 +59,18 @@ def test_filtered_internal_force_law_shrinks_like_one_over_one_plus_KI(adaptive)
 
 
 def test_paper_law_diverges_in_the_sampled_loop_at_KI_5_but_not_at_0_8():
-    log, _ = run(1.0, internal_force_law="paper", K_I=[5.0])
+    # the law itself: the torque guards off (they would saturate the divergence, below)
+    log, _ = run(1.0, internal_force_law="paper", K_I=[5.0], torque_limit=[0.0],
+                 torque_rate_limit=[0.0])
     assert log.diverged_at is not None and log.diverged_at < 0.1
     e_I = np.linalg.norm(log.arrays()["e_I"].reshape(len(log.t), -1), axis=1)
     growth = e_I[3:] / e_I[2:-1]
     assert np.median(growth) == pytest.approx(5.0, rel=0.05)      # e_I(k+1) = -K_I e_I(k) + w
     _, stable = run(1.0, internal_force_law="paper", K_I=[0.8])
     assert stable["max_e_I"] < 40.0
+    # with the default torque guards the same unstable law saturates at the torque limit
+    guarded, merit = run(1.0, internal_force_law="paper", K_I=[5.0])
+    assert guarded.diverged_at is None and merit["max_abs_tau"] <= 300.0
 
 
 def test_continuous_loop_gives_the_papers_bound_for_law_33():

@@ -8,7 +8,6 @@ from coord_nn_control.controller import (AdaptiveController, ControllerInputErro
 from coord_nn_control.estimators import NetworkEstimator, Weights
 from coord_nn_control.params import controller_params
 from coord_nn_control.rbf import RBFFamily
-from coord_sim.errors import SingularConfigurationError
 from coord_sim.params import build_chain, sim_params
 
 X0 = np.array([-0.30, 0.55, -0.06])
@@ -223,19 +222,36 @@ def test_runtime_gain_changes_are_validated(section5):
     ctrl.set_params(adapt=True)
 
 
-def test_bad_measurements_raise_and_never_give_nan_torque(section5):
+def test_bad_measurements_hold_and_never_give_nan_torque(section5):
+    """Non-finite measurements are faults, not errors: the safe hold (finite torque, within
+    the limits), a reported fault, weights untouched. Wrong shapes and a missing object state
+    are programming errors and still raise ControllerInputError before anything changes."""
     sim, chain, ctrl, _ = section5
+    ctrl.reset()
+    ctrl.clear_faults()
     s = chain.state(X0, np.zeros(3))
     good = dict(t=0.0, q=s.q, dq=s.dq, F_e=np.zeros((2, 3)), x_o=X0, dx_o=np.zeros(3))
+    ctrl.step(Measurement(**good))                               # a last good state
     weights = ctrl.weights
-    for field, bad in [("q", np.full((2, 3), np.nan)), ("dq", np.zeros(6)),
-                       ("F_e", np.array([[np.inf, 0, 0], [0, 0, 0]])), ("x_o", None),
-                       ("dx_o", [0.0, np.nan, 0.0]), ("t", np.nan)]:
+    for field, bad in [("dq", np.zeros(6)), ("x_o", None), ("q", "abc")]:
         with pytest.raises(ControllerInputError):
             ctrl.step(Measurement(**{**good, field: bad}))
+    assert ctrl.weights is weights and not ctrl.fault_status.latched
+    for field, bad in [("q", np.full((2, 3), np.nan)),
+                       ("F_e", np.array([[np.inf, 0, 0], [0, 0, 0]])),
+                       ("dx_o", [0.0, np.nan, 0.0]), ("t", np.nan)]:
+        out = ctrl.step(Measurement(**{**good, field: bad}))
+        assert np.isfinite(out.tau).all() and np.abs(out.tau).max() <= 300.0
+        assert out.safety.holding and out.safety.faults[0].kind.value == "non_finite_input"
+        assert field in out.safety.faults[0].message
     assert ctrl.weights is weights                               # no update from bad input
-    # a stretched-out arm: singular J_e is reported, not turned into huge torques
+    assert ctrl.fault_status.counts == {"non_finite_input": 4}
+    ctrl.clear_faults()
+    # a stretched-out arm: singular J_e is held, not turned into huge torques
     q = s.q.copy()
     q[0, 1] = 0.0
-    with pytest.raises(SingularConfigurationError):
-        ctrl.step(Measurement(**{**good, "q": q}))
+    out = ctrl.step(Measurement(**{**good, "q": q}))
+    assert out.safety.holding and out.safety.faults[0].kind.value == "singular"
+    assert np.isfinite(out.tau).all() and ctrl.weights is weights
+    ctrl.clear_faults()
+    ctrl.reset()

@@ -65,3 +65,16 @@ controller:
     object_state_source: measured
     network_input: object
     reference_arm: 1
+    torque_limit: [300.0]
+    torque_rate_limit: [30000.0]
+    singular_slowdown: 10.0
+    singular_hold: 30.0
+    hold_K_p: [200.0, 200.0, 20.0]
+    hold_K_d: [60.0, 60.0, 6.0]
+    hold_joint_damping: 20.0
+    latch_faults: true
+    adaptation_robustness: none
+    sigma: 0.1
+    e_modification_gain: 1.0
+    weight_bound: [5.0, 2.0, 30.0]
+    dead_zone: 0.01
