@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -72,17 +71,6 @@ def parameter_file(out: Path, rate: float, duration: float) -> Path:
     return path
 
 
-def _stop(proc: subprocess.Popen, grace: float = 5.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(grace)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
-
-
 def run_once(rate: float, duration: float, out: Path) -> dict:
     """One real-time run; returns the raw timestamps and the per-run figures."""
     import rclpy
@@ -90,7 +78,7 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from coord_nn_control.launcher import NODES
+    from coord_nn_control.launcher import NODES, stop_process
     from msg_config import topics as T
 
     out.mkdir(parents=True, exist_ok=True)
@@ -153,7 +141,7 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
                 procs["simulator"].poll() is None and time.perf_counter() - settle < 10.0):
             executor.spin_once(timeout_sec=0.01)
     finally:
-        codes = {name: _stop(proc) for name, proc in procs.items()}
+        codes = {name: stop_process(proc) for name, proc in procs.items()}
         for f in logs.values():
             f.close()
         executor.shutdown()

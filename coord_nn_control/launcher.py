@@ -81,7 +81,8 @@ def case_parameter_file(base: Path, case: str, sim: ParamSet, out: Path,
     return path
 
 
-def _stop(proc: subprocess.Popen, grace: float = 5.0) -> int:
+def stop_process(proc: subprocess.Popen, grace: float = 5.0) -> int:
+    """SIGINT, then SIGKILL after ``grace`` seconds; returns the exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -138,7 +139,7 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float) -> dict[str,
         while time.perf_counter() - settle < 0.5:          # the last command in flight
             executor.spin_once(timeout_sec=0.05)
     finally:
-        codes = {name: _stop(proc) for name, proc in procs.items()}
+        codes = {name: stop_process(proc) for name, proc in procs.items()}
         for f in logs.values():
             f.close()
         recorder.close()
