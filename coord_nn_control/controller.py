@@ -426,6 +426,9 @@ class AdaptiveController:
                                                       dq[self.ref_arm])
                     if _finite(x, dx):
                         state = _Pose(q, dq, x, dx)
+                    else:
+                        faults.append(Fault(FaultKind.INVALID_STATE, t_f, "the object state "
+                                            "from the joints is non-finite"))
                 except (CoordSimError, np.linalg.LinAlgError) as exc:
                     faults.append(Fault(FaultKind.INVALID_STATE, t_f, str(exc)))
         if state is not None:
@@ -498,7 +501,7 @@ class AdaptiveController:
         of a singularity the object, lagging behind, has not reached yet."""
         x = self.gains.trajectory(t_ref).x
         if not _finite(x):
-            return math.nan                       # reported as a reference fault by _track
+            return math.nan                       # _step reports a reference fault
         try:
             q = self.kin.joint_positions(x)
         except CoordSimError:

@@ -93,7 +93,7 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
           read_only=True),
     Param("reference_arm", 1, "arm (1-based) used by Remark 4.1", low=1, read_only=True),
     # safety guards (coord_nn_control.safety; README "Safety guards (core)")
-    Param("torque_limit", [300.0], "joint torque limit: every command is clamped to |tau| <= "
+    Param("torque_limit", [300.0], "joint torque limit: every command is clamped to abs(tau) <= "
           "this, N m (one value, one per joint or one per joint of every arm; 0: no limit)",
           low=0.0, read_only=True),
     Param("torque_rate_limit", [30000.0], "limit on the change of a joint torque between "

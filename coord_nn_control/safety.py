@@ -110,10 +110,11 @@ class SafetyReport:
     ``latched``: a fault is latched (see :class:`FaultMonitor`); ``speed``: the reference
     clock's rate s (1: full speed, 0: stopped); ``condition``: the largest condition number of
     the arms' J_e (nan if unknown); ``reference_condition``: the same at the reference pose
-    one step ahead (inf: out of reach; nan: not computed); ``clamped`` / ``rate_limited``: torque elements changed by
-    the torque limit / the rate limit in this step; ``adaptation``: 'on', 'off' (adaptation
-    switched off or no networks), 'frozen' (holding or bad update) or 'dead_zone'
-    (|r_o| inside the dead zone); ``projected``: the weight projection acted.
+    one step ahead (inf: out of reach; nan: not computed); ``clamped`` / ``rate_limited``:
+    torque elements changed by the torque limit / the rate limit in this step;
+    ``adaptation``: 'on', 'off' (adaptation switched off or no networks), 'frozen' (holding
+    or bad update) or 'dead_zone' (|r_o| inside the dead zone); ``projected``: the weight
+    projection acted.
     """
 
     holding: bool = False
