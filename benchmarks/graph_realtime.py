@@ -31,9 +31,6 @@ Each figure is the median over the repeated runs (3; 1 with ``--quick``).
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -78,7 +75,7 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from coord_nn_control.launcher import NODES, stop_process
+    from coord_nn_control.launcher import start_node, stop_process
     from msg_config import topics as T
 
     out.mkdir(parents=True, exist_ok=True)
@@ -121,10 +118,7 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
                 raise TimeoutError(f"timed out waiting for {what}")
 
     def launch(name):
-        logs[name] = open(out / f"{name}.log", "w")
-        procs[name] = subprocess.Popen(
-            [sys.executable, "-m", NODES[name], "--ros-args", "--params-file", str(params)],
-            stdout=logs[name], stderr=subprocess.STDOUT, env=os.environ.copy())
+        procs[name], logs[name] = start_node(name, params, out)
 
     try:
         # controller first (its weight fit takes seconds): the simulator's clock starts at once

@@ -81,6 +81,16 @@ def case_parameter_file(base: Path, case: str, sim: ParamSet, out: Path,
     return path
 
 
+def start_node(name: str, params_file: Path, out: Path):
+    """Start node ``name`` (of NODES) as a process from ``params_file``; its output goes to
+    ``out/NAME.log``. Returns the process and the open log file."""
+    log = open(out / f"{name}.log", "w")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", NODES[name], "--ros-args", "--params-file", str(params_file)],
+        stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+    return proc, log
+
+
 def stop_process(proc: subprocess.Popen, grace: float = 5.0) -> int:
     """SIGINT, then SIGKILL after ``grace`` seconds; returns the exit code."""
     if proc.poll() is None:
@@ -109,11 +119,8 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float) -> dict[str,
     procs, logs = {}, {}
     start = time.perf_counter()
     try:
-        for name, module in NODES.items():
-            logs[name] = open(out / f"{name}.log", "w")
-            procs[name] = subprocess.Popen(
-                [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file)],
-                stdout=logs[name], stderr=subprocess.STDOUT, env=os.environ.copy())
+        for name in NODES:
+            procs[name], logs[name] = start_node(name, params_file, out)
             if name == "simulator":
                 # the simulator starts once the controller is up: by then the recorder must
                 # see the simulator's topics, so that it records from state 0 on
