@@ -260,6 +260,15 @@ class AdaptiveController:
         self.faults.clear()
         self._hold_target = None
 
+    def new_source(self, restarted: bool) -> None:
+        """The measurements come from a new source (the old one was lost, e.g. a restarted
+        plant): the hold re-captures at the next measured pose instead of pulling towards a
+        pose of the old source; with ``restarted`` (its time began again) the reference
+        clock starts again, as after :meth:`reset`. Latched faults stay."""
+        self._last_state = self._last_good = self._hold_target = None
+        if restarted:
+            self._t_last, self._lag, self._speed_prev = None, 0.0, 1.0
+
     @property
     def fault_status(self) -> FaultStatus:
         """Latched flag, first and last fault and counts per kind, for a node to report."""
@@ -376,17 +385,17 @@ class AdaptiveController:
             return self._step(fields)
 
     def safe_hold(self, t: float | None = None, kind: FaultKind = FaultKind.STALE,
-                  message: str = "no fresh measurement") -> ControlOutput:
+                  message: str = "no fresh measurement", latch: bool = True) -> ControlOutput:
         """The safe hold without a new measurement (for a node whose inputs are stale or
-        missing): reports ``kind`` and holds at the last good pose, computed from the last
-        usable measured state."""
+        missing): reports ``kind`` (latching it only with ``latch``) and holds at the last
+        good pose, computed from the last usable measured state."""
         t_f = t if t is not None and math.isfinite(t) else self._fault_time()
         with np.errstate(all="ignore"):
             elapsed = self._elapsed(t_f)
             faults = [Fault(kind, t_f, message)]
             parts = self._hold(None, None, faults, t_f)
             for fault in faults:
-                self.faults.report(fault)
+                self.faults.report(fault, latch)
             if math.isfinite(t_f):
                 self._t_last = t_f
             return self._finish(parts, t_f, elapsed, 0.0, math.nan, tuple(faults), True,

@@ -1,5 +1,6 @@
 """The controller node: :class:`~coord_nn_control.controller.AdaptiveController` behind the
-topics of :mod:`msg_config.topics`. Every number comes from the core; this module moves data.
+topics of :mod:`msg_config.topics`. Every number comes from the core; this module moves data
+and watches the inputs.
 
 Subscribes to ``joint_states``, ``armI/wrench`` and (when ``object_state_source`` is
 ``measured``) ``object/pose`` and ``object/twist``; pairs the messages of one instant by their
@@ -12,33 +13,58 @@ answered once every command publisher is matched to a subscriber (a command publ
 earlier would be lost, and a lock-step simulator would wait for it forever); until then the
 newest complete instant waits, and one superseded while waiting is counted as ``unmatched``.
 
+Watching the inputs (issue 6; the README's guard table lists the parameters):
+
+* no complete measurement for ``stale_timeout`` (wall clock), or a missed QoS deadline on a
+  state topic: the safe hold is published (every ``stale_timeout / 2``), adaptation frozen;
+  fresh measurements resume tracking;
+* no measurement for ``fault_timeout``, or the liveliness of the ``joint_states`` publisher
+  lost: a latched fault (the source is lost); measurements from a new source (a restarted
+  simulator, whose time may begin again) are held at their own pose until ``~/rearm``;
+* while the simulator reports lock-step on ``simulator/status`` it waits for the controller,
+  so a wall-clock gap is no fault and no hold is published (a command would be taken as the
+  answer to a state); a lost liveliness still latches.
+
+Events and counters (cycles served, drops, holds, QoS events, checkpoints) go to
+``controller/status`` as JSON, on each event and every ``status_period``.
+
 Every controller parameter is a ROS parameter with a descriptor; runtime gains
 (:data:`~coord_nn_control.controller.RUNTIME_GAINS`) may change while running and are validated
 as a whole (a rejected change keeps the old values and says why); the rest is read-only.
-Services ``~/reset_weights`` and ``~/save_weights`` (std_srvs/Trigger).
+Services (std_srvs/Trigger): ``~/reset_weights``, ``~/save_weights`` (a checkpoint to
+``weights_file``, see :mod:`coord_nn_control.checkpoint`), ``~/rearm`` (clears latched faults
+once fresh measurements arrive). With ``weights_file`` set, the weights are restored from it
+at start (a rejected checkpoint is reported and the initial weights used), checkpointed every
+``checkpoint_period`` of measurement time in a background thread, and at shutdown.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
-import tempfile
 from collections import Counter
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from coord_nn_control.controller import (RUNTIME_GAINS, ControllerInputError, Measurement,
-                                         build_controller)
+from coord_nn_control import checkpoint
+from coord_nn_control.controller import (RUNTIME_GAINS, ControllerInputError, ControlOutput,
+                                         Measurement, build_controller)
+from coord_nn_control.estimators import Weights
 from coord_nn_control.params import CONTROLLER_PARAMS
+from coord_nn_control.safety import FaultKind
 from coord_sim.errors import CoordSimError
 from msg_config import topics as T
-from msg_config.node_params import CONTROLLER_NODE_PARAMS
 from msg_config.node_main import run_node
+from msg_config.node_params import CONTROLLER_NODE_PARAMS
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
+from msg_config.status import StatusReporter
 
 #: Incomplete instants kept while waiting for their other messages.
 PENDING_STAMPS = 50
@@ -50,7 +76,11 @@ class ControllerNode(Node):
     """The adaptive controller as a ROS 2 node (see the module docstring).
 
     Public attributes: ``controller`` (the core), ``fit`` (weight-fit errors), ``steps``
-    (control steps done), ``dropped`` (Counter of dropped inputs by reason), ``last_output``.
+    (control steps answered from measurements), ``dropped`` (Counter of dropped inputs by
+    reason), ``holds`` (safe holds published without a measurement, by cause), ``qos_events``
+    (Counter: deadline_missed, liveliness_lost, liveliness_regained, incompatible_qos),
+    ``checkpoints`` (Counter: written, failed, restored, rejected), ``plant_mode`` (what the
+    simulator reported, or None), ``last_output``.
     """
 
     def __init__(self, node_name: str = "controller", **node_kwargs):
@@ -63,7 +93,10 @@ class ControllerNode(Node):
 
     def _configure(self) -> None:
         params = declare_table(self, CONTROLLER_PARAMS)
-        self.settings = declare_table(self, CONTROLLER_NODE_PARAMS)
+        self.settings = s = declare_table(self, CONTROLLER_NODE_PARAMS)
+        if 0 < s.fault_timeout < s.stale_timeout:
+            raise ParameterError(f"fault_timeout ({s.fault_timeout}) must not be shorter than "
+                                 f"stale_timeout ({s.stale_timeout})")
         try:
             self.controller, info = build_controller(params)
         except (CoordSimError, ValueError) as exc:
@@ -74,18 +107,51 @@ class ControllerNode(Node):
         self._names = T.joint_names(self._m, self._n)
         self.steps = 0
         self.dropped: Counter = Counter()
-        self.last_output = None
+        self.holds: Counter = Counter()
+        self.qos_events: Counter = Counter()
+        self.checkpoints: Counter = Counter()
+        self.plant_mode: str | None = None
+        self.last_output: ControlOutput | None = None
         self._pending: dict[int, dict] = {}
         self._last_stamp = -1
-        sub = self.create_subscription
-        self._subs = [
-            sub(T.JOINT_STATE_TYPE, T.JOINT_STATES, lambda m: self._on("joints", m), T.STATE_QOS),
-            sub(T.POSE_TYPE, T.OBJECT_POSE, lambda m: self._on("pose", m), T.STATE_QOS),
-            sub(T.TWIST_TYPE, T.OBJECT_TWIST, lambda m: self._on("twist", m), T.STATE_QOS),
-            *(sub(T.WRENCH_TYPE, T.wrench_topic(i + 1), lambda m, i=i: self._on(i, m),
-                  T.STATE_QOS) for i in range(self._m))]
+        self._stream = (None, None)           # first and last stamp of the current source
+        self._cycles_before = 0               # control periods of earlier (lost) sources
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_fresh: int | None = None   # steady ns of the last complete measurement
+        self._stale = False                   # holding for want of measurements
+        self._source_lost = False             # latched: the measurements' source is gone
+        self._alive: int | None = None        # live joint_states publishers (QoS liveliness)
+        self._status = StatusReporter(self, T.CONTROLLER_STATUS, self.counters)
+
+        self._writer = ThreadPoolExecutor(1, thread_name_prefix="checkpoint")
+        self._write: Future | None = None
+        self._checkpoint_t: float | None = None
+        if s.weights_file and s.restore_weights:
+            self._restore(s.weights_file)
+
+        qos = T.state_qos(s.state_deadline, s.liveliness_lease)
+
+        def events(topic: str) -> SubscriptionEventCallbacks:
+            return SubscriptionEventCallbacks(
+                deadline=lambda info: self._on_deadline(topic, info),
+                liveliness=(lambda info: self._on_liveliness(info)) if topic == T.JOINT_STATES
+                else None,
+                incompatible_qos=lambda info: self._on_incompatible(topic, info))
+
+        def state_sub(msg_type, topic: str, key):
+            return self.create_subscription(msg_type, topic, lambda msg: self._on(key, msg),
+                                            qos, event_callbacks=events(topic))
+        measured = self.controller.gains.measured_object
+        self._subs = [state_sub(T.JOINT_STATE_TYPE, T.JOINT_STATES, "joints"),
+                      *(state_sub(T.WRENCH_TYPE, T.wrench_topic(i + 1), i)
+                        for i in range(self._m)),
+                      *((state_sub(T.POSE_TYPE, T.OBJECT_POSE, "pose"),
+                         state_sub(T.TWIST_TYPE, T.OBJECT_TWIST, "twist")) if measured else ()),
+                      self.create_subscription(T.STATUS_TYPE, T.SIMULATOR_STATUS,
+                                               self._on_plant_status, T.STATUS_QOS)]
         self.create_service(Trigger, "~/reset_weights", self._reset)
         self.create_service(Trigger, "~/save_weights", self._save)
+        self.create_service(Trigger, "~/rearm", self._rearm)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # publishers last: a lock-step simulator starts once it sees the command publishers,
         # and by then every subscription above exists
@@ -95,8 +161,38 @@ class ControllerNode(Node):
                                                 T.COMMAND_QOS) for i in range(self._m)]
         self._waiting: tuple[int, dict] | None = None      # complete, awaiting matching
         self._match_timer = self.create_timer(MATCH_POLL, self._answer_waiting,
-                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
+                                              clock=self._steady)
         self._match_timer.cancel()
+        watch = min(t for t in (s.stale_timeout, s.fault_timeout, math.inf) if t > 0)
+        if math.isfinite(watch):
+            self.create_timer(watch / 2, self._watchdog, clock=self._steady)
+        self.create_timer(s.status_period, self._heartbeat, clock=self._steady)
+
+    # --- counters and status ----------------------------------------------------------------
+    @property
+    def cycles(self) -> int:
+        """Control periods from the first to the last measured instant (of every source)."""
+        first, last = self._stream
+        if first is None:
+            return self._cycles_before
+        return self._cycles_before + round((last - first) / (self.controller.dt * 1e9)) + 1
+
+    def counters(self) -> dict:
+        """What every status event carries."""
+        cycles = self.cycles
+        fault = self.controller.fault_status
+        return {"steps": self.steps, "cycles": cycles,
+                "served": self.steps / cycles if cycles else None,
+                "dropped": dict(self.dropped), "holds": dict(self.holds),
+                "qos_events": dict(self.qos_events), "checkpoints": dict(self.checkpoints),
+                "holding": bool(self._stale or self.last_output is not None
+                                and self.last_output.safety.holding),
+                "latched": fault.latched, "fault": fault.as_dict()["first"],
+                "plant_mode": self.plant_mode}
+
+    def _heartbeat(self) -> None:
+        self._status.report("status", f"{self.steps} steps served of {self.cycles} cycles",
+                            "debug", throttle=False)
 
     # --- input ------------------------------------------------------------------------------
     def _drop(self, reason: str, text: str) -> None:
@@ -144,6 +240,94 @@ class ControllerNode(Node):
             self._pending.pop(oldest)
             self._drop("incomplete", f"instant {oldest} ns never completed")
 
+    def _on_plant_status(self, msg) -> None:
+        try:
+            fields = T.status_fields(msg)
+        except T.MessageError:
+            return
+        if fields["event"] == "configured" and fields.get("mode") != self.plant_mode:
+            self.plant_mode = fields.get("mode")
+            self._status.report("plant_mode", f"the simulator runs in {self.plant_mode} mode",
+                                "info", throttle=False)
+
+    # --- watching the inputs ----------------------------------------------------------------
+    @property
+    def _lockstep(self) -> bool:
+        return self.plant_mode == "lockstep"
+
+    def _gap(self) -> float:
+        """Wall-clock seconds since the last complete measurement."""
+        return (self._steady.now().nanoseconds - self._last_fresh) / 1e9
+
+    def _watchdog(self) -> None:
+        if self._last_fresh is None or self._lockstep:
+            return
+        s, gap = self.settings, self._gap()
+        if 0 < s.fault_timeout <= gap and not self._source_lost:
+            self._lose_source(FaultKind.STALE, f"no measurement for {gap:.3f} s "
+                              f"(fault_timeout {s.fault_timeout} s)")
+        elif gap >= (s.stale_timeout or s.fault_timeout):
+            self._hold_stale(f"no measurement for {gap * 1e3:.1f} ms")
+
+    def _hold_stale(self, reason: str) -> None:
+        """Publish the safe hold without a new measurement (not latching by itself)."""
+        if not self._stale:
+            self._status.report("stale", f"{reason}: holding, adaptation frozen",
+                                throttle=False)
+        self._stale = True
+        self.holds["stale"] += 1
+        self._publish(self.controller.safe_hold(message=reason, latch=False), self._t_last())
+
+    def _lose_source(self, kind: FaultKind, reason: str) -> None:
+        """A latched fault: the source of the measurements is gone. The next measurements are
+        taken as a new source (its stamps may begin again)."""
+        self._source_lost, self._stale = True, True
+        first, last = self._stream
+        if first is not None:
+            self._cycles_before = self.cycles
+        self._stream = (None, last)
+        self._last_stamp = -1
+        self._pending.clear()
+        self._waiting = None
+        out = self.controller.safe_hold(kind=kind, message=reason)
+        self._status.report("fault", f"{reason}: holding until ~/rearm", "error",
+                            throttle=False, kind=kind.value)
+        if not self._lockstep:
+            self.holds[kind.value] += 1
+            self._publish(out, self._t_last())
+
+    def _t_last(self) -> float:
+        """The last measured instant (s; nan before any)."""
+        last = self._stream[1]
+        return last / 1e9 if last is not None else math.nan
+
+    def _on_deadline(self, topic: str, info) -> None:
+        self.qos_events["deadline_missed"] += info.total_count_change
+        self._status.report("deadline_missed", f"{topic}: QoS deadline missed "
+                            f"({info.total_count} in all)", topic=topic)
+        if self._last_fresh is not None and not self._lockstep and not self._source_lost:
+            self._hold_stale(f"{topic}: QoS deadline {self.settings.state_deadline} s missed")
+
+    def _on_liveliness(self, info) -> None:
+        was, self._alive = self._alive, info.alive_count
+        if info.alive_count_change > 0 and was == 0:
+            self.qos_events["liveliness_regained"] += 1
+            self._status.report("liveliness_regained", "the joint_states publisher is alive "
+                                "again", "info", throttle=False)
+        if info.alive_count == 0 and info.not_alive_count_change > 0:
+            self.qos_events["liveliness_lost"] += 1
+            if not self._source_lost:
+                self._lose_source(FaultKind.LIVELINESS_LOST, "the joint_states publisher "
+                                  "lost its liveliness")
+
+    def _on_incompatible(self, topic: str, info) -> None:
+        self.qos_events["incompatible_qos"] += info.total_count_change
+        self._status.report("incompatible_qos", f"{topic}: a publisher offers QoS this node "
+                            f"cannot accept (policy {info.last_policy_kind}); its messages are "
+                            f"not received. Its deadline and liveliness lease must be at most "
+                            f"state_deadline and liveliness_lease (0: none requested)",
+                            "error", topic=topic)
+
     # --- control ----------------------------------------------------------------------------
     def _matched(self) -> bool:
         return all(pub.get_subscription_count() > 0 for pub in self._cmd_pubs)
@@ -167,6 +351,24 @@ class ControllerNode(Node):
             waiting, self._waiting = self._waiting, None
             self._control(*waiting)
 
+    def _fresh(self, stamp: int) -> None:
+        """Book-keeping of a complete measurement: a new source, the end of a gap."""
+        first, last = self._stream
+        if first is None:
+            if self._source_lost:
+                restarted = last is not None and stamp <= last
+                self.controller.new_source(restarted)
+                self._status.report("source", f"measurements again at t = {stamp / 1e9:.6g} s"
+                                    f"{' (time restarted)' if restarted else ''}; holding "
+                                    f"until ~/rearm", throttle=False)
+            first = stamp
+        elif self._stale and not self._source_lost:
+            self._status.report("fresh", f"fresh measurements after {self._gap() * 1e3:.1f} "
+                                f"ms: tracking", "info", throttle=False)
+            self._stale = False
+        self._stream = (first, stamp)
+        self._last_fresh = self._steady.now().nanoseconds
+
     def _control(self, stamp: int, entry: dict) -> None:
         for old in [s for s in self._pending if s < stamp]:
             self._pending.pop(old)
@@ -181,20 +383,93 @@ class ControllerNode(Node):
         except ControllerInputError as exc:
             self._drop("malformed", str(exc))
             return
-        except CoordSimError as exc:
-            self._drop("singular", str(exc))
-            return
+        self._fresh(stamp)
+        self._publish(out, meas.t, used)
+        self.steps += 1
+        self._periodic_checkpoint(meas.t)
+
+    def _publish(self, out: ControlOutput, t: float, weights: Weights | None = None) -> None:
+        """The command and the diagnostics of ``out``, the output for measurement time ``t``
+        computed with ``weights`` (default: the current ones)."""
         for pub, tau in zip(self._cmd_pubs, out.tau):
             pub.publish(T.command_msg(tau))
-        est = out.estimate
+        est, safety = out.estimate, out.safety
+        weights = weights if weights is not None else self.controller.weights
         self._diag_pub.publish(T.diagnostics_msg({
-            "t": meas.t, "e_o": out.e_o, "de_o": out.de_o, "r_o": out.r_o, "u_M": out.u_M,
-            "F_I": out.F_I, "e_I": out.e_I, "F_Ic": out.F_Ic,
-            "norm_D_hat": np.linalg.norm(est.D), "norm_C_hat": np.linalg.norm(est.C),
-            "norm_G_hat": np.linalg.norm(est.G),
-            "norm_weights": used.norm() if used is not None else 0.0}, self._m, self._n))
-        self.steps += 1
+            "t": t, "e_o": out.e_o,
+            "de_o": out.de_o, "r_o": out.r_o, "u_M": out.u_M, "F_I": out.F_I, "e_I": out.e_I,
+            "F_Ic": out.F_Ic, "norm_D_hat": np.linalg.norm(est.D),
+            "norm_C_hat": np.linalg.norm(est.C), "norm_G_hat": np.linalg.norm(est.G),
+            "norm_weights": weights.norm() if weights is not None else 0.0,
+            "holding": safety.holding, "latched": safety.latched, "speed": safety.speed},
+            self._m, self._n))
         self.last_output = out
+
+    # --- checkpoints ------------------------------------------------------------------------
+    def _restore(self, path: str) -> None:
+        if not os.path.exists(path):
+            self._status.report("checkpoint", f"no checkpoint at {path}: starting from the "
+                                "initial weights", "info", throttle=False)
+            return
+        try:
+            weights, extra = checkpoint.load(path, self.controller.estimator)
+            self.controller.set_weights(weights)
+        except (checkpoint.CheckpointError, ValueError) as exc:
+            self.checkpoints["rejected"] += 1
+            self._status.report("checkpoint_rejected", f"checkpoint rejected, starting from "
+                                f"the initial weights: {exc}", "error", throttle=False)
+            return
+        self.checkpoints["restored"] += 1
+        self._status.report("checkpoint_restored", f"weights restored from {path} (saved at "
+                            f"t = {extra.get('t')} s)", "info", throttle=False)
+
+    def _checkpoint_args(self) -> tuple:
+        w, t = self.controller.weights, self._t_last()
+        return (self.settings.weights_file, self.controller.estimator,
+                Weights(w.D.copy(), w.C.copy(), w.G.copy()),
+                {"t": t if math.isfinite(t) else None, "steps": self.steps})
+
+    def _periodic_checkpoint(self, t: float) -> None:
+        s = self.settings
+        if not s.weights_file or s.checkpoint_period <= 0 or self.controller.weights is None:
+            return
+        if self._checkpoint_t is None or t < self._checkpoint_t:
+            self._checkpoint_t = t             # the first measurement (of this source)
+        elif t - self._checkpoint_t >= s.checkpoint_period and \
+                (self._write is None or self._write.done()):
+            self._checkpoint_t = t
+            self._write = self._writer.submit(checkpoint.save, *self._checkpoint_args())
+            self._write.add_done_callback(self._written)
+
+    def _written(self, future: Future) -> None:
+        """(checkpoint thread) count the result of a periodic write."""
+        exc = future.exception()
+        self.checkpoints["failed" if exc else "written"] += 1
+        if exc:
+            self.get_logger().error(f"periodic checkpoint failed: {exc}",
+                                    throttle_duration_sec=1.0)
+
+    def _save_now(self) -> str:
+        """Write a checkpoint now (after any periodic write in flight); returns the path."""
+        if self._write is not None:
+            self._write.exception()
+        path = checkpoint.save(*self._checkpoint_args())
+        self.checkpoints["written"] += 1
+        return str(path)
+
+    def destroy_node(self) -> None:
+        """Write the last checkpoint (if any is configured), then destroy the node."""
+        writer = getattr(self, "_writer", None)
+        if writer is not None:
+            if self.settings.weights_file and self.controller.weights is not None \
+                    and self.steps:
+                try:
+                    self._save_now()
+                except checkpoint.CheckpointError as exc:
+                    self.get_logger().error(f"final checkpoint failed: {exc}")
+            writer.shutdown(wait=True)
+            self._writer = None
+        super().destroy_node()
 
     # --- parameters and services ------------------------------------------------------------
     def _on_set_parameters(self, parameters) -> SetParametersResult:
@@ -220,32 +495,38 @@ class ControllerNode(Node):
         return response
 
     def _save(self, request, response):
-        weights = self.controller.weights
-        path = self.settings.weights_file
-        if weights is None:
+        if self.controller.weights is None:
             response.success, response.message = False, "this estimator has no weights"
-            return response
-        temporary = None
-        try:
-            directory = os.path.dirname(os.path.abspath(path))
-            with tempfile.NamedTemporaryFile(dir=directory, suffix=".npz", delete=False) as f:
-                temporary = f.name
-                np.savez(f, D=weights.D, C=weights.C, G=weights.G)
-                f.flush()
-                os.fsync(f.fileno())
-            os.chmod(temporary, 0o644)            # as a plain file would be, not 0600
-            os.replace(temporary, path)
-            fd = os.open(directory, os.O_RDONLY)    # make the rename itself durable
+        elif not self.settings.weights_file:
+            response.success, response.message = False, "no weights_file is configured"
+        else:
             try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        except OSError as exc:
-            if temporary is not None and os.path.exists(temporary):
-                os.unlink(temporary)          # a failed save leaves nothing behind
-            response.success, response.message = False, f"cannot write {path}: {exc}"
+                response.success, response.message = True, f"weights saved to {self._save_now()}"
+            except checkpoint.CheckpointError as exc:
+                self.checkpoints["failed"] += 1
+                response.success, response.message = False, str(exc)
+        return response
+
+    def _rearm(self, request, response):
+        """Clear the latched faults, once the inputs are sound again."""
+        problems = []
+        if self._alive == 0:
+            problems.append("the joint_states publisher is not alive")
+        if self._last_fresh is None:
+            problems.append("no measurement yet")
+        elif self._source_lost and self._stream[0] is None:
+            problems.append("no measurement from a new source yet")
+        elif not self._lockstep and 0 < self.settings.stale_timeout <= self._gap():
+            problems.append(f"the last measurement is {self._gap():.3f} s old")
+        if problems:
+            response.success, response.message = False, "not re-armed: " + "; ".join(problems)
             return response
-        response.success, response.message = True, f"weights saved to {path}"
+        cause = self.controller.fault_status.first
+        self.controller.clear_faults()
+        self._source_lost = self._stale = False
+        response.success = True
+        response.message = "re-armed" + (f" (the fault was: {cause.message})" if cause else "")
+        self._status.report("rearmed", response.message, "info", throttle=False)
         return response
 
 

@@ -3,7 +3,8 @@ the singularity guard. :class:`coord_nn_control.controller.AdaptiveController` a
 in every ``step``; this module holds the pieces that do not need the control law.
 
 * :class:`FaultKind`, :class:`Fault`, :class:`FaultMonitor`: what went wrong, first and last,
-  counted per kind, with a latched flag that only :meth:`FaultMonitor.clear` resets;
+  counted per kind, with a latched flag that only :meth:`FaultMonitor.clear` resets (a fault
+  may be reported without latching, e.g. a short gap in the measurements);
 * :class:`TorqueLimiter`: ``|tau| <= torque_limit`` per joint and
   ``|tau(k) - tau(k-1)| <= torque_rate_limit * dt`` between consecutive commands, counting
   every element it changes;
@@ -41,6 +42,7 @@ class FaultKind(str, Enum):
     SINGULAR = "singular"                            # J_e past singular_hold/min_singular_value
     INVALID_STATE = "invalid_state"                  # e.g. an unreachable pose (model estimator)
     STALE = "stale"                                  # no fresh measurement (reported by a node)
+    LIVELINESS_LOST = "liveliness_lost"              # the measurements' publisher is gone (node)
     NO_HOLD_POSE = "no_hold_pose"                    # a hold without any usable state: tau = 0
 
 
@@ -59,7 +61,8 @@ class Fault:
 @dataclass(frozen=True)
 class FaultStatus:
     """Snapshot of a :class:`FaultMonitor` (for diagnostics): ``latched`` is True from the
-    first fault until :meth:`FaultMonitor.clear`."""
+    first latching fault until :meth:`FaultMonitor.clear`; ``first`` is that fault (the
+    cause), ``last`` the latest fault of any kind."""
 
     latched: bool
     first: Fault | None
@@ -74,8 +77,8 @@ class FaultStatus:
 
 
 class FaultMonitor:
-    """Faults seen since the last :meth:`clear`: the first (the cause) and the last one,
-    counts per kind, and the latched flag."""
+    """Faults seen since the last :meth:`clear`: the first latching one (the cause), the last
+    one, counts per kind, and the latched flag."""
 
     def __init__(self) -> None:
         self.counts: Counter = Counter()
@@ -86,9 +89,10 @@ class FaultMonitor:
     def latched(self) -> bool:
         return self.first is not None
 
-    def report(self, fault: Fault) -> None:
+    def report(self, fault: Fault, latch: bool = True) -> None:
+        """Count ``fault``; with ``latch`` it closes the latch (and is ``first`` if none is)."""
         self.counts[fault.kind] += 1
-        if self.first is None:
+        if latch and self.first is None:
             self.first = fault
         self.last = fault
 

@@ -6,7 +6,10 @@ State k (time ``k * time_step``, every message stamped with it) is published as 
 ``markers``, and last ``joint_states``. Its wrenches and joint efforts are those under the
 torque held over the step that ended in state k (zero for state 0). Torques arrive per arm on
 ``armI/effort_controller/commands``; malformed ones (wrong length, non-finite) are counted in
-``rejected_commands`` and never applied. Events go to ``simulator/status`` as JSON.
+``rejected_commands`` and never applied. Events go to ``simulator/status`` as JSON; the first,
+``configured``, names the mode, rate and time step (a controller reads the mode from it). The
+state topics offer a QoS deadline (``state_deadline``) and an automatic liveliness lease
+(``liveliness_lease``), so a subscriber can detect a late or a dead simulator.
 
 Modes (parameter ``mode``):
 
@@ -49,9 +52,7 @@ from msg_config.node_params import SIMULATOR_NODE_PARAMS
 from msg_config.node_main import run_node
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
-
-#: Minimum wall-clock seconds between two reports of the same repeated event.
-REPORT_PERIOD = 1.0
+from msg_config.status import StatusReporter
 
 
 def hold_torque(chain: ClosedChain, s: ChainState, damping: float) -> np.ndarray:
@@ -106,17 +107,22 @@ class SimulatorNode(Node):
         self._link_arms = [[PlanarArm(arm.lengths[:k], arm.base) for k in range(1, arm.n + 1)]
                            for arm in self.chain.arms]
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_report: dict[tuple, int] = {}
+        self._status = StatusReporter(self, T.SIMULATOR_STATUS, lambda: dict(
+            step=self.step, t=self.step * self.dt, rejected_commands=self.rejected_commands,
+            ignored_commands=self.ignored_commands, command_timeouts=self.command_timeouts))
 
+        qos = T.state_qos(self.settings.state_deadline, self.settings.liveliness_lease)
         self._clock_pub = self.create_publisher(T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS)
-        self._pose_pub = self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, T.STATE_QOS)
-        self._twist_pub = self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, T.STATE_QOS)
-        self._wrench_pubs = [self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(i), T.STATE_QOS)
+        self._pose_pub = self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, qos)
+        self._twist_pub = self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, qos)
+        self._wrench_pubs = [self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(i), qos)
                              for i in range(1, m + 1)]
         self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.STATE_QOS)
-        self._joint_pub = self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, T.STATE_QOS)
-        self._status_pub = self.create_publisher(T.STATUS_TYPE, T.SIMULATOR_STATUS, T.STATUS_QOS)
+        self._joint_pub = self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
+        self._report("configured", f"{self.settings.mode} simulator of {m} arms, time step "
+                     f"{self.dt} s", "info", throttle=False, mode=self.settings.mode,
+                     rate=self.settings.rate, time_step=self.dt, steps=self.steps)
         self._command_subs = [
             self.create_subscription(T.COMMAND_TYPE, T.command_topic(i + 1),
                                      lambda msg, i=i: self._on_command(i, msg), T.COMMAND_QOS)
@@ -144,11 +150,12 @@ class SimulatorNode(Node):
     def _start_when_connected(self) -> None:
         """Lockstep start: publish state 0 once the controller can hear and answer it: every
         command topic has a publisher, joint_states a subscriber, and every subscriber the
-        graph shows on a sensor topic (joint states, pose, twist, wrenches) is matched."""
+        graph shows on a sensor topic (joint states, pose, twist, wrenches) or on the status
+        topic (which says lock-step) is matched."""
         answered = all(sub.get_publisher_count() > 0 for sub in self._command_subs)
         heard = self._joint_pub.get_subscription_count() > 0 and all(
             pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
-            for pub in self._sensor_pubs)
+            for pub in (*self._sensor_pubs, self._status.publisher))
         if answered and heard:
             self._timer.cancel()
             self._publish_state()
@@ -230,25 +237,8 @@ class SimulatorNode(Node):
 
     def _report(self, event: str, text: str, level: str = "warning", throttle: bool = True,
                 **fields) -> None:
-        """Log ``text`` at ``level`` and publish a status event; a throttled event (per event
-        and fields) at most every REPORT_PERIOD s; the counters in each status cover the
-        ones left out."""
-        now, key = self._steady.now().nanoseconds, (event, *sorted(fields.items()))
-        last = self._last_report.get(key)
-        if throttle and last is not None and now - last < REPORT_PERIOD * 1e9:
-            return
-        self._last_report[key] = now
-        log = self.get_logger()       # rclpy needs one severity per logging call site
-        if level == "error":
-            log.error(text)
-        elif level == "info":
-            log.info(text)
-        else:
-            log.warning(text)
-        self._status_pub.publish(T.status_msg(
-            event, message=text, step=self.step, t=self.step * self.dt,
-            rejected_commands=self.rejected_commands, ignored_commands=self.ignored_commands,
-            command_timeouts=self.command_timeouts, **fields))
+        """A status event with the counters (see :class:`~msg_config.status.StatusReporter`)."""
+        self._status.report(event, text, level, throttle, **fields)
 
     def finish(self) -> int:
         """Exit status of a run that ended: what was sent is delivered first (if done), then
@@ -259,7 +249,8 @@ class SimulatorNode(Node):
 
     def flush(self, timeout_sec: float = 1.0) -> None:
         """Wait (up to ``timeout_sec`` each) until subscribers acknowledged what was sent."""
-        for pub in (self._clock_pub, self._marker_pub, self._status_pub, *self._sensor_pubs):
+        for pub in (self._clock_pub, self._marker_pub, self._status.publisher,
+                    *self._sensor_pubs):
             pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_sec * 1e9)))
 
 

@@ -20,7 +20,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PoseStamped, TwistStamped, WrenchStamped
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
@@ -36,6 +38,7 @@ CLOCK = "/clock"                         #: rosgraph_msgs/Clock, the simulation 
 MARKERS = "markers"                      #: visualization_msgs/MarkerArray
 SIMULATOR_STATUS = "simulator/status"    #: std_msgs/String, one JSON object per event
 CONTROLLER_DIAGNOSTICS = "controller/diagnostics"   #: std_msgs/Float64MultiArray, see below
+CONTROLLER_STATUS = "controller/status"  #: std_msgs/String, one JSON object per event
 
 # message type of each topic
 JOINT_STATE_TYPE, POSE_TYPE, TWIST_TYPE = JointState, PoseStamped, TwistStamped
@@ -69,6 +72,22 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
+
+
+def state_qos(deadline: float = 0.0, lease: float = 0.0) -> QoSProfile:
+    """STATE_QOS with a deadline (the longest gap between two messages, s) and an automatic
+    liveliness lease (s); 0 leaves either unbounded. A publisher offers them, a subscriber
+    requests them; DDS connects the two only if the offer is at most the request (so a
+    subscriber that requests neither hears every publisher), and reports a missed deadline
+    and a lost liveliness to both sides as QoS events."""
+    def duration(seconds: float) -> Duration:
+        return Duration(nanoseconds=to_nanoseconds(seconds)) if seconds > 0 else \
+            Duration(seconds=0)      # rmw's "infinite" (the default)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_QOS.depth,
+                      reliability=STATE_QOS.reliability, durability=STATE_QOS.durability,
+                      deadline=duration(deadline), liveliness=LivelinessPolicy.AUTOMATIC,
+                      liveliness_lease_duration=duration(lease))
+
 #: /clock as rclcpp's ClockQoS and rclpy's time source: best effort, keep last 1.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -275,11 +294,13 @@ def markers_msg(arm_points: Sequence, object_points, stamp: Time,
 # --- controller diagnostics --------------------------------------------------------------
 #: Segments of ``controller/diagnostics``, in order: (label, size) with size "n" (object
 #: coordinates), "mn" (stacked per arm) or 1. ``norm_*`` are Frobenius norms of the
-#: estimates D^_M, C^_M, G^_M and of all network weights.
+#: estimates D^_M, C^_M, G^_M and of all network weights; ``holding`` and ``latched`` are 1
+#: while the command is the safe hold / a fault is latched, else 0; ``speed`` is the
+#: reference clock's rate (the singularity guard's s, 0 while holding).
 DIAGNOSTICS_SEGMENTS: tuple[tuple[str, str | int], ...] = (
     ("t", 1), ("e_o", "n"), ("de_o", "n"), ("r_o", "n"), ("u_M", "n"), ("F_I", "mn"),
     ("e_I", "mn"), ("F_Ic", "mn"), ("norm_D_hat", 1), ("norm_C_hat", 1), ("norm_G_hat", 1),
-    ("norm_weights", 1))
+    ("norm_weights", 1), ("holding", 1), ("latched", 1), ("speed", 1))
 
 
 def _segment_sizes(m: int, n: int) -> list[tuple[str, int]]:

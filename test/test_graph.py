@@ -26,12 +26,15 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
+from coord_nn_control import checkpoint
 from coord_nn_control.closed_loop import run_sampled
 from coord_nn_control.controller import Measurement, build_controller
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
 from coord_nn_control.trajectory import SinusoidTrajectory
 from coord_sim.params import build_chain, sim_params
 from msg_config import topics as T
+from msg_config.node_params import SIMULATOR_NODE_PARAMS
+from msg_config.schema import ParamSet
 
 from conftest import Graph, is_destroyed
 
@@ -46,6 +49,9 @@ DT_NS = 1_000_000
 PARITY_STEPS = 300
 TIMEOUT = 30.0          # generous: only reached when something is wrong
 MS = 1_000_000
+_SIM_SETTINGS = ParamSet(SIMULATOR_NODE_PARAMS)
+#: The QoS the simulator offers on its state topics (a deadline and a liveliness lease).
+SIM_STATE_QOS = T.state_qos(_SIM_SETTINGS.state_deadline, _SIM_SETTINGS.liveliness_lease)
 
 
 def ns_stamp(ns: int) -> Time:
@@ -94,17 +100,22 @@ class Recorder(Node):
 
 
 class Sensors(Recorder):
-    """Plays the simulator: publishes measurement sets and /clock, records the controller."""
+    """Plays a lock-step simulator: says so on simulator/status (so the controller's
+    wall-clock watchdog stays quiet between the probe's messages), publishes measurement sets
+    and /clock with the simulator's QoS, records the controller."""
 
-    def __init__(self, context, topics=Recorder.CONTROLLER_TOPICS):
+    def __init__(self, context, topics=Recorder.CONTROLLER_TOPICS, mode: str = "lockstep"):
         super().__init__(context, "fake_sensors", topics)
+        qos = SIM_STATE_QOS
         self.pubs = {
-            "joints": self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, T.STATE_QOS),
-            "pose": self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, T.STATE_QOS),
-            "twist": self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, T.STATE_QOS),
-            1: self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(1), T.STATE_QOS),
-            2: self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(2), T.STATE_QOS)}
+            "joints": self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos),
+            "pose": self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, qos),
+            "twist": self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, qos),
+            1: self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(1), qos),
+            2: self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(2), qos)}
         self.clock = self.create_publisher(T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS)
+        self.status = self.create_publisher(T.STATUS_TYPE, T.SIMULATOR_STATUS, T.STATUS_QOS)
+        self.status.publish(T.status_msg("configured", mode=mode))
 
     def measurement_set(self, stamp_ns: int, s=S0, F_e=F0) -> dict:
         stamp = ns_stamp(stamp_ns)
@@ -124,6 +135,7 @@ class Sensors(Recorder):
         """Every publisher of ours reaches the controller (/clock too under sim time), and
         we hear the controller."""
         return (all(p.get_subscription_count() > 0 for p in self.pubs.values())
+                and self.status.get_subscription_count() > 0
                 and (not sim_time or self.clock.get_subscription_count() > 0)
                 and self.hears_controller())
 
@@ -469,10 +481,10 @@ def test_reset_and_save_weights(graph, cached_controller_build, tmp_path):
     response = call(graph, save, "save_weights")
     assert response.success and str(path) in response.message
     assert sorted(os.listdir(tmp_path)) == ["a_directory", "weights.npz"]   # no temporary file
-    with np.load(path) as saved:
-        assert sorted(saved.files) == ["C", "D", "G"]
-        for name in "DCG":
-            assert np.array_equal(saved[name], getattr(adapted, name))
+    saved, extra = checkpoint.load(path, node.controller.estimator)
+    assert extra == {"t": 0.005, "steps": 5}
+    for name in "DCG":
+        assert np.array_equal(getattr(saved, name), getattr(adapted, name))
 
     response = call(graph, reset, "reset_weights")
     assert response.success
@@ -480,8 +492,7 @@ def test_reset_and_save_weights(graph, cached_controller_build, tmp_path):
         assert np.array_equal(getattr(node.controller.weights, name), getattr(initial, name))
     response = call(graph, save, "save_weights again")
     assert response.success and sorted(os.listdir(tmp_path)) == ["a_directory", "weights.npz"]
-    with np.load(path) as saved:
-        assert np.array_equal(saved["G"], initial.G)
+    assert np.array_equal(checkpoint.load(path, node.controller.estimator)[0].G, initial.G)
     # after the reset the controller steps from the initial weights again
     sensors.send(6 * MS)
     graph.spin_until(lambda: node.steps == 6, TIMEOUT, "step 6")
