@@ -111,6 +111,7 @@ class ControllerNode(Node):
         self.qos_events: Counter = Counter()
         self.checkpoints: Counter = Counter()
         self.plant_mode: str | None = None
+        self._plant_done = False              # the simulator reported the end of its run
         self.last_output: ControlOutput | None = None
         self._pending: dict[int, dict] = {}
         self._last_stamp = -1
@@ -245,10 +246,14 @@ class ControllerNode(Node):
             fields = T.status_fields(msg)
         except T.MessageError:
             return
-        if fields["event"] == "configured" and fields.get("mode") != self.plant_mode:
-            self.plant_mode = fields.get("mode")
-            self._status.report("plant_mode", f"the simulator runs in {self.plant_mode} mode",
-                                "info", throttle=False)
+        if fields["event"] == "configured":
+            self._plant_done = False
+            if fields.get("mode") != self.plant_mode:
+                self.plant_mode = fields.get("mode")
+                self._status.report("plant_mode", f"the simulator runs in {self.plant_mode} "
+                                    "mode", "info", throttle=False)
+        elif fields["event"] in ("done", "error"):
+            self._plant_done = True
 
     # --- watching the inputs ----------------------------------------------------------------
     @property
@@ -314,9 +319,12 @@ class ControllerNode(Node):
             self.qos_events["liveliness_regained"] += 1
             self._status.report("liveliness_regained", "the joint_states publisher is alive "
                                 "again", "info", throttle=False)
-        if info.alive_count == 0 and info.not_alive_count_change > 0:
+        if info.alive_count == 0 and was:        # not alive, or gone
             self.qos_events["liveliness_lost"] += 1
-            if not self._source_lost:
+            if self._plant_done:
+                self._status.report("plant_done", "the simulator ended its run", "info",
+                                    throttle=False)
+            elif not self._source_lost:
                 self._lose_source(FaultKind.LIVELINESS_LOST, "the joint_states publisher "
                                   "lost its liveliness")
 

@@ -14,14 +14,12 @@ import math
 import os
 import statistics
 import time
-from collections import Counter, defaultdict
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
-from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import ParameterType
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
@@ -31,113 +29,14 @@ from coord_nn_control.closed_loop import run_sampled
 from coord_nn_control.controller import Measurement, build_controller
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
 from coord_nn_control.trajectory import SinusoidTrajectory
-from coord_sim.params import build_chain, sim_params
 from msg_config import topics as T
-from msg_config.node_params import SIMULATOR_NODE_PARAMS
-from msg_config.schema import ParamSet
 
 from conftest import Graph, is_destroyed
+from probes import (CHAIN, FLAT_NAMES, MS, NAMES, SIM, TIMEOUT, M, N, Recorder, Sensors, call,
+                    controller_with_sensors, ns_stamp)
 
-M, N = 2, 3
-NAMES = T.joint_names(M, N)
-FLAT_NAMES = [name for arm in NAMES for name in arm]
-SIM = sim_params()
-CHAIN = build_chain(SIM)
-S0 = CHAIN.state(SIM.initial_pose, SIM.initial_velocity)
-F0 = CHAIN.forward_dynamics(S0, np.zeros((M, N))).F_e
 DT_NS = 1_000_000
 PARITY_STEPS = 300
-TIMEOUT = 30.0          # generous: only reached when something is wrong
-MS = 1_000_000
-_SIM_SETTINGS = ParamSet(SIMULATOR_NODE_PARAMS)
-#: The QoS the simulator offers on its state topics (a deadline and a liveliness lease).
-SIM_STATE_QOS = T.state_qos(_SIM_SETTINGS.state_deadline, _SIM_SETTINGS.liveliness_lease)
-
-
-def ns_stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-class Recorder(Node):
-    """Records object pose, joint states, both arms' commands and the controller's
-    diagnostics, each with its receive time (steady clock, ns)."""
-
-    CONTROLLER_TOPICS = [(T.COMMAND_TYPE, T.command_topic(1)),
-                         (T.COMMAND_TYPE, T.command_topic(2)),
-                         (T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS)]
-    TOPICS = [(T.POSE_TYPE, T.OBJECT_POSE), (T.JOINT_STATE_TYPE, T.JOINT_STATES),
-              *CONTROLLER_TOPICS]
-
-    def __init__(self, context, name: str = "recorder", topics=TOPICS):
-        super().__init__(name, context=context)
-        self.msgs = defaultdict(list)
-        self.received = defaultdict(list)
-        self.subs = {topic: self.create_subscription(
-            msg_type, topic, lambda msg, topic=topic: self._record(topic, msg), T.STATE_QOS)
-            for msg_type, topic in topics}
-
-    def _record(self, topic, msg) -> None:
-        self.received[topic].append(time.monotonic_ns())
-        self.msgs[topic].append(msg)
-
-    def commands(self) -> np.ndarray:
-        """(k, m, n) commands received so far on both arms (as many as the slower arm)."""
-        arms = [[T.command_array(msg, N) for msg in self.msgs[T.command_topic(i)]]
-                for i in (1, 2)]
-        k = min(map(len, arms))
-        return np.array([[arms[0][j], arms[1][j]] for j in range(k)]).reshape(k, M, N)
-
-    def diagnostics(self) -> list[dict]:
-        return [T.diagnostics_arrays(msg) for msg in self.msgs[T.CONTROLLER_DIAGNOSTICS]]
-
-    def count(self, topic) -> int:
-        return len(self.msgs[topic])
-
-    def hears_controller(self) -> bool:
-        """Our subscriptions to the controller's topics are matched."""
-        return all(self.subs[topic].get_publisher_count() > 0
-                   for _, topic in self.CONTROLLER_TOPICS if topic in self.subs)
-
-
-class Sensors(Recorder):
-    """Plays a lock-step simulator: says so on simulator/status (so the controller's
-    wall-clock watchdog stays quiet between the probe's messages), publishes measurement sets
-    and /clock with the simulator's QoS, records the controller."""
-
-    def __init__(self, context, topics=Recorder.CONTROLLER_TOPICS, mode: str = "lockstep"):
-        super().__init__(context, "fake_sensors", topics)
-        qos = SIM_STATE_QOS
-        self.pubs = {
-            "joints": self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos),
-            "pose": self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, qos),
-            "twist": self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, qos),
-            1: self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(1), qos),
-            2: self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(2), qos)}
-        self.clock = self.create_publisher(T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS)
-        self.status = self.create_publisher(T.STATUS_TYPE, T.SIMULATOR_STATUS, T.STATUS_QOS)
-        self.status.publish(T.status_msg("configured", mode=mode))
-
-    def measurement_set(self, stamp_ns: int, s=S0, F_e=F0) -> dict:
-        stamp = ns_stamp(stamp_ns)
-        msgs = {"joints": T.joint_state_msg(NAMES, s.q, s.dq, np.zeros((M, N)), stamp),
-                "pose": T.pose_msg(s.x_o, stamp), "twist": T.twist_msg(s.dx_o, stamp)}
-        msgs.update({i: T.wrench_msg(F_e[i - 1], stamp) for i in (1, 2)})
-        return msgs
-
-    def publish(self, msgs: dict) -> None:
-        for key, msg in msgs.items():
-            self.pubs[key].publish(msg)
-
-    def send(self, stamp_ns: int, s=S0, F_e=F0) -> None:
-        self.publish(self.measurement_set(stamp_ns, s, F_e))
-
-    def matched(self, sim_time: bool = False) -> bool:
-        """Every publisher of ours reaches the controller (/clock too under sim time), and
-        we hear the controller."""
-        return (all(p.get_subscription_count() > 0 for p in self.pubs.values())
-                and self.status.get_subscription_count() > 0
-                and (not sim_time or self.clock.get_subscription_count() > 0)
-                and self.hears_controller())
 
 
 def measurement(msgs: dict) -> Measurement:
@@ -287,14 +186,6 @@ def test_lockstep_shut_down_cleanly(lockstep):
 
 
 # --- a controller alone, fed by a probe -------------------------------------------------
-def controller_with_sensors(graph: Graph, **values):
-    node = graph.controller(**values)
-    sensors = graph.add(Sensors(graph.context))
-    graph.spin_until(lambda: sensors.matched(values.get("use_sim_time", False)), TIMEOUT,
-                     "sensors and controller matched")
-    return node, sensors
-
-
 def corrupt(sensors: Sensors, stamp_ns: int, case: str) -> dict:
     msgs = sensors.measurement_set(stamp_ns)
     joints = msgs["joints"]
@@ -456,11 +347,6 @@ def test_runtime_parameters_over_services(graph, cached_controller_build):
 
 
 # --- services ---------------------------------------------------------------------------
-def call(graph, client, what):
-    graph.spin_until(client.service_is_ready, TIMEOUT, f"{what} service")
-    return graph.wait_future(client.call_async(Trigger.Request()), TIMEOUT, what)
-
-
 def test_reset_and_save_weights(graph, cached_controller_build, tmp_path):
     path = tmp_path / "weights.npz"
     node, sensors = controller_with_sensors(graph, weights_file=str(path))

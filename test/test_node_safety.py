@@ -1,0 +1,182 @@
+"""The controller node's input guards over real topics (issue 6, items 3, 6 and 9), in process:
+a probe plays the simulator and stops, resumes, restarts its time or loses its liveliness.
+
+What each test trips (remove the guard and it fails):
+
+* stale state: ``_watchdog`` -> no hold published during a gap;
+* long gap: ``_lose_source`` -> no latch, no refusal of ``~/rearm`` while stale;
+* QoS deadline: ``_on_deadline`` -> no hold before the (slow) watchdog;
+* liveliness: ``_on_liveliness`` -> no latched fault when the publisher goes;
+* lock-step: the plant-mode check -> holds published to a lock-step simulator;
+* checkpoints: ``_periodic_checkpoint`` / ``_restore`` -> no file, or initial weights.
+"""
+import numpy as np
+import pytest
+from std_srvs.srv import Trigger
+
+from coord_nn_control import checkpoint
+from msg_config import topics as T
+from msg_config.schema import ParameterError
+
+from probes import MS, TIMEOUT, Recorder, Sensors, StatusLog, call
+
+#: A watchdog fast enough to see in a test, with the QoS deadline off (tested on its own).
+WATCHDOG = dict(stale_timeout=0.02, fault_timeout=0.15, state_deadline=0.0)
+
+
+def setup(graph, mode: str = "realtime", **values):
+    """A controller, a probe playing a ``mode`` simulator, a status log; all matched."""
+    node = graph.controller(**values)
+    sensors = graph.add(Sensors(graph.context, mode=mode))
+    log = graph.add(StatusLog(graph.context))
+    graph.spin_until(lambda: sensors.matched() and node.plant_mode == mode
+                     and log.subs[0].get_publisher_count() > 0, TIMEOUT, "probe matched")
+    return node, sensors, log
+
+
+def feed(graph, node, sensors, stamps_ms) -> None:
+    """Send one measurement set per stamp (ms), each answered (its diagnostics received)
+    before the next."""
+    for k in stamps_ms:
+        steps, seen = node.steps, len(sensors.msgs[T.CONTROLLER_DIAGNOSTICS])
+
+        def answered() -> bool:
+            return node.steps == steps + 1 and any(
+                T.diagnostics_arrays(msg)["t"][0] == k / 1000
+                for msg in sensors.msgs[T.CONTROLLER_DIAGNOSTICS][seen:])
+        sensors.send(k * MS)
+        graph.spin_until(answered, TIMEOUT, f"the answer to {k} ms")
+
+
+def last_diagnostics(sensors) -> dict:
+    """The diagnostics of the latest measured instant (holds after it repeat its time)."""
+    return sensors.diagnostics()[-1]
+
+
+def test_stale_state_holds_with_adaptation_frozen_then_tracks(graph, cached_controller_build):
+    node, sensors, log = setup(graph, **WATCHDOG)
+    feed(graph, node, sensors, range(1, 11))
+    weights, commands = node.controller.weights, sensors.count(T.command_topic(1))
+    assert last_diagnostics(sensors)["holding"][0] == 0
+    graph.spin_until(lambda: node.holds["stale"] >= 3, TIMEOUT, "stale holds")
+    assert sensors.count(T.command_topic(1)) > commands          # the hold is published
+    hold = sensors.commands()[-1]
+    assert np.isfinite(hold).all() and np.abs(hold).max() > 1.0   # gravity held, not zero
+    diag = last_diagnostics(sensors)
+    assert diag["holding"][0] == 1 and diag["latched"][0] == 0 and diag["speed"][0] == 0
+    assert node.controller.weights is weights                   # adaptation frozen
+    assert not node.controller.fault_status.latched
+    graph.spin_until(lambda: log.named("stale"), TIMEOUT, "the stale event")
+    feed(graph, node, sensors, [11])                            # fresh again: tracking
+    assert last_diagnostics(sensors)["holding"][0] == 0
+    assert node.controller.weights is not weights
+    graph.spin_until(lambda: log.named("fresh"), TIMEOUT, "the fresh event")
+
+
+def test_long_gap_latches_until_rearm_and_a_restarted_source_is_held(
+        graph, cached_controller_build):
+    node, sensors, log = setup(graph, **WATCHDOG)
+    rearm = sensors.create_client(Trigger, "/controller/rearm")
+    feed(graph, node, sensors, range(1, 21))
+    graph.spin_until(lambda: node.controller.fault_status.latched, TIMEOUT, "the latch")
+    graph.spin_until(lambda: log.named("fault"), TIMEOUT, "the fault event")
+    assert log.named("fault")[0]["kind"] == "stale"
+    response = call(graph, rearm, "rearm while stale")
+    assert not response.success and "no measurement from a new source" in response.message
+    # a restarted plant: its time begins again; held at its own pose, not dropped
+    weights = node.controller.weights
+    feed(graph, node, sensors, range(1, 4))
+    assert "out_of_order" not in node.dropped
+    assert last_diagnostics(sensors)["holding"][0] == 1 and node.controller.weights is weights
+    assert log.named("source") and "restarted" in log.named("source")[0]["message"]
+    response = call(graph, rearm, "rearm")
+    assert response.success and "no measurement" in response.message
+    feed(graph, node, sensors, [4])
+    diag = last_diagnostics(sensors)
+    assert diag["holding"][0] == 0 and diag["latched"][0] == 0
+    assert node.controller.weights is not weights
+    assert node.cycles == 20 + 4 and node.steps == 24
+
+
+def test_missed_qos_deadline_triggers_the_hold(graph, cached_controller_build):
+    # the watchdog alone would wait a second; the deadline (20 ms, offered by the probe as by
+    # the simulator) is missed first
+    node, sensors, _ = setup(graph, stale_timeout=1.0, fault_timeout=2.0, state_deadline=0.02)
+    feed(graph, node, sensors, range(1, 6))
+    graph.spin_until(lambda: last_diagnostics(sensors)["holding"][0] == 1, 0.9,
+                     "a hold from the deadline")
+    assert node.qos_events["deadline_missed"] >= 1 and node.holds["stale"] >= 1
+
+
+def test_lost_liveliness_latches_and_blocks_rearm(graph, cached_controller_build):
+    node, sensors, log = setup(graph, stale_timeout=1.0, fault_timeout=2.0, state_deadline=0.0)
+    rearm = sensors.create_client(Trigger, "/controller/rearm")
+    feed(graph, node, sensors, range(1, 6))
+    sensors.destroy_publisher(sensors.pubs["joints"])          # the plant is gone
+    graph.spin_until(lambda: node.qos_events["liveliness_lost"] == 1, TIMEOUT, "liveliness lost")
+    status = node.controller.fault_status
+    assert status.latched and status.first.kind.value == "liveliness_lost"
+    graph.spin_until(lambda: log.named("fault"), TIMEOUT, "the fault event")
+    assert log.named("fault")[-1]["kind"] == "liveliness_lost"
+    response = call(graph, rearm, "rearm without a plant")
+    assert not response.success and "not alive" in response.message
+    sensors.pubs["joints"] = sensors.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES,
+                                                      sensors.pubs[1].qos_profile)
+    feed(graph, node, sensors, [6])                 # a writer is alive once it writes
+    graph.spin_until(lambda: node.qos_events["liveliness_regained"] == 1, TIMEOUT, "alive")
+    assert last_diagnostics(sensors)["holding"][0] == 1
+    assert call(graph, rearm, "rearm").success
+
+
+def test_no_hold_is_published_to_a_lockstep_simulator(graph, cached_controller_build):
+    node, sensors, _ = setup(graph, mode="lockstep", **WATCHDOG)
+    feed(graph, node, sensors, range(1, 4))
+    graph.spin_for(0.3)                                        # two fault timeouts
+    assert node.holds == {} and sensors.count(T.command_topic(1)) == 3
+    assert not node.controller.fault_status.latched
+
+
+def test_a_publisher_without_deadline_is_reported(graph, cached_controller_build):
+    node = graph.controller(state_deadline=0.02)
+    plain = graph.add(Recorder(graph.context, "plain_publisher", []))
+    plain.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, T.STATE_QOS)
+    graph.spin_until(lambda: node.qos_events["incompatible_qos"] >= 1, TIMEOUT,
+                     "the incompatible QoS event")
+
+
+def test_checkpoints_periodic_restored_and_rejected(graph, cached_controller_build, tmp_path):
+    path = tmp_path / "weights.npz"
+    node, sensors, _ = setup(graph, mode="lockstep", weights_file=str(path),
+                             checkpoint_period=0.004)
+    assert node.checkpoints == {} and not path.exists()        # nothing to restore yet
+    feed(graph, node, sensors, range(1, 11))
+    graph.spin_until(lambda: node.checkpoints["written"] >= 2, TIMEOUT,
+                     f"periodic checkpoints ({node.checkpoints})")
+    _, extra = checkpoint.load(path, node.controller.estimator)
+    assert 0.005 <= extra["t"] <= 0.010 and extra["steps"] >= 5
+    graph.executor.remove_node(node)
+    node.destroy_node()                                        # writes the final checkpoint
+    final = node.controller.weights
+    saved, extra = checkpoint.load(path, node.controller.estimator)
+    assert extra == {"t": 0.010, "steps": 10}
+    assert all(np.array_equal(getattr(saved, k), getattr(final, k)) for k in "DCG")
+
+    restored = graph.controller("restored", weights_file=str(path))
+    assert restored.checkpoints == {"restored": 1}
+    assert all(np.array_equal(getattr(restored.controller.weights, k), getattr(final, k))
+               for k in "DCG")
+    fresh = graph.controller("fresh", weights_file=str(path), restore_weights=False)
+    initial = fresh.controller.estimator.initial
+    assert fresh.controller.weights is initial
+
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF                               # one damaged byte
+    path.write_bytes(bytes(data))
+    rejecting = graph.controller("rejecting", weights_file=str(path))
+    assert rejecting.checkpoints == {"rejected": 1}
+    assert rejecting.controller.weights is rejecting.controller.estimator.initial
+
+
+def test_inconsistent_watchdog_parameters_are_refused(graph, cached_controller_build):
+    with pytest.raises(ParameterError, match="fault_timeout"):
+        graph.controller(stale_timeout=0.2, fault_timeout=0.1)
