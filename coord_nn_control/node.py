@@ -19,8 +19,10 @@ Watching the inputs (issue 6; the README's guard table lists the parameters):
   state topic: the safe hold is published (every ``stale_timeout / 2``), adaptation frozen;
   fresh measurements resume tracking;
 * no measurement for ``fault_timeout``, or the liveliness of the ``joint_states`` publisher
-  lost: a latched fault (the source is lost); measurements from a new source (a restarted
-  simulator, whose time may begin again) are held at their own pose until ``~/rearm``;
+  lost: a latched fault (the source is lost) and no more commands (the plant's own watchdog
+  holds it: a hold from a state that old is a guess); measurements from a new source (a
+  restarted simulator, whose time may begin again) are answered with the hold at their own
+  pose until ``~/rearm``;
 * while the simulator reports lock-step on ``simulator/status`` it waits for the controller,
   so a wall-clock gap is no fault and no hold is published (a command would be taken as the
   answer to a state); a lost liveliness still latches.
@@ -57,7 +59,7 @@ from coord_nn_control.controller import (RUNTIME_GAINS, ControllerInputError, Co
                                          Measurement, build_controller)
 from coord_nn_control.estimators import Weights
 from coord_nn_control.params import CONTROLLER_PARAMS
-from coord_nn_control.safety import FaultKind
+from coord_nn_control.safety import Fault, FaultKind
 from coord_sim.errors import CoordSimError
 from msg_config import topics as T
 from msg_config.node_main import run_node
@@ -112,6 +114,7 @@ class ControllerNode(Node):
         self.checkpoints: Counter = Counter()
         self.plant_mode: str | None = None
         self._plant_done = False              # the simulator reported the end of its run
+        self._plant_started = False           # a simulator reported its start (since a loss)
         self.last_output: ControlOutput | None = None
         self._pending: dict[int, dict] = {}
         self._last_stamp = -1
@@ -247,7 +250,7 @@ class ControllerNode(Node):
         except T.MessageError:
             return
         if fields["event"] == "configured":
-            self._plant_done = False
+            self._plant_done, self._plant_started = False, True
             if fields.get("mode") != self.plant_mode:
                 self.plant_mode = fields.get("mode")
                 self._status.report("plant_mode", f"the simulator runs in {self.plant_mode} "
@@ -265,10 +268,10 @@ class ControllerNode(Node):
         return (self._steady.now().nanoseconds - self._last_fresh) / 1e9
 
     def _watchdog(self) -> None:
-        if self._last_fresh is None or self._lockstep:
+        if self._last_fresh is None or self._lockstep or self._source_lost:
             return
         s, gap = self.settings, self._gap()
-        if 0 < s.fault_timeout <= gap and not self._source_lost:
+        if 0 < s.fault_timeout <= gap:
             self._lose_source(FaultKind.STALE, f"no measurement for {gap:.3f} s "
                               f"(fault_timeout {s.fault_timeout} s)")
         elif gap >= (s.stale_timeout or s.fault_timeout):
@@ -284,9 +287,11 @@ class ControllerNode(Node):
         self._publish(self.controller.safe_hold(message=reason, latch=False), self._t_last())
 
     def _lose_source(self, kind: FaultKind, reason: str) -> None:
-        """A latched fault: the source of the measurements is gone. The next measurements are
+        """A latched fault: the source of the measurements is gone. No more holds are
+        published (a hold computed from a state that old is a guess, and a restarted plant
+        would take it for its own; the plant's watchdog holds it). The next measurements are
         taken as a new source (its stamps may begin again)."""
-        self._source_lost, self._stale = True, True
+        self._source_lost, self._stale, self._plant_started = True, True, False
         first, last = self._stream
         if first is not None:
             self._cycles_before = self.cycles
@@ -294,12 +299,9 @@ class ControllerNode(Node):
         self._last_stamp = -1
         self._pending.clear()
         self._waiting = None
-        out = self.controller.safe_hold(kind=kind, message=reason)
-        self._status.report("fault", f"{reason}: holding until ~/rearm", "error",
-                            throttle=False, kind=kind.value)
-        if not self._lockstep:
-            self.holds[kind.value] += 1
-            self._publish(out, self._t_last())
+        self.controller.faults.report(Fault(kind, self._t_last(), reason))
+        self._status.report("fault", f"{reason}: no commands until measurements return, then "
+                            f"the hold until ~/rearm", "error", throttle=False, kind=kind.value)
 
     def _t_last(self) -> float:
         """The last measured instant (s; nan before any)."""
@@ -364,7 +366,7 @@ class ControllerNode(Node):
         first, last = self._stream
         if first is None:
             if self._source_lost:
-                restarted = last is not None and stamp <= last
+                restarted = self._plant_started or last is not None and stamp <= last
                 self.controller.new_source(restarted)
                 self._status.report("source", f"measurements again at t = {stamp / 1e9:.6g} s"
                                     f"{' (time restarted)' if restarted else ''}; holding "
@@ -386,12 +388,12 @@ class ControllerNode(Node):
         meas = Measurement(stamp / 1e9, q, dq, np.array([entry[i] for i in range(self._m)]),
                            entry.get("pose"), entry.get("twist"))
         used = self.controller.weights             # the weights behind this step's torque
+        self._fresh(stamp)
         try:
             out = self.controller.step(meas)
         except ControllerInputError as exc:
             self._drop("malformed", str(exc))
             return
-        self._fresh(stamp)
         self._publish(out, meas.t, used)
         self.steps += 1
         self._periodic_checkpoint(meas.t)

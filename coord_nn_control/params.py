@@ -105,11 +105,12 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
     Param("singular_hold", 30.0, "condition number of J_e (worst arm) from which the controller "
           "holds instead of tracking; 0 switches the slowdown and this hold off (J_e below "
           "min_singular_value still holds)", low=0.0, read_only=True),
-    Param("hold_K_p", [200.0, 200.0, 20.0], "safe hold: stiffness K_hold_p of u_M = "
-          "G^_M(x_hold) + K_hold_p (x_hold - x_o) - K_hold_d x_o', N/m, N/m, N m/rad", low=0.0,
-          lengths=(3,)),
-    Param("hold_K_d", [60.0, 60.0, 6.0], "safe hold: damping K_hold_d, N s/m, N s/m, N m s/rad",
+    Param("hold_K_p", [2000.0, 2000.0, 200.0], "safe hold: stiffness K_hold_p of u_M = "
+          "G^_M(x_hold) + K_hold_p (x_hold - x_o) - K_hold_d x_o' (the hold sags by the error "
+          "of G^_M over K_hold_p: 4.7 mm with the initial weights), N/m, N/m, N m/rad",
           low=0.0, lengths=(3,)),
+    Param("hold_K_d", [200.0, 200.0, 20.0], "safe hold: damping K_hold_d, N s/m, N s/m, "
+          "N m s/rad", low=0.0, lengths=(3,)),
     Param("hold_joint_damping", 20.0, "safe hold: joint damping K_hold_q, tau = (32) - "
           "K_hold_q q'; it scales with the arms' inertia near a singularity, where the "
           "object-space damping cannot stop them, N m s/rad", low=0.0),

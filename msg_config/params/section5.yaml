@@ -69,8 +69,8 @@ controller:
     torque_rate_limit: [30000.0]
     singular_slowdown: 10.0
     singular_hold: 30.0
-    hold_K_p: [200.0, 200.0, 20.0]
-    hold_K_d: [60.0, 60.0, 6.0]
+    hold_K_p: [2000.0, 2000.0, 200.0]
+    hold_K_d: [200.0, 200.0, 20.0]
     hold_joint_damping: 20.0
     latch_faults: true
     adaptation_robustness: none
