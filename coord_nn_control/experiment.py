@@ -43,12 +43,14 @@ CASE_NOTES = {
 }
 
 
-def load_parameters(path: str | Path | None = None) -> tuple[ParamSet, dict[str, Any]]:
-    """Simulator parameters and controller overrides of a ROS parameter file (the nodes'
-    own settings, such as the simulator's mode, are not the cores' and are left out)."""
+def load_parameters(path: str | Path | None = None,
+                    namespace: str | None = None) -> tuple[ParamSet, dict[str, Any]]:
+    """Simulator parameters and controller overrides of a ROS parameter file, for nodes under
+    ``namespace`` if given (the nodes' own settings, such as the simulator's mode, are not the
+    cores' and are left out)."""
     path = path or DEFAULT_PARAMETER_FILE
-    sim = load_node_parameters(path, "simulator")
-    ctrl = load_node_parameters(path, "controller")
+    sim = load_node_parameters(path, "simulator", namespace)
+    ctrl = load_node_parameters(path, "controller", namespace)
     return sim_params({k: v for k, v in sim.items() if k in SIM_NAMES}), \
         {k: v for k, v in ctrl.items() if k in CONTROLLER_NAMES}
 

@@ -1,7 +1,7 @@
 """Plain Python launcher: the Section 5 experiment through the ROS 2 node graph.
 
     python -m coord_nn_control.launcher [--case CASE ...] [--out DIR] [--params FILE]
-        [--duration S] [--mode lockstep|realtime]
+        [--duration S] [--mode lockstep|realtime] [--namespace NS]
     ros2 run coord_nn_control launcher ...                       # the same, installed
 
 For each case it writes ``DIR/CASE/params.yaml`` (the parameter file both nodes get), starts
@@ -9,11 +9,17 @@ the simulator and controller nodes as processes from it, records every topic of 
 ``DIR/CASE/run.mcap`` (rosbag2's MCAP layout), waits until the simulator finishes, stops the
 controller, and from the recording writes the same figures and ``summary.json`` as the offline
 runner; ``DIR/comparison.md`` and ``DIR/summary.json`` cover the cases.
+
+Several systems run on one machine (one DDS domain) without cross-talk, each under a namespace
+of its own (``--namespace /pair1``): every node gets ``-r __ns:=/pair1``, which moves the
+graph's relative topics, and ``-r /clock:=/pair1/clock``, since ``/clock`` is global and under
+``use_sim_time`` every node (and rclpy's time source) would otherwise hear every simulator's
+clock. The case file keys the node sections by the nodes' qualified names (``/pair1/simulator``)
+and the recorder node gets the same arguments; the recording holds the qualified topic names.
 """
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import signal
 import subprocess
@@ -37,7 +43,7 @@ from msg_config import topics as T
 from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
 from msg_config.recording import TopicRecorder, read_messages
 from msg_config.recording import summary as recording_summary
-from msg_config.schema import ParameterError, ParamSet
+from msg_config.schema import ParameterError, ParamSet, namespace_prefix, node_section
 
 NODES = {"simulator": "coord_sim.node", "controller": "coord_nn_control.node"}
 
@@ -65,28 +71,48 @@ def case_overrides(case: str, sim: ParamSet) -> dict[str, Any]:
 
 
 def case_parameter_file(base: Path, case: str, sim: ParamSet, out: Path,
-                        duration: float | None, mode: str) -> Path:
+                        duration: float | None, mode: str, namespace: str | None = None) -> Path:
     """The base file with the case's controller overrides, the run length and mode, and
-    ``use_sim_time`` for every node."""
-    data = copy.deepcopy(yaml.safe_load(base.read_text()))
+    ``use_sim_time`` for every node; under ``namespace`` the node sections are keyed by the
+    nodes' fully qualified names (a plain ``simulator:`` section is only ``/simulator``'s)."""
+    data = {node_section(key, namespace) if key in NODES else key: section
+            for key, section in yaml.safe_load(base.read_text()).items()}
     data.setdefault("/**", {}).setdefault("ros__parameters", {})["use_sim_time"] = True
-    sim_section = data.setdefault("simulator", {}).setdefault("ros__parameters", {})
+    sim_section = data.setdefault(node_section("simulator", namespace), {}).setdefault(
+        "ros__parameters", {})
     sim_section["mode"] = mode
     if duration is not None:
         sim_section["duration"] = float(duration)
-    data.setdefault("controller", {}).setdefault("ros__parameters", {}).update(
-        case_overrides(case, sim))
+    data.setdefault(node_section("controller", namespace), {}).setdefault(
+        "ros__parameters", {}).update(case_overrides(case, sim))
     path = out / "params.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100))
     return path
 
 
-def start_node(name: str, params_file: Path, out: Path):
-    """Start node ``name`` (of NODES) as a process from ``params_file``; its output goes to
-    ``out/NAME.log``. Returns the process and the open log file."""
+def topic_name(topic: str, namespace: str | None = None) -> str:
+    """The fully qualified name of graph topic ``topic`` under ``namespace`` (None: the root);
+    ``/clock`` too, as :func:`namespace_arguments` remaps it."""
+    return f"{namespace_prefix(namespace)}/{topic.lstrip('/')}"
+
+
+def namespace_arguments(namespace: str | None) -> list[str]:
+    """ROS arguments that put a node under ``namespace``, its ``/clock`` included (none for
+    None)."""
+    if not namespace:
+        return []
+    return ["-r", f"__ns:={namespace_prefix(namespace)}",
+            "-r", f"{T.CLOCK}:={topic_name(T.CLOCK, namespace)}"]
+
+
+def start_node(name: str, params_file: Path, out: Path, namespace: str | None = None):
+    """Start node ``name`` (of NODES) as a process from ``params_file``, under ``namespace``
+    if given; its output goes to ``out/NAME.log``. Returns the process and the open log
+    file."""
     log = open(out / f"{name}.log", "w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", NODES[name], "--ros-args", "--params-file", str(params_file)],
+        [sys.executable, "-m", NODES[name], "--ros-args", "--params-file", str(params_file),
+         *namespace_arguments(namespace)],
         stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
     return proc, log
 
@@ -103,14 +129,16 @@ def stop_process(proc: subprocess.Popen, grace: float = 5.0) -> int:
     return proc.returncode
 
 
-def run_graph(params_file: Path, out: Path, m: int, timeout: float) -> dict[str, Any]:
-    """Start both nodes from ``params_file``, record the graph to ``out/run.mcap`` until the
-    simulator exits; returns the wall time (with start-up) and the run time (from the first
-    state), exit codes and the recording's summary."""
+def run_graph(params_file: Path, out: Path, m: int, timeout: float,
+              namespace: str | None = None) -> dict[str, Any]:
+    """Start both nodes from ``params_file`` (under ``namespace`` if given), record the graph
+    to ``out/run.mcap`` until the simulator exits; returns the wall time (with start-up) and
+    the run time (from the first state), exit codes and the recording's summary."""
     out.mkdir(parents=True, exist_ok=True)
     context = Context()
     rclpy.init(context=context)
     recorder_node = Node("recorder", context=context,
+                         cli_args=["--ros-args", *namespace_arguments(namespace)],
                          parameter_overrides=[Parameter("use_sim_time", value=True)])
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder_node)
@@ -120,7 +148,7 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float) -> dict[str,
     start = time.perf_counter()
     try:
         for name in NODES:
-            procs[name], logs[name] = start_node(name, params_file, out)
+            procs[name], logs[name] = start_node(name, params_file, out, namespace)
             if name == "simulator":
                 # the simulator starts once the controller is up: by then the recorder must
                 # see the simulator's topics, so that it records from state 0 on
@@ -132,9 +160,10 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float) -> dict[str,
                         raise RuntimeError(f"the simulator did not come up; see "
                                            f"{out / 'simulator.log'}")
         first_state = None
+        states = recorder_node.resolve_topic_name(T.JOINT_STATES)
         while procs["simulator"].poll() is None:
             executor.spin_once(timeout_sec=0.05)
-            if first_state is None and recorder.counts.get("/" + T.JOINT_STATES):
+            if first_state is None and recorder.counts.get(states):
                 first_state = time.perf_counter()
             if time.perf_counter() - start > timeout:
                 raise TimeoutError(f"the run did not finish within {timeout} s")
@@ -160,21 +189,23 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float) -> dict[str,
             "exit_codes": codes, "recording": recording_summary(out / "run.mcap")}
 
 
-def recorded_run(path: Path, sim: ParamSet) -> dict[str, np.ndarray]:
-    """The run's arrays (as :meth:`RunLog.arrays`) from a recording: states by stamp, the
-    controller's diagnostics and commands in order, true model norms from the simulator's
-    parameters."""
+def recorded_run(path: Path, sim: ParamSet,
+                 namespace: str | None = None) -> dict[str, np.ndarray]:
+    """The run's arrays (as :meth:`RunLog.arrays`) from a recording of the graph under
+    ``namespace``: states by stamp, the controller's diagnostics and commands in order, true
+    model norms from the simulator's parameters."""
     chain = build_chain(sim)
     m, n = chain.m, chain.n
     poses, twists, diags, commands = {}, {}, [], [[] for _ in range(m)]
-    command_topics = {"/" + T.command_topic(i + 1): i for i in range(m)}
+    pose, twist, diagnostics = (topic_name(t, namespace) for t in
+                                (T.OBJECT_POSE, T.OBJECT_TWIST, T.CONTROLLER_DIAGNOSTICS))
+    command_topics = {topic_name(T.command_topic(i + 1), namespace): i for i in range(m)}
     for topic, _, msg in read_messages(path, native=True):
-        name = topic.lstrip("/")
-        if name == T.OBJECT_POSE:
+        if topic == pose:
             poses[T.time_nanoseconds(msg.header.stamp)] = T.pose_array(msg)
-        elif name == T.OBJECT_TWIST:
+        elif topic == twist:
             twists[T.time_nanoseconds(msg.header.stamp)] = T.twist_array(msg)
-        elif name == T.CONTROLLER_DIAGNOSTICS:
+        elif topic == diagnostics:
             diags.append(T.diagnostics_arrays(msg))
         elif topic in command_topics:
             commands[command_topics[topic]].append(T.command_array(msg, n))
@@ -207,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--params", type=Path, default=DEFAULT_PARAMETER_FILE)
     ap.add_argument("--duration", type=float, help="override the run length (s)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--namespace", help="run the graph under this namespace (its /clock too)")
     ap.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per case")
     args = ap.parse_args(argv)
     cases = args.case or ["adaptive", "non-adaptive"]
@@ -224,10 +256,12 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         print(f"{case}: running through the ROS graph ({args.mode})", file=sys.stderr,
               flush=True)
-        params_file = case_parameter_file(args.params, case, sim, out, args.duration, args.mode)
-        run_sim, _ = load_parameters(params_file)
-        info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout)
-        arrays = recorded_run(out / "run.mcap", run_sim)
+        params_file = case_parameter_file(args.params, case, sim, out, args.duration, args.mode,
+                                          args.namespace)
+        run_sim, _ = load_parameters(params_file, args.namespace)
+        info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout,
+                         args.namespace)
+        arrays = recorded_run(out / "run.mcap", run_sim, args.namespace)
         merit = figures_of_merit(arrays)
         summary = {"case": case, "note": CASE_NOTES[case], "loop": f"ros-graph-{args.mode}",
                    **merit, "wall_time_s": info["wall_time_s"],

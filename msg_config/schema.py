@@ -132,10 +132,24 @@ def load_parameters(path: str | Path, node_name: str) -> dict[str, Any]:
     return dict(section.get("ros__parameters", {}))
 
 
-def load_node_parameters(path: str | Path, node_name: str) -> dict[str, Any]:
-    """What a node called ``node_name`` reads from a ROS 2 parameter file: the ``/**``
-    section (every node) overridden by the node's own section."""
-    return {**load_parameters(path, "/**"), **load_parameters(path, node_name)}
+def namespace_prefix(namespace: str | None) -> str:
+    """A namespace as the prefix of a fully qualified name: ``"/pair1"`` for ``pair1`` or
+    ``/pair1/``, ``""`` for None (the root)."""
+    return "/" + namespace.strip("/") if namespace else ""
+
+
+def node_section(node_name: str, namespace: str | None = None) -> str:
+    """The key of node ``node_name``'s section in a parameter file: its name, or under a
+    namespace its fully qualified name (a plain ``simulator:`` section is ``/simulator``'s)."""
+    return f"{namespace_prefix(namespace)}/{node_name}" if namespace else node_name
+
+
+def load_node_parameters(path: str | Path, node_name: str,
+                         namespace: str | None = None) -> dict[str, Any]:
+    """What a node called ``node_name`` (under ``namespace``) reads from a ROS 2 parameter
+    file: the ``/**`` section (every node) overridden by the node's own section."""
+    return {**load_parameters(path, "/**"),
+            **load_parameters(path, node_section(node_name, namespace))}
 
 
 def markdown_table(table: tuple[Param, ...]) -> str:
