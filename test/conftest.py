@@ -129,3 +129,29 @@ def cached_controller_build(monkeypatch):
         return copy.deepcopy(_BUILT[key])
 
     monkeypatch.setattr(node_module, "build_controller", build)
+
+
+#: The run arrays in which a graph recording must equal the offline sampled-data loop.
+PARITY_KEYS = ("t", "x_o", "dx_o", "x_d", "tau", "F_I", "weight_norm")
+
+
+def offline_parity(params_file, recording, namespace=None):
+    """The recorded run of ``recording`` (the graph under ``namespace`` from ``params_file``)
+    and the offline ``run_sampled`` of the same parameters, asserted equal to 1e-9 in every
+    :data:`PARITY_KEYS` array; returns both."""
+    import numpy as np
+    from coord_nn_control.closed_loop import run_sampled
+    from coord_nn_control.controller import build_controller
+    from coord_nn_control.experiment import load_parameters
+    from coord_nn_control.launcher import recorded_run
+    from coord_nn_control.params import controller_params
+    from coord_sim.params import build_chain
+
+    sim, ctrl_overrides = load_parameters(params_file, namespace)
+    graph = recorded_run(recording, sim, namespace)
+    ctrl, _ = build_controller(controller_params(ctrl_overrides), sim)
+    offline = run_sampled(build_chain(sim), ctrl, sim.initial_pose, sim.initial_velocity,
+                          sim.duration).arrays()
+    for key in PARITY_KEYS:
+        np.testing.assert_allclose(graph[key], offline[key], rtol=0, atol=1e-9, err_msg=key)
+    return graph, offline

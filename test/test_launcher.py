@@ -3,16 +3,12 @@ run equals the offline sampled-data loop."""
 import json
 import os
 
-import numpy as np
 import pytest
 
-from coord_nn_control.closed_loop import run_sampled
-from coord_nn_control.controller import build_controller
-from coord_nn_control.experiment import load_parameters
-from coord_nn_control.launcher import graph_topics, main, recorded_run
-from coord_nn_control.params import controller_params
-from coord_sim.params import build_chain
+from coord_nn_control.launcher import graph_topics, main
 from msg_config.recording import summary
+
+from conftest import offline_parity
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +40,4 @@ def test_launcher_records_every_topic_and_writes_the_report(launched):
 
 
 def test_recorded_run_equals_the_offline_sampled_loop(launched):
-    sim, ctrl_overrides = load_parameters(launched / "adaptive" / "params.yaml")
-    graph = recorded_run(launched / "adaptive" / "run.mcap", sim)
-    ctrl, _ = build_controller(controller_params(ctrl_overrides), sim)
-    offline = run_sampled(build_chain(sim), ctrl, sim.initial_pose, sim.initial_velocity,
-                          sim.duration).arrays()
-    for key in ("t", "x_o", "dx_o", "x_d", "tau", "F_I", "weight_norm"):
-        np.testing.assert_allclose(graph[key], offline[key], rtol=0, atol=1e-9, err_msg=key)
+    offline_parity(launched / "adaptive" / "params.yaml", launched / "adaptive" / "run.mcap")
