@@ -146,7 +146,11 @@ class ControllerNode(Node):
 
     # --- control ----------------------------------------------------------------------------
     def _matched(self) -> bool:
-        return all(pub.get_subscription_count() > 0 for pub in self._cmd_pubs)
+        """Every command publisher matched, and every publisher to each subscriber the graph
+        shows (a recorder too)."""
+        return all(pub.get_subscription_count() > 0 for pub in self._cmd_pubs) and all(
+            pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
+            for pub in (*self._cmd_pubs, self._diag_pub))
 
     def _complete(self, stamp: int, entry: dict) -> None:
         if self._waiting is not None:
