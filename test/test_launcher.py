@@ -8,13 +8,13 @@ import pytest
 from coord_nn_control.launcher import graph_topics, main
 from msg_config.recording import summary
 
-from conftest import offline_parity
+from conftest import next_domain_id, offline_parity
 
 
 @pytest.fixture(scope="module")
 def launched(tmp_path_factory):
     out = tmp_path_factory.mktemp("graph")
-    os.environ["ROS_DOMAIN_ID"] = "91"
+    os.environ["ROS_DOMAIN_ID"] = str(next_domain_id())
     try:
         assert main(["--case", "adaptive", "--duration", "0.2", "--out", str(out)]) == 0
     finally:
