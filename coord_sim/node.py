@@ -149,13 +149,24 @@ class SimulatorNode(Node):
     # --- the run ----------------------------------------------------------------------------
     def _start_when_connected(self) -> None:
         """Lockstep start: publish state 0 once the controller can hear and answer it: every
-        command topic has a publisher, joint_states a subscriber, and every subscriber the
-        graph shows on a sensor topic (joint states, pose, twist, wrenches) or on the status
-        topic (which says lock-step) is matched."""
+        command topic has a publisher, joint_states a subscriber, every subscriber the graph
+        shows on a sensor topic (joint states, pose, twist, wrenches) or on the status topic
+        (which says lock-step) is matched, and every node publishing commands subscribes to
+        the joint states and the wrenches."""
         answered = all(sub.get_publisher_count() > 0 for sub in self._command_subs)
         heard = self._joint_pub.get_subscription_count() > 0 and all(
             pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
             for pub in (*self._sensor_pubs, self._status.publisher))
+        if answered and heard:
+            # the graph may show a controller's command publishers before its subscriptions
+            # (then only a recorder's would be counted above): every node that commands must
+            # be seen subscribing to the joint states and the wrenches
+            def nodes(infos) -> set:
+                return {(i.node_namespace, i.node_name) for i in infos}
+            commanders = set().union(*(nodes(self.get_publishers_info_by_topic(sub.topic_name))
+                                       for sub in self._command_subs))
+            heard = all(commanders <= nodes(self.get_subscriptions_info_by_topic(pub.topic_name))
+                        for pub in (self._joint_pub, *self._wrench_pubs))
         if answered and heard:
             self._timer.cancel()
             self._publish_state()

@@ -150,15 +150,18 @@ def test_checkpoints_periodic_restored_and_rejected(graph, cached_controller_bui
                              checkpoint_period=0.004)
     assert node.checkpoints == {} and not path.exists()        # nothing to restore yet
     feed(graph, node, sensors, range(1, 11))
-    graph.spin_until(lambda: node.checkpoints["written"] >= 2, TIMEOUT,
-                     f"periodic checkpoints ({node.checkpoints})")
+    graph.spin_until(lambda: node.checkpoints["written"] >= 1, TIMEOUT, "a periodic checkpoint")
     _, extra = checkpoint.load(path, node.controller.estimator)
-    assert 0.005 <= extra["t"] <= 0.010 and extra["steps"] >= 5
+    assert 0.005 <= extra["t"] <= 0.010 and extra["steps"] == round(extra["t"] * 1000)
+    written = node.checkpoints["written"]
+    feed(graph, node, sensors, range(11, 21))       # a write in flight is never doubled
+    graph.spin_until(lambda: node.checkpoints["written"] > written, TIMEOUT, "the next one")
+    assert 0.009 <= checkpoint.load(path, node.controller.estimator)[1]["t"] <= 0.020
     graph.executor.remove_node(node)
     node.destroy_node()                                        # writes the final checkpoint
     final = node.controller.weights
     saved, extra = checkpoint.load(path, node.controller.estimator)
-    assert extra == {"t": 0.010, "steps": 10}
+    assert extra == {"t": 0.020, "steps": 20}
     assert all(np.array_equal(getattr(saved, k), getattr(final, k)) for k in "DCG")
 
     restored = graph.controller("restored", weights_file=str(path))
