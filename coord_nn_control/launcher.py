@@ -26,7 +26,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import rclpy
@@ -105,13 +105,15 @@ def namespace_arguments(namespace: str | None) -> list[str]:
             "-r", f"{T.CLOCK}:={topic_name(T.CLOCK, namespace)}"]
 
 
-def start_node(name: str, params_file: Path, out: Path, namespace: str | None = None):
-    """Start node ``name`` (of NODES) as a process from ``params_file``, under ``namespace``
-    if given; its output goes to ``out/NAME.log``. Returns the process and the open log
-    file."""
+def start_node(name: str, params_file: Path, out: Path, namespace: str | None = None,
+               args: Sequence[str] = ()):
+    """Start node ``name`` (of NODES, or ``fault_relay``) as a process from ``params_file``
+    with command-line ``args``, under ``namespace`` if given; its output goes to
+    ``out/NAME.log``. Returns the process and the open log file."""
     log = open(out / f"{name}.log", "w")
+    module = {**NODES, "fault_relay": "msg_config.fault_relay"}[name]
     proc = subprocess.Popen(
-        [sys.executable, "-m", NODES[name], "--ros-args", "--params-file", str(params_file),
+        [sys.executable, "-m", module, *args, "--ros-args", "--params-file", str(params_file),
          *namespace_arguments(namespace)],
         stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
     return proc, log

@@ -102,6 +102,20 @@ class FaultRelay(Node):
             pub.publish(data)
 
 
+    def summary(self) -> str:
+        """Per direction: messages received, dropped and delayed."""
+        parts = []
+        for topic, c in sorted(self.counts.items()):
+            parts.append(f"{topic}: {c['received']} received, {c['dropped']} dropped, "
+                         f"{c['delayed']} delayed")
+        return "; ".join(parts)
+
+    def destroy_node(self) -> None:
+        """Print the summary (on stdout: at SIGINT the context, and /rosout, are gone)."""
+        print(f"fault_relay: {self.summary()}", flush=True)
+        super().destroy_node()
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ours, ros = (argv[:argv.index("--ros-args")], argv[argv.index("--ros-args"):]) \
