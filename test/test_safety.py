@@ -181,13 +181,14 @@ def test_hold_is_gravity_compensation_with_damping_towards_the_last_good_pose():
     # G^_M is the controller's own estimate at the hold pose
     est = ctrl.estimator.estimate(last.x_o, last.dx_o, last.x_o, last.dx_o, weights)
     assert np.linalg.norm(est.G - last.estimate.G) < 1e-2 * np.linalg.norm(est.G)
-    # held in the loop (entered at 1 m/s): the object stops near the hold pose and stays;
-    # the offset (14 cm) is the error of G^_M, which the networks adapted to absorb the
-    # transient of the first 0.3 s (G^ = (28.9, 41.5, 1.7) against G_M = (0.7, 51.6, 0.1))
+    # held in the loop (entered at 1 m/s): the object stops near the hold pose and stays
+    # (at most 3.4 cm away, 1.5 cm at the end; 14 cm with the earlier K_hold_p of 200); the
+    # offset is the error of G^_M over K_hold_p: the networks adapted to absorb the transient
+    # of the first 0.3 s (G^ = (28.9, 41.5, 1.7) against G_M = (0.7, 51.6, 0.1))
     held, held_states = closed_loop(ctrl, 1.5, s.x_o, s.dx_o)
     assert all(o.safety.holding for o in held) and ctrl.weights is weights
     drift = max(np.linalg.norm(st.x_o[:2] - last.x_o[:2]) for st in held_states)
-    assert drift < 0.2
+    assert drift < 0.05
     assert np.linalg.norm(held_states[-1].dx_o) < 0.03
     # zero torque instead would drop it: 0.7 m in 0.5 s
     y = s
