@@ -6,9 +6,11 @@ Subscribes to ``joint_states``, ``armI/wrench`` and (when ``object_state_source`
 ``measured``) ``object/pose`` and ``object/twist``; pairs the messages of one instant by their
 header stamps; runs one control step per complete set and publishes ``armI/effort_controller/
 commands`` and ``controller/diagnostics``. Malformed input (wrong joint names or count,
-non-finite values, a bad quaternion), stale stamps (older than ``max_measurement_age`` behind
-the node's clock under ``use_sim_time``) and out-of-order stamps are dropped with a throttled
-warning and counted in ``dropped``; no torque is computed from them. A complete instant is
+a bad quaternion), stale stamps (older than ``max_measurement_age`` behind the node's clock
+under ``use_sim_time``) and out-of-order stamps are dropped with a throttled warning and
+counted in ``dropped``; no torque is computed from them. NaN and infinity in a value are not
+dropped: the core answers with the safe hold in the same cycle and reports the fault (on
+``controller/status``, throttled per kind), latched until ``~/rearm``. A complete instant is
 answered once every command publisher is matched to a subscriber (a command published
 earlier would be lost, and a lock-step simulator would wait for it forever); until then the
 newest complete instant waits, and one superseded while waiting is counted as ``unmatched``.
@@ -207,14 +209,16 @@ class ControllerNode(Node):
                                   throttle_duration_sec=1.0)
 
     def _convert(self, key, msg):
+        """A message's arrays; NaN and infinity pass (the core holds on them in this cycle
+        and reports the fault), malformed structure raises MessageError."""
         if key == "joints":
-            q, dq, _ = T.joint_state_arrays(msg, self._names)
+            q, dq, _ = T.joint_state_arrays(msg, self._names, finite=False)
             return q, dq
         if key == "pose":
-            return T.pose_array(msg)
+            return T.pose_array(msg, finite=False)
         if key == "twist":
-            return T.twist_array(msg)
-        return T.wrench_array(msg)
+            return T.twist_array(msg, finite=False)
+        return T.wrench_array(msg, finite=False)
 
     def _required(self) -> set:
         keys = {"joints", *range(self._m)}
@@ -403,6 +407,8 @@ class ControllerNode(Node):
         except ControllerInputError as exc:
             self._drop("malformed", str(exc))
             return
+        for fault in out.safety.faults:
+            self._status.report("fault", fault.message, "error", kind=fault.kind.value)
         self._publish(out, meas.t, used)
         self.steps += 1
         self._periodic_checkpoint(meas.t)

@@ -7,7 +7,9 @@ namespace moves the whole graph, except ``/clock`` (global by ROS convention). A
 are numbered from 1 in names. Every message of one simulation instant carries the same stamp.
 
 Conversions from messages raise :class:`MessageError` (a ValueError) on malformed content and
-return float arrays; conversions to messages take array-likes.
+return float arrays; the state conversions take ``finite=False`` to pass NaN and infinity
+through (the controller holds on them in the same cycle instead of dropping the message);
+conversions to messages take array-likes.
 """
 from __future__ import annotations
 
@@ -106,9 +108,10 @@ def _floats(values) -> array.array:
     return array.array("d", np.asarray(values, dtype=float).ravel().tobytes())
 
 
-def _finite(values, what: str) -> np.ndarray:
+def _finite(values, what: str, finite: bool = True) -> np.ndarray:
+    """``values`` as a float array; MessageError if ``finite`` and any is NaN or infinite."""
     arr = np.array(values, dtype=float)
-    if not np.isfinite(arr).all():
+    if finite and not np.isfinite(arr).all():
         raise MessageError(f"{what}: non-finite values {arr.tolist()}")
     return arr
 
@@ -160,10 +163,10 @@ def joint_state_msg(names: Sequence[Sequence[str]], q, dq, tau, stamp: Time) -> 
     return msg
 
 
-def joint_state_arrays(msg: JointState, names: Sequence[Sequence[str]]):
+def joint_state_arrays(msg: JointState, names: Sequence[Sequence[str]], finite: bool = True):
     """``(q, dq, effort)``, each (m, n) in the order of ``names`` (m, n), from a JointState
     in any joint order. Raises MessageError on missing, unknown or repeated names, arrays
-    whose length is not the number of names, and non-finite values."""
+    whose length is not the number of names, and (with ``finite``) non-finite values."""
     expected = [name for arm in names for name in arm]
     got = list(msg.name)
     if len(set(got)) != len(got):
@@ -179,7 +182,7 @@ def joint_state_arrays(msg: JointState, names: Sequence[Sequence[str]]):
         if len(values) != len(got):
             raise MessageError(f"joint_states: {field} has {len(values)} values for "
                                f"{len(got)} joints")
-        out.append(_finite(values, f"joint_states {field}")[index].reshape(shape))
+        out.append(_finite(values, f"joint_states {field}", finite)[index].reshape(shape))
     return tuple(out)
 
 
@@ -194,16 +197,20 @@ def pose_msg(x_o, stamp: Time, frame_id: str = WORLD_FRAME) -> PoseStamped:
     return msg
 
 
-def pose_array(msg: PoseStamped, tol: float = 1e-6) -> np.ndarray:
+def pose_array(msg: PoseStamped, tol: float = 1e-6, finite: bool = True) -> np.ndarray:
     """``(x, y, theta)`` of a planar PoseStamped, theta in [-pi, pi]. Raises MessageError
-    unless the quaternion is a unit rotation about z (within ``tol``) and values are finite."""
+    unless the quaternion is a unit rotation about z (within ``tol``) and (with ``finite``)
+    values are finite; without, a non-finite quaternion gives theta = nan."""
     p, o = msg.pose.position, msg.pose.orientation
-    qx, qy, qz, qw = _finite([o.x, o.y, o.z, o.w], "pose orientation")
+    position = _finite([p.x, p.y], "pose position", finite)
+    qx, qy, qz, qw = _finite([o.x, o.y, o.z, o.w], "pose orientation", finite)
+    if not math.isfinite(qx + qy + qz + qw):
+        return np.array([*position, math.nan])
     if abs(math.hypot(qx, qy, qz, qw) - 1.0) > tol or math.hypot(qx, qy) > tol:
         raise MessageError(f"pose orientation {[qx, qy, qz, qw]} is not a unit yaw rotation")
     if qw < 0:                           # q and -q are the same rotation
         qz, qw = -qz, -qw
-    return np.array([*_finite([p.x, p.y], "pose position"), 2.0 * math.atan2(qz, qw)])
+    return np.array([*position, 2.0 * math.atan2(qz, qw)])
 
 
 def twist_msg(dx_o, stamp: Time, frame_id: str = WORLD_FRAME) -> TwistStamped:
@@ -214,10 +221,10 @@ def twist_msg(dx_o, stamp: Time, frame_id: str = WORLD_FRAME) -> TwistStamped:
     return msg
 
 
-def twist_array(msg: TwistStamped) -> np.ndarray:
+def twist_array(msg: TwistStamped, finite: bool = True) -> np.ndarray:
     """``(x', y', theta')`` of a TwistStamped (the out-of-plane components are ignored)."""
     t = msg.twist
-    return _finite([t.linear.x, t.linear.y, t.angular.z], "twist")
+    return _finite([t.linear.x, t.linear.y, t.angular.z], "twist", finite)
 
 
 def wrench_msg(F, stamp: Time, frame_id: str = WORLD_FRAME) -> WrenchStamped:
@@ -228,10 +235,10 @@ def wrench_msg(F, stamp: Time, frame_id: str = WORLD_FRAME) -> WrenchStamped:
     return msg
 
 
-def wrench_array(msg: WrenchStamped) -> np.ndarray:
+def wrench_array(msg: WrenchStamped, finite: bool = True) -> np.ndarray:
     """``(fx, fy, mz)`` of a WrenchStamped (the out-of-plane components are ignored)."""
     w = msg.wrench
-    return _finite([w.force.x, w.force.y, w.torque.z], "wrench")
+    return _finite([w.force.x, w.force.y, w.torque.z], "wrench", finite)
 
 
 # --- commands ---------------------------------------------------------------------------

@@ -8,8 +8,11 @@ What each test trips (remove the guard and it fails):
 * QoS deadline: ``_on_deadline`` -> no hold before the (slow) watchdog;
 * liveliness: ``_on_liveliness`` -> no latched fault when the publisher goes;
 * lock-step: the plant-mode check -> holds published to a lock-step simulator;
-* checkpoints: ``_periodic_checkpoint`` / ``_restore`` -> no file, or initial weights.
+* checkpoints: ``_periodic_checkpoint`` / ``_restore`` -> no file, or initial weights;
+* non-finite values: the conversions' ``finite=False`` -> the set dropped, no hold.
 """
+import math
+
 import numpy as np
 import pytest
 from std_srvs.srv import Trigger
@@ -142,6 +145,51 @@ def test_a_publisher_without_deadline_is_reported(graph, cached_controller_build
     plain.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, T.STATE_QOS)
     graph.spin_until(lambda: node.qos_events["incompatible_qos"] >= 1, TIMEOUT,
                      "the incompatible QoS event")
+
+
+def corrupted(sensors, stamp_ns: int, field: str, value: float) -> dict:
+    msgs = sensors.measurement_set(stamp_ns)
+    if field in ("position", "velocity"):
+        values = list(getattr(msgs["joints"], field))
+        values[4] = value
+        setattr(msgs["joints"], field, values)
+    elif field == "wrench":
+        msgs[2].wrench.force.y = value
+    elif field == "pose position":
+        msgs["pose"].pose.position.x = value
+    elif field == "orientation":
+        msgs["pose"].pose.orientation.w = value
+    else:
+        msgs["twist"].twist.angular.z = value
+    return msgs
+
+
+def test_non_finite_values_get_the_hold_in_the_same_cycle(graph, cached_controller_build):
+    """NaN or infinity in any value of a measurement set: that set is answered with the safe
+    hold (finite torque), the fault is reported and latched; ~/rearm clears it."""
+    node, sensors, log = setup(graph, mode="lockstep")
+    rearm = sensors.create_client(Trigger, "/controller/rearm")
+    feed(graph, node, sensors, [1])
+    k = 1
+    for field in ("position", "velocity", "wrench", "pose position", "orientation", "twist"):
+        for value in (math.nan, math.inf, -math.inf):
+            k += 1
+            steps = node.steps
+            sensors.publish(corrupted(sensors, k * MS, field, value))
+            graph.spin_until(lambda: node.steps == steps + 1 and
+                             last_diagnostics(sensors)["t"][0] == k / 1000, TIMEOUT,
+                             f"the answer to {field} = {value}")
+            diag = last_diagnostics(sensors)
+            assert diag["holding"][0] == 1 and diag["latched"][0] == 1, (field, value)
+            assert np.isfinite(sensors.commands()[-1]).all()
+            assert node.controller.fault_status.first.kind.value == "non_finite_input"
+            assert call(graph, rearm, "rearm").success
+            k += 1
+            feed(graph, node, sensors, [k])
+            assert last_diagnostics(sensors)["holding"][0] == 0, (field, value)
+    assert node.dropped == {}
+    graph.spin_until(lambda: log.named("fault"), TIMEOUT, "the fault event")
+    assert log.named("fault")[0]["kind"] == "non_finite_input"
 
 
 def test_checkpoints_periodic_restored_and_rejected(graph, cached_controller_build, tmp_path):
