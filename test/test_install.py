@@ -119,3 +119,13 @@ def test_installed_launcher_shows_its_usage(prefix):
     out = run_installed(prefix, str(prefix / "lib" / PACKAGE / "launcher"), "--help")
     assert out.returncode == 0, out.stderr
     assert "--case" in out.stdout and "--mode" in out.stdout
+
+
+def test_installed_fault_relay_validates_its_arguments(prefix):
+    exe = str(prefix / "lib" / PACKAGE / "fault_relay")
+    usage = run_installed(prefix, exe, "--help")
+    assert usage.returncode == 0 and "--drop" in usage.stdout, usage.stderr
+    out = run_installed(prefix, exe, "--plant", "/plant", "--controller", "/control",
+                        "--drop", "1.5")
+    assert out.returncode == 2
+    assert "invalid parameters: drop must be a probability" in out.stderr
