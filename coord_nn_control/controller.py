@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coord_nn_control import kernels
 from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
                                          Weights, build_families, fit_summary, fit_to_model,
                                          input_boxes)
@@ -56,6 +57,12 @@ RUNTIME_GAINS = ("K_D", "Lambda", "k_s", "boundary_layer", "K_I", "internal_forc
 #: is computed once the measured one reaches this fraction of ``singular_slowdown`` (it costs
 #: an inverse kinematics per step; far from singularities both are small).
 LOOKAHEAD = 0.5
+
+#: The compiled step leaves a singular value within this relative margin of
+#: ``min_singular_value``, or a condition number within it of the look-ahead threshold, to the
+#: checked path (its singular values differ from LAPACK's by rounding), so every guard decides
+#: exactly as the numpy code does.
+MARGIN = 1e-9
 
 
 class ControllerInputError(CoordSimError, ValueError):
@@ -234,6 +241,20 @@ class AdaptiveController:
         self._last_state: _Pose | None = None    # latest usable measured state
         self._last_good: _HoldTarget | None = None   # state of the last tracking step
         self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
+        self._kernel_args = self._kernel_constants()
+
+    def _kernel_constants(self) -> tuple | None:
+        """What :func:`kernels.control_step` needs that never changes (None: the compiled
+        step does not apply, e.g. the model estimators or a subclassed estimator)."""
+        est, cfg, kin = self.estimator, self.safety, self.kin
+        if type(est) is not NetworkEstimator:
+            return None
+        fam = [(f._b, f._a, f._inv_scale) for f in est.families]
+        kappa_max = LOOKAHEAD * cfg.singular_slowdown * (1.0 - MARGIN) \
+            if cfg.singular_hold > 0 else math.inf
+        return (kin._lengths, kin.obj.points, *fam[0], *fam[1], *fam[2], est._shared_xi,
+                est.joint_inputs, self.ref_arm, kin.min_singular_value * (1.0 + MARGIN),
+                kappa_max, self.limiter._step, self.limiter.limit)
 
     # --- runtime changes ------------------------------------------------------------------
     def set_params(self, **changes) -> None:
@@ -301,6 +322,47 @@ class AdaptiveController:
             out[name] = arr
         return out
 
+    def _fast_step(self, f: dict[str, np.ndarray]) -> ControlOutput | None:
+        """The tracking step in one compiled call (:func:`kernels.control_step`): the same
+        output and state changes as :meth:`_step`, or None when the kernel does not apply
+        (kinematic object state, reference clock not at full speed, latched hold) or leaves
+        the step to the checked path (a bad number or a guard threshold in sight)."""
+        g = self.gains
+        if self._kernel_args is None or not g.measured_object or self._speed_prev != 1.0 \
+                or (self.safety.latch and self.faults.latched) or not g.robustness.finite():
+            return None
+        t, w, tr, prev = float(f["t"]), self.weights, g.trajectory, self.limiter.previous
+        update = g.adapt and g.robustness.kind == "none"
+        (status, kappa, rate_limited, clamped), outs = kernels.control_step(
+            *self._kernel_args, g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
+            tr.offset, tr.amplitude, tr.omega, tr.phase,
+            np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas], dtype=float),
+            g.law == "paper", update, self.dt, t - self._lag, f["q"], f["dq"], f["F_e"],
+            f["x_o"], f["dx_o"], self._F_Ic_prev, self._F_Ic_prev if prev is None else prev,
+            prev is not None, w.D, w.C, w.G)
+        if status != kernels.OK:
+            return None
+        vectors, arms, (D, C), xi_D, xi_C, xi_G, new_D, new_C, new_G = outs
+        u_M, rx, rdx, rddx, e, de, r, G, xr1, xr2 = vectors
+        tau, F_Ic, F_I, e_I = arms
+        est = Estimate(D, C, G, (xi_D, xi_C, xi_D if xi_G.size == 0 else xi_G))
+        state = _Pose(f["q"], f["dq"], f["x_o"], f["dx_o"])
+        self._last_state = state
+        self._commit_tracking(state, F_Ic, G)
+        faults: list[Fault] = []
+        if update:
+            self.weights, adaptation, projected = Weights(new_D, new_C, new_G), "on", False
+        else:
+            adaptation, projected = self._adapt(self._rates(est, r, xr1, xr2, w), t, faults)
+        for fault in faults:
+            self.faults.report(fault)
+        self._t_last = t
+        self.limiter.record(tau, rate_limited, clamped)
+        report = SafetyReport(False, tuple(faults), self.faults.latched, 1.0, kappa, math.nan,
+                              clamped, rate_limited, adaptation, projected)
+        return ControlOutput(tau, u_M, F_Ic, state.x, state.dx, Reference(rx, rdx, rddx), e,
+                             de, r, F_I, e_I, est, report)
+
     def motion(self, t: float, x, dx, q, dq, weights: Weights | None, speed: float = 1.0,
                dspeed: float = 0.0):
         """Reference signals (25)-(28), estimate (29)-(31) and motion law (34); with the
@@ -318,12 +380,42 @@ class AdaptiveController:
         est = self.estimator.estimate(x, dx, q[self.ref_arm], dq[self.ref_arm], weights)
         sliding = np.sign(r) if g.boundary_layer == 0 else np.clip(r / g.boundary_layer, -1, 1)
         u_M = est.D @ xr2 + est.C @ xr1 + est.G + g.K_D * r + g.k_s * sliding
-        rates = None
-        if g.adapt and self.estimator.adaptive:
-            rates = self.estimator.rates(est, r, xr1, xr2, g.gammas)
-            if g.robustness.kind != "none":
-                rates = self.estimator.robust_rates(rates, r, weights, g.robustness)
-        return ref, e, de, r, u_M, est, rates
+        return ref, e, de, r, u_M, est, self._rates(est, r, xr1, xr2, weights)
+
+    def _rates(self, est: Estimate, r, xr1, xr2, weights: Weights | None) -> Weights | None:
+        """Weight rates (35)-(37) with the chosen remedy against drift; None when adaptation
+        is off and inside the dead zone."""
+        g = self.gains
+        if not (g.adapt and self.estimator.adaptive):
+            return None
+        rates = self.estimator.rates(est, r, xr1, xr2, g.gammas)
+        if g.robustness.kind != "none":
+            rates = self.estimator.robust_rates(rates, r, weights, g.robustness)
+        return rates
+
+    def _adapt(self, rates: Weights | None, t_f: float, faults: list) -> tuple[str, bool]:
+        """One Euler step of the weights along ``rates`` after a tracking step: the
+        adaptation state reported and whether the projection acted; non-finite new weights
+        are not applied (a fault)."""
+        g = self.gains
+        if not (g.adapt and self.estimator.adaptive):
+            return "off", False
+        if rates is None:
+            return "dead_zone", False
+        new, projected = self.estimator.advance(self.weights, self.dt, rates, g.robustness)
+        if not _finite(new.D, new.C, new.G):               # keep the last finite weights
+            faults.append(Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
+                                "the weight update gave non-finite weights; not applied"))
+            return "frozen", projected
+        self.weights = new
+        return "on", projected
+
+    def _commit_tracking(self, state: _Pose, F_Ic: np.ndarray, G: np.ndarray) -> None:
+        """Remember a tracking step: the internal-force filter state and the pose (with G^_M)
+        a later hold holds at."""
+        self._F_Ic_prev = F_Ic
+        self._last_good = _HoldTarget(state.q.copy(), state.x.copy(), G.copy())
+        self._hold_target = None
 
     def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`grasp_maps` at object pose ``x``."""
@@ -372,6 +464,9 @@ class AdaptiveController:
         reported in ``out.safety`` and :attr:`fault_status`. Raises ControllerInputError only
         for a wrong shape or type or a missing object state (programming errors)."""
         fields = self._parse(meas)
+        out = self._fast_step(fields)
+        if out is not None:
+            return out
         with np.errstate(all="ignore"):
             return self._step(fields)
 
@@ -470,22 +565,9 @@ class AdaptiveController:
                 faults.append(fault)
                 holding, parts = True, None
         if not holding:
-            rates, est = parts.pop("rates"), parts["estimate"]
-            self._F_Ic_prev = parts["F_Ic"]
-            self._last_good = _HoldTarget(state.q.copy(), state.x.copy(), est.G.copy())
-            self._hold_target = None
-            if not (g.adapt and self.estimator.adaptive):
-                adaptation = "off"
-            elif rates is None:
-                adaptation = "dead_zone"
-            else:
-                new, projected = self.estimator.advance(self.weights, self.dt, rates,
-                                                        g.robustness)
-                if _finite(new.D, new.C, new.G):
-                    self.weights, adaptation = new, "on"
-                else:                                 # keep the last finite weights
-                    faults.append(Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
-                                        "the weight update gave non-finite weights; not applied"))
+            rates = parts.pop("rates")
+            self._commit_tracking(state, parts["F_Ic"], parts["estimate"].G)
+            adaptation, projected = self._adapt(rates, t_f, faults)
         if holding:
             parts = self._hold(state, f["F_e"] if "F_e" not in bad else None, faults, t_f)
         for fault in faults:

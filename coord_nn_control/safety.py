@@ -24,6 +24,7 @@ from enum import Enum
 
 import numpy as np
 
+from coord_nn_control.kernels import limit_torque
 from coord_sim.arm import wrap_angle
 
 __all__ = ["Fault", "FaultKind", "FaultMonitor", "FaultStatus", "SafetyReport", "TorqueLimiter",
@@ -172,22 +173,19 @@ class TorqueLimiter:
     def apply(self, tau: np.ndarray) -> tuple[np.ndarray, int, int]:
         """``(limited torque, elements rate-limited, elements clamped)``; remembers the result
         as the previous command."""
-        out = tau
-        rate_limited = 0
-        if self.previous is not None:
-            lo, hi = self.previous - self._step, self.previous + self._step
-            over = (out < lo) | (out > hi)
-            rate_limited = int(over.sum())
-            if rate_limited:
-                out = np.clip(out, lo, hi)
-        over = np.abs(out) > self.limit
-        clamped = int(over.sum())
-        if clamped:
-            out = np.clip(out, -self.limit, self.limit)
+        tau = np.asarray(tau, dtype=float)
+        out = np.empty_like(tau)
+        has_previous = self.previous is not None
+        rate_limited, clamped = limit_torque(tau, self.previous if has_previous else tau,
+                                             has_previous, self._step, self.limit, out)
+        self.record(out, rate_limited, clamped)
+        return out, rate_limited, clamped
+
+    def record(self, out: np.ndarray, rate_limited: int, clamped: int) -> None:
+        """Remember a limited command (from :meth:`apply` or the compiled step) and count."""
         self.previous = out.copy()
         self.total_clamped += clamped
         self.total_rate_limited += rate_limited
-        return out, rate_limited, clamped
 
 
 def condition_numbers(J_e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
