@@ -17,7 +17,7 @@ import numpy as np
 
 from coord_nn_control.controller import (AdaptiveController, ControlOutput, Measurement,
                                          grasp_maps)
-from coord_sim.closed_chain import ClosedChain
+from coord_sim.closed_chain import ClosedChain, ObjectSpaceModel
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 
@@ -27,8 +27,9 @@ DIVERGENCE_FORCE = 1e6
 
 @dataclass
 class RunLog:
-    """Time series of one run (row k at time t[k]); ``norms`` columns are
-    ||D_M||, ||D^_M||, ||C_M||, ||C^_M||, ||G_M||, ||G^_M|| (Frobenius)."""
+    """Time series of one run (row k at time t[k]); ``models`` rows are
+    (D_M, D^_M, C_M, C^_M, G_M, G^_M), whose Frobenius norms :meth:`arrays` gives as
+    ``norms``."""
 
     t: list = field(default_factory=list)
     x_o: list = field(default_factory=list)
@@ -38,28 +39,33 @@ class RunLog:
     tau: list = field(default_factory=list)
     F_I: list = field(default_factory=list)
     e_I: list = field(default_factory=list)
-    norms: list = field(default_factory=list)
+    models: list = field(default_factory=list)
     weight_norm: list = field(default_factory=list)
     diverged_at: float | None = None
     error: str | None = None
     wall_time_s: float = 0.0
 
-    def add(self, chain: ClosedChain, t: float, out, weight_norm: float) -> None:
-        model = chain.sampled(np.concatenate([out.x_o, out.dx_o]), out.tau)[2]
+    def add(self, chain: ClosedChain, t: float, out, weight_norm: float,
+            model: ObjectSpaceModel | None = None) -> None:
+        """Record one step; ``model`` is the true model at ``out``'s state (evaluated here
+        if not given)."""
+        if model is None:
+            model = chain.sampled(np.concatenate([out.x_o, out.dx_o]), out.tau)[2]
         est = out.estimate
         self.t.append(t)
         self.x_o.append(out.x_o), self.dx_o.append(out.dx_o)
         self.x_d.append(out.ref.x), self.dx_d.append(out.ref.dx)
         self.tau.append(out.tau), self.F_I.append(out.F_I), self.e_I.append(out.e_I)
-        self.norms.append([np.linalg.norm(model.D_M), np.linalg.norm(est.D),
-                           np.linalg.norm(model.C_M), np.linalg.norm(est.C),
-                           np.linalg.norm(model.G_M), np.linalg.norm(est.G)])
+        self.models.append((model.D_M, est.D, model.C_M, est.C, model.G_M, est.G))
         self.weight_norm.append(weight_norm)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The series as arrays."""
-        names = ("t", "x_o", "dx_o", "x_d", "dx_d", "tau", "F_I", "e_I", "norms", "weight_norm")
-        return {k: np.asarray(getattr(self, k), dtype=float) for k in names}
+        names = ("t", "x_o", "dx_o", "x_d", "dx_d", "tau", "F_I", "e_I", "weight_norm")
+        out = {k: np.asarray(getattr(self, k), dtype=float) for k in names}
+        out["norms"] = np.asarray([[np.linalg.norm(v) for v in row] for row in self.models],
+                                  dtype=float)
+        return out
 
 
 class _Progress:
@@ -86,19 +92,22 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
     log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
     s = chain.state(x0, dx0)
-    F_e = chain.forward_dynamics(s, np.zeros((chain.m, chain.n))).F_e
+    F_e, model = chain.forward_dynamics(s, np.zeros((chain.m, chain.n))).F_e, None
     try:
         for k in range(steps + 1):
             used = ctrl.weights                      # the weights behind this step's torque
             out = ctrl.step(Measurement(k * dt, s.q, s.dq, F_e, s.x_o, s.dx_o))
-            log.add(chain, k * dt, out, _weight_norm(used))
+            # the plant step's model is the model at out's state when the controller used the
+            # measured object state (the same arrays)
+            log.add(chain, k * dt, out, _weight_norm(used),
+                    model if out.x_o is s.x_o and out.dx_o is s.dx_o else None)
             if np.abs(out.F_I).max() > DIVERGENCE_FORCE:
                 log.diverged_at = k * dt
                 break
             if k == steps:
                 break
             step = zoh_step(chain, s.x_o, s.dx_o, out.tau, dt)
-            s, F_e = step.state, step.dynamics.F_e
+            s, F_e, model = step.state, step.dynamics.F_e, step.model
             tick(k)
     except CoordSimError as exc:
         log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"

@@ -59,9 +59,9 @@ RUNTIME_GAINS = ("K_D", "Lambda", "k_s", "boundary_layer", "K_I", "internal_forc
 LOOKAHEAD = 0.5
 
 #: The compiled step leaves a singular value within this relative margin of
-#: ``min_singular_value``, or a condition number within it of the look-ahead threshold, to the
-#: checked path (its singular values differ from LAPACK's by rounding), so every guard decides
-#: exactly as the numpy code does.
+#: ``min_singular_value``, or a condition number within it of the look-ahead or slowdown
+#: threshold, to the checked path (its singular values differ from LAPACK's by rounding), so
+#: every guard decides exactly as the numpy code does.
 MARGIN = 1e-9
 
 
@@ -250,11 +250,11 @@ class AdaptiveController:
         if type(est) is not NetworkEstimator:
             return None
         fam = [(f._b, f._a, f._inv_scale) for f in est.families]
-        kappa_max = LOOKAHEAD * cfg.singular_slowdown * (1.0 - MARGIN) \
-            if cfg.singular_hold > 0 else math.inf
-        return (kin._lengths, kin.obj.points, *fam[0], *fam[1], *fam[2], est._shared_xi,
-                est.joint_inputs, self.ref_arm, kin.min_singular_value * (1.0 + MARGIN),
-                kappa_max, self.limiter._step, self.limiter.limit)
+        guard = kernels.guard_thresholds(kin.min_singular_value, cfg.singular_slowdown,
+                                         cfg.singular_hold, LOOKAHEAD, MARGIN)
+        return (kin._lengths, kin._bases, kin._elbows, kin.obj.points, kin.obj.angles,
+                *fam[0], *fam[1], *fam[2], est._shared_xi, est.joint_inputs, self.ref_arm,
+                *guard, self.limiter._step, self.limiter.limit)
 
     # --- runtime changes ------------------------------------------------------------------
     def set_params(self, **changes) -> None:
@@ -325,15 +325,16 @@ class AdaptiveController:
     def _fast_step(self, f: dict[str, np.ndarray]) -> ControlOutput | None:
         """The tracking step in one compiled call (:func:`kernels.control_step`): the same
         output and state changes as :meth:`_step`, or None when the kernel does not apply
-        (kinematic object state, reference clock not at full speed, latched hold) or leaves
+        (kinematic object state, reference clock slowed down, latched hold) or leaves
         the step to the checked path (a bad number or a guard threshold in sight)."""
         g = self.gains
-        if self._kernel_args is None or not g.measured_object or self._speed_prev != 1.0 \
-                or (self.safety.latch and self.faults.latched) or not g.robustness.finite():
-            return None
+        if self._kernel_args is None or not g.measured_object \
+                or 0.0 < self._speed_prev < 1.0 or (self.safety.latch and self.faults.latched) \
+                or not g.robustness.finite():
+            return None                 # (the clock's rate does not change after a hold: s 0)
         t, w, tr, prev = float(f["t"]), self.weights, g.trajectory, self.limiter.previous
         update = g.adapt and g.robustness.kind == "none"
-        (status, kappa, rate_limited, clamped), outs = kernels.control_step(
+        (status, kappa, kappa_ref, rate_limited, clamped), outs = kernels.control_step(
             *self._kernel_args, g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
             tr.offset, tr.amplitude, tr.omega, tr.phase,
             np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas], dtype=float),
@@ -358,7 +359,7 @@ class AdaptiveController:
             self.faults.report(fault)
         self._t_last = t
         self.limiter.record(tau, rate_limited, clamped)
-        report = SafetyReport(False, tuple(faults), self.faults.latched, 1.0, kappa, math.nan,
+        report = SafetyReport(False, tuple(faults), self.faults.latched, 1.0, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
         return ControlOutput(tau, u_M, F_Ic, state.x, state.dx, Reference(rx, rdx, rddx), e,
                              de, r, F_I, e_I, est, report)

@@ -47,7 +47,8 @@ class Weights:
 
     def norm(self) -> float:
         """Frobenius norm of all weights together."""
-        return float(np.sqrt(np.sum(self.D**2) + np.sum(self.C**2) + np.sum(self.G**2)))
+        return math.sqrt(sum(float(np.dot(v, v)) for v in (self.D.ravel(), self.C.ravel(),
+                                                            self.G.ravel())))
 
     def flat(self) -> np.ndarray:
         return np.concatenate([self.D.ravel(), self.C.ravel(), self.G.ravel()])

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from coord_sim.kernels import _inv3
+from coord_sim.kernels import _inv3, inverse_kinematics
 
 OK, FALLBACK = 0, 1
 
@@ -211,17 +211,33 @@ def _grasp_maps(points, theta, pinv_T, P):
     return True
 
 
+def guard_thresholds(min_singular_value: float, slowdown: float, hold: float,
+                     lookahead: float, margin: float) -> tuple[float, np.ndarray]:
+    """``sv_min`` and ``thresholds`` of :func:`control_step` for the controller's guard
+    (``hold`` <= 0: guard off). Each threshold is moved by the relative ``margin`` towards
+    the checked path, which therefore decides every case within rounding of a threshold."""
+    if hold <= 0:
+        return min_singular_value * (1.0 + margin), np.full(3, np.inf)
+    look = lookahead * slowdown
+    return min_singular_value * (1.0 + margin), np.array(
+        [look * (1.0 - margin), look * (1.0 + margin), slowdown * (1.0 - margin)])
+
+
 @njit(cache=True)
-def control_step(lengths, points, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, shared_xi,
-                 joint_inputs, ref_arm, sv_min, kappa_max, torque_step, torque_limit,
+def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C, s_C, b_G,
+                 a_G, s_G, shared_xi, joint_inputs, ref_arm, sv_min, thresholds, torque_step,
+                 torque_limit,
                  K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, offset, amplitude, omega, phase,
                  scalars, paper_law, update, dt, t_ref, q, dq, F_e, x, dx, F_Ic_prev,
                  tau_prev, has_prev, W_D, W_C, W_G):
     """One tracking step. ``scalars`` = (k_s, boundary_layer, hold_K_q, gamma_D, gamma_C,
     gamma_G), checked finite like the arrays; ``update``: take the paper's Euler step of the
-    weights; the fast path needs every arm's smallest singular value of J_e above ``sv_min``
-    and its condition number below ``kappa_max``. Returns (status, kappa, rate_limited,
-    clamped) and the outputs, stacked to keep the boxing cheap: ``vectors`` (10, n) =
+    weights. The singularity guard's thresholds (see :func:`guard_thresholds`): every arm's
+    smallest singular value of J_e above ``sv_min``; ``thresholds`` = (look_lo, look_hi,
+    slow): the condition number kappa outside [look_lo, look_hi) and below ``slow``, and from
+    look_hi on the reference pose reachable with kappa_ref below ``slow`` (the clock keeps
+    full speed). Returns (status, kappa, kappa_ref, rate_limited, clamped) and the outputs,
+    stacked to keep the boxing cheap: ``vectors`` (10, n) =
     (u_M, x_od, x_od', x_od'', e_o, e_o', r_o, G^, x_or', x_or''), ``arms`` (4, m, n) =
     (tau limited, F_Ic, F_I, e_I), ``DC`` (2, n, n) = (D^, C^), xi_D, xi_C, xi_G (empty
     when shared with D), the new weights D, C, G."""
@@ -235,7 +251,7 @@ def control_step(lengths, points, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, s
     xi_G = np.empty(0 if shared_xi else b_G.shape[0])
     new_D, new_C, new_G = np.empty(W_D.shape), np.empty(W_C.shape), np.empty(W_G.shape)
     outputs = (vectors, arms, DC, xi_D, xi_C, xi_G, new_D, new_C, new_G)
-    fallback = (FALLBACK, math.nan, 0, 0)
+    fallback = (FALLBACK, math.nan, math.nan, 0, 0)
     if not (math.isfinite(t_ref) and _all_finite(scalars) and _all_finite(q)
             and _all_finite(dq) and _all_finite(F_e) and _all_finite(x) and _all_finite(dx)
             and _all_finite(F_Ic_prev) and _all_finite(K_D) and _all_finite(Lambda)
@@ -253,7 +269,8 @@ def control_step(lengths, points, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, s
         if not sigma[2] > sv_min:
             return fallback, outputs
         kappa = max(kappa, sigma[0] / sigma[2])
-    if not kappa < kappa_max:
+    look_lo, look_hi, slow = thresholds[0], thresholds[1], thresholds[2]
+    if not (kappa < slow and (kappa < look_lo or kappa >= look_hi)):
         return fallback, outputs
     # reference signals (25)-(28)
     for k in range(n):
@@ -266,6 +283,24 @@ def control_step(lengths, points, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, s
         xr1[k] = rdx[k] + Lambda[k] * e[k]
         xr2[k] = rddx[k] + Lambda[k] * de[k]
         r[k] = xr1[k] - dx[k]
+    if not (_all_finite(rx) and _all_finite(rdx) and _all_finite(rddx)):
+        return fallback, outputs
+    # the look-ahead: condition number at the reference pose
+    kappa_ref = math.nan
+    if kappa >= look_hi:
+        kappa_ref, ct, st = 0.0, math.cos(rx[2]), math.sin(rx[2])
+        q_ref, J_ref = np.empty(3), np.empty((3, 3))
+        for i in range(m):
+            if not inverse_kinematics(lengths[i], bases[i], elbows[i],
+                                      rx[0] + ct * points[i, 0] - st * points[i, 1],
+                                      rx[1] + st * points[i, 0] + ct * points[i, 1],
+                                      rx[2] + angles[i], q_ref):
+                return fallback, outputs
+            _tip_jacobian(lengths[i], q_ref, J_ref)
+            singular_values3(J_ref, sigma)
+            kappa_ref = max(kappa_ref, sigma[0] / sigma[2])
+        if not kappa_ref < slow:
+            return fallback, outputs
     # estimate (29)-(31)
     z, zc = np.empty(n), np.empty(2 * n)
     for k in range(n):
@@ -321,8 +356,7 @@ def control_step(lengths, points, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, s
             for k in range(n):
                 acc += J_e[i, k, j] * F[n * i + k]
             raw[i, j] = acc
-    if not (_all_finite(raw) and _all_finite(F_Ic) and _all_finite(u_M) and _all_finite(G_hat)
-            and _all_finite(rx) and _all_finite(rdx) and _all_finite(rddx)):
+    if not (_all_finite(raw) and _all_finite(F_Ic) and _all_finite(u_M) and _all_finite(G_hat)):
         return fallback, outputs
     # the paper's adaptive laws (35)-(37), one Euler step
     if update and not (_euler_matrix(W_D, dt, scalars[3], r, xr2, xi_D, new_D)
@@ -330,4 +364,4 @@ def control_step(lengths, points, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, s
                        and _euler_vector(W_G, dt, scalars[5], r, xi_G, new_G)):
         return fallback, outputs
     nrate, nclamp = limit_torque(raw, tau_prev, has_prev, torque_step, torque_limit, tau)
-    return (OK, kappa, nrate, nclamp), outputs
+    return (OK, kappa, kappa_ref, nrate, nclamp), outputs

@@ -228,16 +228,36 @@ class ClosedChain:
         rounding)."""
         if self._kernel_args is None:
             return self._numpy_sampled(y, tau)
-        m = self.m
-        q, dq, ddq, F_e = (np.empty((m, 3)) for _ in range(4))
-        J_e, dJ_e, J_o, dJ_o, A, dA = (np.empty((m, 3, 3)) for _ in range(6))
-        ddx, D_M, C_M, G_M = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
-        if kernels.chain(*self._kernel_args, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA,
-                         ddx, ddq, F_e, D_M, C_M, G_M) != kernels.OK:
+        y_copy, *out = self._kernel_buffers()
+        y_copy[:] = y
+        if kernels.chain(*self._kernel_args, y_copy, tau, *out) != kernels.OK:
             return self._numpy_sampled(y, tau)     # raises the detailed error
-        s = ChainState(y[:3].copy(), y[3:].copy(), q, dq, J_e, dJ_e, J_o, dJ_o, A, dA)
-        return (s, ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e)),
-                ObjectSpaceModel(D_M, C_M, G_M))
+        return self._kernel_results(y_copy, out)
+
+    def zoh(self, y: np.ndarray, tau: np.ndarray, dt: float):
+        """``sampled(rk4(y, tau, dt), tau)`` in one compiled call: state, dynamics and model
+        at the end of one RK4 step with ``tau`` held."""
+        if self._kernel_args is None:
+            return self._numpy_sampled(self._rk4_numpy(y, tau, dt), tau)
+        y_end, *out = self._kernel_buffers()
+        if kernels.zoh(*self._kernel_args, y, tau, dt, y_end, *out) != kernels.OK:
+            with np.errstate(all="ignore"):      # the detailed error (non-finite input: the
+                return self._numpy_sampled(self.rk4(y, tau, dt), tau)   # caller's check)
+        return self._kernel_results(y_end, out)
+
+    def _kernel_buffers(self) -> list[np.ndarray]:
+        """Views of a few stacked buffers for a kernel's results: the state vector
+        ``[x_o, x_o']`` and the outputs in :func:`kernels.chain`'s order."""
+        vectors, arms = np.empty((4, 3)), np.empty((5, self.m, 3))
+        mats, model = np.empty((6, self.m, 3, 3)), np.empty((2, 3, 3))
+        return [vectors.reshape(-1)[:6], *arms[:2], *mats, vectors[2], *arms[2:], *model,
+                vectors[3]]
+
+    @staticmethod
+    def _kernel_results(y: np.ndarray, out: list[np.ndarray]):
+        q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, F_I, D_M, C_M, G_M = out
+        return (ChainState(y[:3], y[3:], q, dq, J_e, dJ_e, J_o, dJ_o, A, dA),
+                ChainDynamics(ddx, ddq, F_e, F_I), ObjectSpaceModel(D_M, C_M, G_M))
 
     def _numpy_sampled(self, y: np.ndarray, tau: np.ndarray):
         s = self._state(y[:3], y[3:])

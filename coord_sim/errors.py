@@ -20,18 +20,25 @@ class SingularConfigurationError(CoordSimError, ArithmeticError):
     """A Jacobian or inertia matrix is (numerically) singular."""
 
 
-def finite_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
-    """Return ``value`` as a float array of ``shape``, or raise InvalidInputError.
-
-    >>> finite_array([1, 2], (2,), "q")
-    array([1., 2.])
-    """
+def float_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """Return ``value`` as a float array of ``shape`` (finite or not), or raise
+    InvalidInputError."""
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"{name}: not a numeric array ({exc})") from None
     if arr.shape != shape:
         raise InvalidInputError(f"{name}: expected shape {shape}, got {arr.shape}")
+    return arr
+
+
+def finite_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """Return ``value`` as a float array of ``shape``, or raise InvalidInputError.
+
+    >>> finite_array([1, 2], (2,), "q")
+    array([1., 2.])
+    """
+    arr = float_array(value, shape, name)
     if not np.isfinite(arr).all():
         raise InvalidInputError(f"{name}: contains non-finite values {arr.tolist()}")
     return arr

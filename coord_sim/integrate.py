@@ -5,14 +5,15 @@ The integrated state is ``y = [x_o, x_o']`` (2n); joint states follow from it ex
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from coord_sim.closed_chain import ChainDynamics, ChainState, ClosedChain
-from coord_sim.errors import InvalidInputError, finite_array
+from coord_sim.closed_chain import ChainDynamics, ChainState, ClosedChain, ObjectSpaceModel
+from coord_sim.errors import CoordSimError, InvalidInputError, finite_array, float_array
 
 #: torque(t, chain_state) -> tau (m, n)
 TorqueLaw = Callable[[float, ChainState], np.ndarray]
@@ -32,20 +33,27 @@ def rk4_step(chain: ClosedChain, y, tau, dt: float) -> np.ndarray:
 @dataclass(frozen=True)
 class SampledStep:
     """State at the end of a zero-order-hold step and the dynamics there under the held torque:
-    ``dynamics.F_e`` is what a wrist force/torque sensor reads just before the next command."""
+    ``dynamics.F_e`` is what a wrist force/torque sensor reads just before the next command;
+    ``model`` is D_M, C_M, G_M at that state."""
 
     state: ChainState
     dynamics: ChainDynamics
+    model: ObjectSpaceModel | None = None
 
 
 def zoh_step(chain: ClosedChain, x_o, dx_o, tau, dt: float) -> SampledStep:
     """Hold ``tau`` (m, n) over one step of ``dt`` (RK4); return the end state and its wrenches."""
-    if not (np.isfinite(dt) and dt > 0):
+    if not (math.isfinite(dt) and dt > 0):
         raise InvalidInputError(f"dt must be positive and finite, got {dt}")
-    x_o, dx_o = finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o")
-    tau = finite_array(tau, (chain.m, chain.n), "tau")
-    state, dynamics, _ = chain.sampled(chain.rk4(np.concatenate([x_o, dx_o]), tau, dt), tau)
-    return SampledStep(state, dynamics)
+    x_o, dx_o = float_array(x_o, (3,), "x_o"), float_array(dx_o, (3,), "dx_o")
+    tau = float_array(tau, (chain.m, chain.n), "tau")
+    try:
+        state, dynamics, model = chain.zoh(np.concatenate([x_o, dx_o]), tau, dt)
+    except CoordSimError:
+        for value, name in ((x_o, "x_o"), (dx_o, "dx_o"), (tau, "tau")):
+            finite_array(value, value.shape, name)     # a non-finite input is the cause
+        raise
+    return SampledStep(state, dynamics, model)
 
 
 @dataclass(frozen=True)

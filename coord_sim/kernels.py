@@ -17,6 +17,37 @@ from numba import njit
 OK, UNREACHABLE, SINGULAR, NONFINITE = 0, 1, 2, 3
 
 
+# 3 x 3 products written out: numba's ``@`` calls BLAS, whose call costs more than the product
+@njit(cache=True)
+def _mm(A, B, out):
+    """out = A B."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[r, 0] * B[0, c] + A[r, 1] * B[1, c] + A[r, 2] * B[2, c]
+
+
+@njit(cache=True)
+def _tmm(A, B, out):
+    """out = A^T B."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = A[0, r] * B[0, c] + A[1, r] * B[1, c] + A[2, r] * B[2, c]
+
+
+@njit(cache=True)
+def _mv(A, v, out):
+    """out = A v."""
+    for r in range(3):
+        out[r] = A[r, 0] * v[0] + A[r, 1] * v[1] + A[r, 2] * v[2]
+
+
+@njit(cache=True)
+def _tmv(A, v, out):
+    """out = A^T v."""
+    for r in range(3):
+        out[r] = A[0, r] * v[0] + A[1, r] * v[1] + A[2, r] * v[2]
+
+
 @njit(cache=True)
 def _wrap(a):
     return (a + math.pi) % (2.0 * math.pi) - math.pi
@@ -41,11 +72,28 @@ def _inv3(M, out):
 
 
 @njit(cache=True)
+def inverse_kinematics(lengths, base, elbow, px, py, phi, q):
+    """Joint angles ``q`` (3,) of a 3-link arm whose tip reaches ``(px, py, phi)``, elbow
+    branch = sign of q2 (:func:`coord_sim.arm.inverse_kinematics_3r`); False if out of
+    reach."""
+    l1, l2, l3 = lengths[0], lengths[1], lengths[2]
+    wx = px - l3 * math.cos(phi) - base[0]
+    wy = py - l3 * math.sin(phi) - base[1]
+    c2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    if abs(c2) > 1.0:
+        return False
+    q2 = elbow * math.acos(c2)
+    q1 = _wrap(math.atan2(wy, wx) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
+    q[0], q[1], q[2] = q1, q2, _wrap(phi - q1 - q2)
+    return True
+
+
+@njit(cache=True)
 def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
-          min_sv, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, DM, CM, GM):
+          min_sv, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, F_I, DM, CM, GM):
     """Evaluate the chain at ``y = [x_o, x_o']`` under ``tau`` (m, 3), filling the outputs
     (as :class:`ChainState`, :class:`ChainDynamics` and :class:`ObjectSpaceModel` hold
-    them). Returns a status code.
+    them; F_I is the internal part of F_e, eq 9). Returns a status code.
 
     ``P`` (m, 9) with p7..p9 at the chain's gravity; ``printed`` (m,) selects the printed
     Coriolis matrix per arm.
@@ -64,22 +112,17 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     drift = np.empty((m, 3))
     bias = np.empty((m, 3))
     Ds = np.empty((m, 3, 3))
+    T1, T2, T3 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    v1, v2 = np.empty(3), np.empty(3)
     for i in range(m):
         l1, l2, l3 = lengths[i, 0], lengths[i, 1], lengths[i, 2]
         # grasp pose and grasp Jacobians (eq 12)
         lx = ct * points[i, 0] - st * points[i, 1]
         ly = st * points[i, 0] + ct * points[i, 1]
-        px, py, phi = y[0] + lx, y[1] + ly, th + angles[i]
-        # inverse kinematics, elbow branch = sign of q2
-        wx = px - l3 * math.cos(phi) - bases[i, 0]
-        wy = py - l3 * math.sin(phi) - bases[i, 1]
-        c2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-        if abs(c2) > 1.0:
+        if not inverse_kinematics(lengths[i], bases[i], elbows[i], y[0] + lx, y[1] + ly,
+                                  th + angles[i], q[i]):
             return UNREACHABLE
-        q2 = elbows[i] * math.acos(c2)
-        q1 = _wrap(math.atan2(wy, wx) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
-        q3 = _wrap(phi - q1 - q2)
-        q[i, 0], q[i, 1], q[i, 2] = q1, q2, q3
+        q1, q2, q3 = q[i, 0], q[i, 1], q[i, 2]
         # tip Jacobian (eq 11)
         a1, a2 = q1, q1 + q2
         a3 = a2 + q3
@@ -110,8 +153,8 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
         dJo[0, 2], dJo[1, 2] = -lx * w, -ly * w
         # A = J_e^-1 J_o, q' = A x_o' (eq 14)
         Ai = A[i]
-        Ai[:, :] = Jinv @ Jo
-        dq[i] = Ai @ y[3:]
+        _mm(Jinv, Jo, Ai)
+        _mv(Ai, y[3:], dq[i])
         d1, d2, d3 = dq[i, 0], dq[i, 1], dq[i, 2]
         f1, f2 = d1, d1 + d2
         f3 = f2 + d3
@@ -120,7 +163,11 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
         dJ[0, 1], dJ[1, 1] = -(c2_ * f2 + c3_ * f3), -(s2_ * f2 + s3_ * f3)
         dJ[0, 0], dJ[1, 0] = -(c1 * f1 + c2_ * f2 + c3_ * f3), -(s1 * f1 + s2_ * f2 + s3_ * f3)
         dJ[2, 0] = dJ[2, 1] = dJ[2, 2] = 0.0
-        dA[i] = Jinv @ (dJo - dJ @ Ai)
+        _mm(dJ, Ai, T1)
+        for r in range(3):
+            for c in range(3):
+                T1[r, c] = dJo[r, c] - T1[r, c]
+        _mm(Jinv, T1, dA[i])
         # D, C (Christoffel or printed) and G of the P model (Section 5)
         p1, p2, p3, p4, p5, p6, p7, p8, p9 = (P[i, 0], P[i, 1], P[i, 2], P[i, 3], P[i, 4],
                                               P[i, 5], P[i, 6], P[i, 7], P[i, 8])
@@ -165,26 +212,58 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
         g2 = p8 * math.cos(a2) + g3
         G[0], G[1], G[2] = p7 * math.cos(a1) + g2, g2, g3
         # object-space model (eqs 17-21), accumulated arm by arm
-        drift[i] = dA[i] @ y[3:]
-        bias[i] = C @ dq[i] + G
+        _mv(dA[i], y[3:], drift[i])
+        _mv(C, dq[i], v1)
+        for r in range(3):
+            bias[i, r] = v1[r] + G[r]
         Ds[i] = D
-        DM += Ai.T @ D @ Ai
-        CM += Ai.T @ (D @ dA[i] + C @ Ai)
-        GM += Ai.T @ G
-        rhs += Ai.T @ (tau[i] - bias[i] - D @ drift[i])
+        _tmm(Ai, D, T1)                                   # A_i^T D_i
+        _mm(T1, Ai, T2)
+        DM += T2
+        _mm(D, dA[i], T2)
+        _mm(C, Ai, T3)
+        T2 += T3
+        _tmm(Ai, T2, T3)
+        CM += T3
+        _tmv(Ai, G, v1)
+        GM += v1
+        _mv(D, drift[i], v1)
+        for r in range(3):
+            v2[r] = tau[i, r] - bias[i, r] - v1[r]
+        _tmv(Ai, v2, v1)
+        rhs += v1
     DM[0, 0] += mass
     DM[1, 1] += mass
     DM[2, 2] += inertia
     rhs[1] -= mass * gravity
     GM[1] += mass * gravity
-    ddx[:] = np.linalg.solve(DM, rhs)
+    if _inv3(DM, T1) == 0.0:
+        return NONFINITE
+    _mv(T1, rhs, ddx)
+    JtJ, JtF = np.zeros((3, 3)), np.zeros(3)
     for i in range(m):
-        ddq[i] = A[i] @ ddx + drift[i]
-        wrench = tau[i] - Ds[i] @ ddq[i] - bias[i]
-        F_e[i] = Jinvs[i].T @ wrench                       # J_e^-T (tau - D q'' - C q' - G)
+        _mv(A[i], ddx, v1)
+        for r in range(3):
+            ddq[i, r] = v1[r] + drift[i, r]
+        _mv(Ds[i], ddq[i], v1)
+        for r in range(3):
+            v2[r] = tau[i, r] - v1[r] - bias[i, r]
+        _tmv(Jinvs[i], v2, F_e[i])                          # J_e^-T (tau - D q'' - C q' - G)
+        # internal force (eq 9): F_I = F_e - J_o (J_o^T J_o)^-1 J_o^T F_e
+        _tmm(J_o[i], J_o[i], T2)
+        JtJ += T2
+        _tmv(J_o[i], F_e[i], v1)
+        JtF += v1
     for v in ddx:
         if not math.isfinite(v):
             return NONFINITE
+    if _inv3(JtJ, T2) == 0.0:
+        return SINGULAR
+    _mv(T2, JtF, v2)
+    for i in range(m):
+        _mv(J_o[i], v2, v1)
+        for r in range(3):
+            F_I[i, r] = F_e[i, r] - v1[r]
     return OK
 
 
@@ -193,7 +272,8 @@ def rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravi
         y, tau, dt, out):
     """One RK4 step of ``dt`` with ``tau`` held; the new state goes to ``out``. Status code."""
     m = P.shape[0]
-    q, dq, ddq, F_e = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
+    q, dq, ddq, F_e, F_I = (np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)),
+                            np.empty((m, 3)), np.empty((m, 3)))
     J_e, dJ_e, J_o = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
     dJ_o, A, dA = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
     ddx, DM, CM, GM = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
@@ -205,10 +285,24 @@ def rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravi
             z[:] = y + h * k[stage - 1]
         status = chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia,
                        gravity, min_sv, z, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq,
-                       F_e, DM, CM, GM)
+                       F_e, F_I, DM, CM, GM)
         if status != OK:
             return status
         k[stage, :3] = z[3:]
         k[stage, 3:] = ddx
     out[:] = y + dt / 6.0 * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
     return OK
+
+
+@njit(cache=True)
+def zoh(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity, min_sv,
+        y, tau, dt, y_end, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, F_I, DM, CM, GM):
+    """:func:`rk4` to ``y_end``, then :func:`chain` there under the same ``tau`` (the state a
+    sensor reads before the next command). Status code."""
+    status = rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
+                 min_sv, y, tau, dt, y_end)
+    if status != OK:
+        return status
+    return chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
+                 min_sv, y_end, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, F_I,
+                 DM, CM, GM)
