@@ -242,6 +242,7 @@ class AdaptiveController:
         self._last_good: _HoldTarget | None = None   # state of the last tracking step
         self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
         self._kernel_args = self._kernel_constants()
+        self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
 
     def _kernel_constants(self) -> tuple | None:
         """What :func:`kernels.control_step` needs that never changes (None: the compiled
@@ -329,15 +330,19 @@ class AdaptiveController:
         the step to the checked path (a bad number or a guard threshold in sight)."""
         g = self.gains
         if self._kernel_args is None or not g.measured_object \
-                or 0.0 < self._speed_prev < 1.0 or (self.safety.latch and self.faults.latched) \
-                or not g.robustness.finite():
+                or 0.0 < self._speed_prev < 1.0 or (self.safety.latch and self.faults.latched):
             return None                 # (the clock's rate does not change after a hold: s 0)
+        if self._kernel_gains[0] is not g:    # Gains are frozen: their scalars checked once
+            self._kernel_gains = (g, np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas],
+                                              dtype=float) if g.robustness.finite() else None)
+        scalars = self._kernel_gains[1]
+        if scalars is None:
+            return None
         t, w, tr, prev = float(f["t"]), self.weights, g.trajectory, self.limiter.previous
         update = g.adapt and g.robustness.kind == "none"
         (status, kappa, kappa_ref, rate_limited, clamped), outs = kernels.control_step(
             *self._kernel_args, g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
-            tr.offset, tr.amplitude, tr.omega, tr.phase,
-            np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas], dtype=float),
+            tr.offset, tr.amplitude, tr.omega, tr.phase, scalars,
             g.law == "paper", update, self.dt, t - self._lag, f["q"], f["dq"], f["F_e"],
             f["x_o"], f["dx_o"], self._F_Ic_prev, self._F_Ic_prev if prev is None else prev,
             prev is not None, w.D, w.C, w.G)

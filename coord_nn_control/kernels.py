@@ -127,29 +127,34 @@ def _gl_vector(W, xi, out):
 
 
 @njit(cache=True)
+def _euler_row(W, dt, gamma, rv, xi, out):
+    """``out = W + dt gamma rv xi`` over one network's weights (N,); the number of
+    non-finite new weights (a loop without branches, which vectorises)."""
+    bad = 0
+    for i in range(W.shape[0]):
+        w = W[i] + dt * (gamma * (rv * xi[i]))
+        out[i] = w
+        bad += not abs(w) <= 1.7976931348623157e308
+    return bad
+
+
+@njit(cache=True)
 def _euler_matrix(W, dt, gamma, r, v, xi, out):
-    """``out = W + dt gamma (r_k v_j) xi`` (35), (36); False if a new weight is non-finite."""
+    """``theta_kj + dt gamma (r_k v_j) xi`` (35), (36); False if a new weight is non-finite."""
+    bad = 0
     for k in range(W.shape[0]):
         for j in range(W.shape[1]):
-            rv = r[k] * v[j]
-            for i in range(W.shape[2]):
-                w = W[k, j, i] + dt * (gamma * (rv * xi[i]))
-                if not math.isfinite(w):
-                    return False
-                out[k, j, i] = w
-    return True
+            bad += _euler_row(W[k, j], dt, gamma, r[k] * v[j], xi, out[k, j])
+    return bad == 0
 
 
 @njit(cache=True)
 def _euler_vector(W, dt, gamma, r, xi, out):
-    """``out = W + dt gamma r_k xi`` (37); False if a new weight is non-finite."""
+    """``theta_k + dt gamma r_k xi`` (37); False if a new weight is non-finite."""
+    bad = 0
     for k in range(W.shape[0]):
-        for i in range(W.shape[1]):
-            w = W[k, i] + dt * (gamma * (r[k] * xi[i]))
-            if not math.isfinite(w):
-                return False
-            out[k, i] = w
-    return True
+        bad += _euler_row(W[k], dt, gamma, r[k], xi, out[k])
+    return bad == 0
 
 
 @njit(cache=True)

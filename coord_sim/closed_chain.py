@@ -228,36 +228,35 @@ class ClosedChain:
         rounding)."""
         if self._kernel_args is None:
             return self._numpy_sampled(y, tau)
-        y_copy, *out = self._kernel_buffers()
-        y_copy[:] = y
-        if kernels.chain(*self._kernel_args, y_copy, tau, *out) != kernels.OK:
+        buffers = self._kernel_buffers()
+        if kernels.sampled(*self._kernel_args, y, tau, *buffers) != kernels.OK:
             return self._numpy_sampled(y, tau)     # raises the detailed error
-        return self._kernel_results(y_copy, out)
+        return self._kernel_results(*buffers)
 
     def zoh(self, y: np.ndarray, tau: np.ndarray, dt: float):
         """``sampled(rk4(y, tau, dt), tau)`` in one compiled call: state, dynamics and model
         at the end of one RK4 step with ``tau`` held."""
         if self._kernel_args is None:
             return self._numpy_sampled(self._rk4_numpy(y, tau, dt), tau)
-        y_end, *out = self._kernel_buffers()
-        if kernels.zoh(*self._kernel_args, y, tau, dt, y_end, *out) != kernels.OK:
+        buffers = self._kernel_buffers()
+        if kernels.zoh(*self._kernel_args, y, tau, dt, *buffers) != kernels.OK:
             with np.errstate(all="ignore"):      # the detailed error (non-finite input: the
                 return self._numpy_sampled(self.rk4(y, tau, dt), tau)   # caller's check)
-        return self._kernel_results(y_end, out)
+        return self._kernel_results(*buffers)
 
-    def _kernel_buffers(self) -> list[np.ndarray]:
-        """Views of a few stacked buffers for a kernel's results: the state vector
-        ``[x_o, x_o']`` and the outputs in :func:`kernels.chain`'s order."""
-        vectors, arms = np.empty((4, 3)), np.empty((5, self.m, 3))
-        mats, model = np.empty((6, self.m, 3, 3)), np.empty((2, 3, 3))
-        return [vectors.reshape(-1)[:6], *arms[:2], *mats, vectors[2], *arms[2:], *model,
-                vectors[3]]
+    def _kernel_buffers(self) -> tuple[np.ndarray, ...]:
+        """The stacked result buffers of :func:`kernels.sampled` and :func:`kernels.zoh`."""
+        return (np.empty((4, 3)), np.empty((5, self.m, 3)), np.empty((6, self.m, 3, 3)),
+                np.empty((2, 3, 3)))
 
     @staticmethod
-    def _kernel_results(y: np.ndarray, out: list[np.ndarray]):
-        q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, F_I, D_M, C_M, G_M = out
-        return (ChainState(y[:3], y[3:], q, dq, J_e, dJ_e, J_o, dJ_o, A, dA),
-                ChainDynamics(ddx, ddq, F_e, F_I), ObjectSpaceModel(D_M, C_M, G_M))
+    def _kernel_results(vectors, arms, mats, model):
+        """State, dynamics and model as views of the stacked buffers."""
+        x_o, dx_o, ddx, G_M = vectors
+        q, dq, ddq, F_e, F_I = arms
+        D_M, C_M = model
+        return (ChainState(x_o, dx_o, q, dq, *mats), ChainDynamics(ddx, ddq, F_e, F_I),
+                ObjectSpaceModel(D_M, C_M, G_M))
 
     def _numpy_sampled(self, y: np.ndarray, tau: np.ndarray):
         s = self._state(y[:3], y[3:])

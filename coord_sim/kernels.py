@@ -295,14 +295,39 @@ def rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravi
 
 
 @njit(cache=True)
+def _chain_into(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
+                min_sv, y, tau, vectors, arms, mats, model):
+    """:func:`chain` with its outputs in stacked buffers: ``vectors`` (4, 3) = x_o, x_o',
+    x_o'', G_M (the first two rows are ``y``'s place, not written here); ``arms`` (5, m, 3) =
+    q, q', q'', F_e, F_I; ``mats`` (6, m, 3, 3) = J_e, J_e', J_o, J_o', A, A'; ``model``
+    (2, 3, 3) = D_M, C_M."""
+    return chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
+                 min_sv, y, tau, arms[0], arms[1], mats[0], mats[1], mats[2], mats[3],
+                 mats[4], mats[5], vectors[2], arms[2], arms[3], arms[4], model[0], model[1],
+                 vectors[3])
+
+
+@njit(cache=True)
+def sampled(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
+            min_sv, y, tau, vectors, arms, mats, model):
+    """:func:`chain` at ``y`` (copied to the first two rows of ``vectors``) into the stacked
+    buffers of :func:`_chain_into`. Status code."""
+    state = vectors.reshape(12)[:6]
+    state[:] = y
+    return _chain_into(P, printed, lengths, bases, elbows, points, angles, mass, inertia,
+                       gravity, min_sv, state, tau, vectors, arms, mats, model)
+
+
+@njit(cache=True)
 def zoh(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity, min_sv,
-        y, tau, dt, y_end, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, F_I, DM, CM, GM):
-    """:func:`rk4` to ``y_end``, then :func:`chain` there under the same ``tau`` (the state a
-    sensor reads before the next command). Status code."""
+        y, tau, dt, vectors, arms, mats, model):
+    """:func:`rk4` from ``y``, then :func:`chain` at the end state under the same ``tau``
+    (what a sensor reads before the next command), into the stacked buffers of
+    :func:`_chain_into` (the end state in the first two rows of ``vectors``). Status code."""
+    state = vectors.reshape(12)[:6]
     status = rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
-                 min_sv, y, tau, dt, y_end)
+                 min_sv, y, tau, dt, state)
     if status != OK:
         return status
-    return chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity,
-                 min_sv, y_end, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq, F_e, F_I,
-                 DM, CM, GM)
+    return _chain_into(P, printed, lengths, bases, elbows, points, angles, mass, inertia,
+                       gravity, min_sv, state, tau, vectors, arms, mats, model)
