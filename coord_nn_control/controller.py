@@ -243,6 +243,10 @@ class AdaptiveController:
         self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
         self._kernel_args = self._kernel_constants()
         self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
+        if self._kernel_args is not None:         # compile (or load) it now, not in a cycle
+            self._fast_step(self._parse(Measurement(math.nan, *(np.zeros((
+                kinematics.m, kinematics.n)),) * 3, np.zeros(kinematics.n),
+                np.zeros(kinematics.n))))
 
     def _kernel_constants(self) -> tuple | None:
         """What :func:`kernels.control_step` needs that never changes (None: the compiled

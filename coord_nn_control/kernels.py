@@ -106,24 +106,20 @@ def _activations(b, a, inv_scale, z, xi):
 
 
 @njit(cache=True)
-def _gl_matrix(W, xi, out):
-    """GL product (4) of a matrix family: out[k, j] = theta_kj . xi (29), (30)."""
-    for k in range(W.shape[0]):
-        for j in range(W.shape[1]):
-            acc = 0.0
-            for i in range(W.shape[2]):
-                acc += W[k, j, i] * xi[i]
-            out[k, j] = acc
+def _matvec(A, v, out):
+    """out = A v; for a family's weights the GL product (4): out[k] = theta_k . xi (31)."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * v[j]
+        out[i] = acc
 
 
 @njit(cache=True)
-def _gl_vector(W, xi, out):
-    """GL product of a vector family: out[k] = theta_k . xi (31)."""
+def _gl_matrix(W, xi, out):
+    """GL product (4) of a matrix family: out[k, j] = theta_kj . xi (29), (30)."""
     for k in range(W.shape[0]):
-        acc = 0.0
-        for i in range(W.shape[1]):
-            acc += W[k, i] * xi[i]
-        out[k] = acc
+        _matvec(W[k], xi, out[k])
 
 
 @njit(cache=True)
@@ -155,15 +151,6 @@ def _euler_vector(W, dt, gamma, r, xi, out):
     for k in range(W.shape[0]):
         bad += _euler_row(W[k], dt, gamma, r[k], xi, out[k])
     return bad == 0
-
-
-@njit(cache=True)
-def _matvec(A, v, out):
-    for i in range(A.shape[0]):
-        acc = 0.0
-        for j in range(A.shape[1]):
-            acc += A[i, j] * v[j]
-        out[i] = acc
 
 
 @njit(cache=True)
@@ -319,7 +306,7 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
         _activations(b_G, a_G, s_G, z, xi_G)
     _gl_matrix(W_D, xi_D, D_hat)
     _gl_matrix(W_C, xi_C, C_hat)
-    _gl_vector(W_G, xi_G, G_hat)
+    _matvec(W_G, xi_G, G_hat)
     # motion law (34)
     k_s, layer = scalars[0], scalars[1]
     Dxr, Cxr = np.empty(n), np.empty(n)

@@ -104,16 +104,17 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     DM[:, :] = 0.0
     CM[:, :] = 0.0
     GM[:] = 0.0
-    rhs = np.zeros(3)
-    Jinvs = np.empty((m, 3, 3))
-    D = np.empty((3, 3))
-    C = np.empty((3, 3))
-    G = np.empty(3)
-    drift = np.empty((m, 3))
-    bias = np.empty((m, 3))
-    Ds = np.empty((m, 3, 3))
-    T1, T2, T3 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
-    v1, v2 = np.empty(3), np.empty(3)
+    # scratch in three allocations (each costs about as much as the arithmetic of an arm)
+    mats = np.empty((2 * m + 6, 3, 3))
+    Jinvs, Ds = mats[:m], mats[m:2 * m]
+    D, C, T1, T2, T3, JtJ = (mats[2 * m], mats[2 * m + 1], mats[2 * m + 2], mats[2 * m + 3],
+                             mats[2 * m + 4], mats[2 * m + 5])
+    vecs = np.empty((2 * m + 6, 3))
+    drift, bias = vecs[:m], vecs[m:2 * m]
+    G, v1, v2, rhs, JtF = vecs[2 * m], vecs[2 * m + 1], vecs[2 * m + 2], vecs[2 * m + 3], \
+        vecs[2 * m + 4]
+    rhs[:] = 0.0
+    dD = np.zeros((3, 3, 3))
     for i in range(m):
         l1, l2, l3 = lengths[i, 0], lengths[i, 1], lengths[i, 2]
         # grasp pose and grasp Jacobians (eq 12)
@@ -191,7 +192,7 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
             C[2, 2] = 0.0
         else:
             # Christoffel symbols of D: C_kj = sum_i 1/2 (dD_kj/dq_i + dD_ki/dq_j - dD_ij/dq_k) q_i'
-            dD = np.zeros((3, 3, 3))
+            dD[:, :, :] = 0.0
             a11, a12, a13 = -2 * p2 * sq2 - 2 * p4 * sq23, -p2 * sq2 - p4 * sq23, -p4 * sq23
             dD[1, 0, 0], dD[1, 0, 1], dD[1, 1, 0] = a11, a12, a12
             dD[1, 0, 2], dD[1, 2, 0] = a13, a13
@@ -240,7 +241,8 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     if _inv3(DM, T1) == 0.0:
         return NONFINITE
     _mv(T1, rhs, ddx)
-    JtJ, JtF = np.zeros((3, 3)), np.zeros(3)
+    JtJ[:, :] = 0.0
+    JtF[:] = 0.0
     for i in range(m):
         _mv(A[i], ddx, v1)
         for r in range(3):

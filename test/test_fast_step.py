@@ -16,6 +16,7 @@ from coord_nn_control.safety import FaultKind
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
+from test_kernels import THREE_ARMS
 
 SIM = sim_params()
 CHAIN = build_chain(SIM)
@@ -138,12 +139,8 @@ def test_variants(overrides):
 
 
 def test_three_arms():
-    sim = sim_params({"arm_bases": [-1.3, 0.0, 1.3, 0.0, 0.0, 2.2],
-                      "elbows": [-1.0, 1.0, 1.0],
-                      "grasp_points": [-0.2, 0.0, 0.2, 0.0, 0.0, 0.15],
-                      "grasp_angles": [0.0, np.pi, np.pi / 2]})
-    shared = {k: sim[k] for k in ("arm_bases", "elbows", "grasp_points", "grasp_angles")}
-    ctrl, outs = run_twins({**SMALL, **shared, "desired_internal_force": [0.0] * 9}, 0.1,
+    sim = sim_params(THREE_ARMS)
+    ctrl, outs = run_twins({**SMALL, **THREE_ARMS, "desired_internal_force": [0.0] * 9}, 0.1,
                            sim=sim, chain=build_chain(sim))
     assert ctrl.fast_steps == len(outs)
 
