@@ -63,8 +63,10 @@ class RunLog:
         """The series as arrays."""
         names = ("t", "x_o", "dx_o", "x_d", "dx_d", "tau", "F_I", "e_I", "weight_norm")
         out = {k: np.asarray(getattr(self, k), dtype=float) for k in names}
-        out["norms"] = np.asarray([[np.linalg.norm(v) for v in row] for row in self.models],
-                                  dtype=float)
+        k = len(self.models)
+        out["norms"] = np.stack([np.linalg.norm(np.asarray([row[c] for row in self.models],
+                                                           dtype=float).reshape(k, -1), axis=1)
+                                 for c in range(6)], axis=1) if k else np.empty(0)
         return out
 
 

@@ -310,14 +310,14 @@ class AdaptiveController:
         """The measurement's fields as float arrays of the right shapes (finite or not);
         ControllerInputError on a wrong shape or type or a missing object state."""
         m, n = self.kin.m, self.kin.n
-        shapes = {"t": (), "q": (m, n), "dq": (m, n), "F_e": (m, n)}
+        shapes = (("t", ()), ("q", (m, n)), ("dq", (m, n)), ("F_e", (m, n)))
         if self.gains.measured_object:
             if meas.x_o is None or meas.dx_o is None:
                 raise ControllerInputError("object_state_source is 'measured' but the "
                                            "measurement has no object state")
-            shapes.update(x_o=(n,), dx_o=(n,))
+            shapes += (("x_o", (n,)), ("dx_o", (n,)))
         out = {}
-        for name, shape in shapes.items():
+        for name, shape in shapes:
             try:
                 arr = np.asarray(getattr(meas, name), dtype=float)
             except (TypeError, ValueError) as exc:
