@@ -257,6 +257,9 @@ class AdaptiveController:
         fam = [(f._b, f._a, f._inv_scale) for f in est.families]
         guard = kernels.guard_thresholds(kin.min_singular_value, cfg.singular_slowdown,
                                          cfg.singular_hold, LOOKAHEAD, MARGIN)
+        fam_D, fam_C, fam_G = est.families
+        self._kernel_nodes = (fam_D.n_nodes, fam_C.n_nodes, 0 if est._shared_xi else
+                              fam_G.n_nodes)
         return (kin._lengths, kin._bases, kin._elbows, kin.obj.points, kin.obj.angles,
                 *fam[0], *fam[1], *fam[2], est._shared_xi, est.joint_inputs, self.ref_arm,
                 *guard, self.limiter._step, self.limiter.limit)
@@ -344,12 +347,16 @@ class AdaptiveController:
             return None
         t, w, tr, prev = float(f["t"]), self.weights, g.trajectory, self.limiter.previous
         update = g.adapt and g.robustness.kind == "none"
-        (status, kappa, kappa_ref, rate_limited, clamped), outs = kernels.control_step(
+        m, n, (N_D, N_C, N_G) = self.kin.m, self.kin.n, self._kernel_nodes
+        outs = (np.empty((10, n)), np.empty((4, m, n)), np.empty((2, n, n)), np.empty(N_D),
+                np.empty(N_C), np.empty(N_G), np.empty(w.D.shape), np.empty(w.C.shape),
+                np.empty(w.G.shape))
+        status, kappa, kappa_ref, rate_limited, clamped = kernels.control_step(
             *self._kernel_args, g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
             tr.offset, tr.amplitude, tr.omega, tr.phase, scalars,
             g.law == "paper", update, self.dt, t - self._lag, f["q"], f["dq"], f["F_e"],
             f["x_o"], f["dx_o"], self._F_Ic_prev, self._F_Ic_prev if prev is None else prev,
-            prev is not None, w.D, w.C, w.G)
+            prev is not None, w.D, w.C, w.G, *outs)
         if status != kernels.OK:
             return None
         vectors, arms, (D, C), xi_D, xi_C, xi_G, new_D, new_C, new_G = outs

@@ -221,28 +221,27 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
                  torque_limit,
                  K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, offset, amplitude, omega, phase,
                  scalars, paper_law, update, dt, t_ref, q, dq, F_e, x, dx, F_Ic_prev,
-                 tau_prev, has_prev, W_D, W_C, W_G):
+                 tau_prev, has_prev, W_D, W_C, W_G, vectors, arms, DC, xi_D, xi_C, xi_G,
+                 new_D, new_C, new_G):
     """One tracking step. ``scalars`` = (k_s, boundary_layer, hold_K_q, gamma_D, gamma_C,
     gamma_G), checked finite like the arrays; ``update``: take the paper's Euler step of the
     weights. The singularity guard's thresholds (see :func:`guard_thresholds`): every arm's
     smallest singular value of J_e above ``sv_min``; ``thresholds`` = (look_lo, look_hi,
     slow): the condition number kappa outside [look_lo, look_hi) and below ``slow``, and from
     look_hi on the reference pose reachable with kappa_ref below ``slow`` (the clock keeps
-    full speed). Returns (status, kappa, kappa_ref, rate_limited, clamped) and the outputs,
-    stacked to keep the boxing cheap: ``vectors`` (10, n) =
-    (u_M, x_od, x_od', x_od'', e_o, e_o', r_o, G^, x_or', x_or''), ``arms`` (4, m, n) =
-    (tau limited, F_Ic, F_I, e_I), ``DC`` (2, n, n) = (D^, C^), xi_D, xi_C, xi_G (empty
-    when shared with D), the new weights D, C, G."""
+    full speed). Returns (status, kappa, kappa_ref, rate_limited, clamped); the outputs go
+    to the buffers (stacked: fewer arguments): ``vectors`` (10, n) = (u_M, x_od, x_od',
+    x_od'', e_o, e_o', r_o, G^, x_or', x_or''), ``arms`` (4, m, n) = (tau limited, F_Ic,
+    F_I, e_I), ``DC`` (2, n, n) = (D^, C^), xi_D, xi_C, xi_G (size 0 when shared with D),
+    the new weights D, C, G (written only with ``update``)."""
     m, n = q.shape
     mn = m * n
-    vectors, arms, DC = np.empty((10, n)), np.empty((4, m, n)), np.empty((2, n, n))
-    u_M, rx, rdx, rddx, e, de, r, G_hat, xr1, xr2 = vectors
-    tau, F_Ic, F_I, e_I = arms
-    D_hat, C_hat = DC
-    xi_D, xi_C = np.empty(b_D.shape[0]), np.empty(b_C.shape[0])
-    xi_G = np.empty(0 if shared_xi else b_G.shape[0])
-    new_D, new_C, new_G = np.empty(W_D.shape), np.empty(W_C.shape), np.empty(W_G.shape)
-    outputs = (vectors, arms, DC, xi_D, xi_C, xi_G, new_D, new_C, new_G)
+    u_M, rx, rdx, rddx, e, de, r, G_hat, xr1, xr2 = (vectors[0], vectors[1], vectors[2],
+                                                     vectors[3], vectors[4], vectors[5],
+                                                     vectors[6], vectors[7], vectors[8],
+                                                     vectors[9])
+    tau, F_Ic, F_I, e_I = arms[0], arms[1], arms[2], arms[3]
+    D_hat, C_hat = DC[0], DC[1]
     fallback = (FALLBACK, math.nan, math.nan, 0, 0)
     if not (math.isfinite(t_ref) and _all_finite(scalars) and _all_finite(q)
             and _all_finite(dq) and _all_finite(F_e) and _all_finite(x) and _all_finite(dx)
@@ -250,7 +249,7 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
             and _all_finite(K_I) and _all_finite(F_Id) and _all_finite(hold_K_p)
             and _all_finite(hold_K_d) and _all_finite(offset) and _all_finite(amplitude)
             and _all_finite(omega) and _all_finite(phase)):
-        return fallback, outputs
+        return fallback
     # singularity guard: every arm's J_e and its singular values
     J_e = np.empty((m, 3, 3))
     sigma = np.empty(3)
@@ -259,11 +258,11 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
         _tip_jacobian(lengths[i], q[i], J_e[i])
         singular_values3(J_e[i], sigma)
         if not sigma[2] > sv_min:
-            return fallback, outputs
+            return fallback
         kappa = max(kappa, sigma[0] / sigma[2])
     look_lo, look_hi, slow = thresholds[0], thresholds[1], thresholds[2]
     if not (kappa < slow and (kappa < look_lo or kappa >= look_hi)):
-        return fallback, outputs
+        return fallback
     # reference signals (25)-(28)
     for k in range(n):
         arg = omega[k] * t_ref + phase[k]
@@ -276,7 +275,7 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
         xr2[k] = rddx[k] + Lambda[k] * de[k]
         r[k] = xr1[k] - dx[k]
     if not (_all_finite(rx) and _all_finite(rdx) and _all_finite(rddx)):
-        return fallback, outputs
+        return fallback
     # the look-ahead: condition number at the reference pose
     kappa_ref = math.nan
     if kappa >= look_hi:
@@ -287,12 +286,12 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
                                       rx[0] + ct * points[i, 0] - st * points[i, 1],
                                       rx[1] + st * points[i, 0] + ct * points[i, 1],
                                       rx[2] + angles[i], q_ref):
-                return fallback, outputs
+                return fallback
             _tip_jacobian(lengths[i], q_ref, J_ref)
             singular_values3(J_ref, sigma)
             kappa_ref = max(kappa_ref, sigma[0] / sigma[2])
         if not kappa_ref < slow:
-            return fallback, outputs
+            return fallback
     # estimate (29)-(31)
     z, zc = np.empty(n), np.empty(2 * n)
     for k in range(n):
@@ -300,13 +299,11 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
         zc[k], zc[n + k] = z[k], (dq[ref_arm, k] if joint_inputs else dx[k])
     _activations(b_D, a_D, s_D, z, xi_D)
     _activations(b_C, a_C, s_C, zc, xi_C)
-    if shared_xi:
-        xi_G = xi_D
-    else:
+    if not shared_xi:
         _activations(b_G, a_G, s_G, z, xi_G)
     _gl_matrix(W_D, xi_D, D_hat)
     _gl_matrix(W_C, xi_C, C_hat)
-    _matvec(W_G, xi_G, G_hat)
+    _matvec(W_G, xi_D if shared_xi else xi_G, G_hat)
     # motion law (34)
     k_s, layer = scalars[0], scalars[1]
     Dxr, Cxr = np.empty(n), np.empty(n)
@@ -318,7 +315,7 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
     # internal force (9), (33) or the filtered law
     pinv_T, P = np.empty((mn, n)), np.empty((mn, mn))
     if not _grasp_maps(points, x[2], pinv_T, P):
-        return fallback, outputs
+        return fallback
     flat, F_Id_int, F_I_flat = np.empty(mn), np.empty(mn), np.empty(mn)
     for i in range(m):
         for j in range(n):
@@ -349,11 +346,12 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
                 acc += J_e[i, k, j] * F[n * i + k]
             raw[i, j] = acc
     if not (_all_finite(raw) and _all_finite(F_Ic) and _all_finite(u_M) and _all_finite(G_hat)):
-        return fallback, outputs
+        return fallback
     # the paper's adaptive laws (35)-(37), one Euler step
     if update and not (_euler_matrix(W_D, dt, scalars[3], r, xr2, xi_D, new_D)
                        and _euler_matrix(W_C, dt, scalars[4], r, xr1, xi_C, new_C)
-                       and _euler_vector(W_G, dt, scalars[5], r, xi_G, new_G)):
-        return fallback, outputs
+                       and _euler_vector(W_G, dt, scalars[5], r, xi_D if shared_xi else xi_G,
+                                         new_G)):
+        return fallback
     nrate, nclamp = limit_torque(raw, tau_prev, has_prev, torque_step, torque_limit, tau)
-    return (OK, kappa, kappa_ref, nrate, nclamp), outputs
+    return (OK, kappa, kappa_ref, nrate, nclamp)
