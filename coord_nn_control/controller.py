@@ -243,10 +243,11 @@ class AdaptiveController:
         self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
         self._kernel_args = self._kernel_constants()
         self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
-        if self._kernel_args is not None:         # compile (or load) it now, not in a cycle
-            self._fast_step(self._parse(Measurement(math.nan, *(np.zeros((
-                kinematics.m, kinematics.n)),) * 3, np.zeros(kinematics.n),
-                np.zeros(kinematics.n))))
+        if self._kernel_args is not None:
+            # compile (or load) the kernel now, not in the first control cycle: at t = nan it
+            # returns at once and leaves the step (here: none) to the checked path
+            zeros, zero = np.zeros((kinematics.m, kinematics.n)), np.zeros(kinematics.n)
+            self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero, zero)))
 
     def _kernel_constants(self) -> tuple | None:
         """What :func:`kernels.control_step` needs that never changes (None: the compiled
@@ -254,15 +255,15 @@ class AdaptiveController:
         est, cfg, kin = self.estimator, self.safety, self.kin
         if type(est) is not NetworkEstimator:
             return None
-        fam = [(f._b, f._a, f._inv_scale) for f in est.families]
-        guard = kernels.guard_thresholds(kin.min_singular_value, cfg.singular_slowdown,
-                                         cfg.singular_hold, LOOKAHEAD, MARGIN)
         fam_D, fam_C, fam_G = est.families
         self._kernel_nodes = (fam_D.n_nodes, fam_C.n_nodes, 0 if est._shared_xi else
-                              fam_G.n_nodes)
-        return (kin._lengths, kin._bases, kin._elbows, kin.obj.points, kin.obj.angles,
-                *fam[0], *fam[1], *fam[2], est._shared_xi, est.joint_inputs, self.ref_arm,
-                *guard, self.limiter._step, self.limiter.limit)
+                              fam_G.n_nodes)             # activations to allocate per step
+        rbf = [v for f in est.families for v in (f._b, f._a, f._inv_scale)]
+        guard = kernels.guard_thresholds(kin.min_singular_value, cfg.singular_slowdown,
+                                         cfg.singular_hold, LOOKAHEAD, MARGIN)
+        return (kin._lengths, kin._bases, kin._elbows, kin.obj.points, kin.obj.angles, *rbf,
+                est._shared_xi, est.joint_inputs, self.ref_arm, *guard, self.limiter._step,
+                self.limiter.limit)
 
     # --- runtime changes ------------------------------------------------------------------
     def set_params(self, **changes) -> None:
@@ -401,7 +402,7 @@ class AdaptiveController:
 
     def _rates(self, est: Estimate, r, xr1, xr2, weights: Weights | None) -> Weights | None:
         """Weight rates (35)-(37) with the chosen remedy against drift; None when adaptation
-        is off and inside the dead zone."""
+        is off or inside the dead zone."""
         g = self.gains
         if not (g.adapt and self.estimator.adaptive):
             return None
