@@ -243,11 +243,6 @@ class AdaptiveController:
         self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
         self._kernel_args = self._kernel_constants()
         self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
-        if self._kernel_args is not None:
-            # compile (or load) the kernel now, not in the first control cycle: at t = nan it
-            # returns at once and leaves the step (here: none) to the checked path
-            zeros, zero = np.zeros((kinematics.m, kinematics.n)), np.zeros(kinematics.n)
-            self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero, zero)))
 
     def _kernel_constants(self) -> tuple | None:
         """What :func:`kernels.control_step` needs that never changes (None: the compiled
