@@ -228,15 +228,34 @@ class ClosedChain:
         rounding)."""
         if self._kernel_args is None:
             return self._numpy_sampled(y, tau)
-        m = self.m
-        q, dq, ddq, F_e = (np.empty((m, 3)) for _ in range(4))
-        J_e, dJ_e, J_o, dJ_o, A, dA = (np.empty((m, 3, 3)) for _ in range(6))
-        ddx, D_M, C_M, G_M = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
-        if kernels.chain(*self._kernel_args, y, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA,
-                         ddx, ddq, F_e, D_M, C_M, G_M) != kernels.OK:
+        buffers = self._kernel_buffers()
+        if kernels.sampled(*self._kernel_args, y, tau, *buffers) != kernels.OK:
             return self._numpy_sampled(y, tau)     # raises the detailed error
-        s = ChainState(y[:3].copy(), y[3:].copy(), q, dq, J_e, dJ_e, J_o, dJ_o, A, dA)
-        return (s, ChainDynamics(ddx, ddq, F_e, internal_force(s.J_o_stacked, F_e)),
+        return self._kernel_results(*buffers)
+
+    def zoh(self, y: np.ndarray, tau: np.ndarray, dt: float):
+        """``sampled(rk4(y, tau, dt), tau)`` in one compiled call: state, dynamics and model
+        at the end of one RK4 step with ``tau`` held."""
+        if self._kernel_args is None:
+            return self._numpy_sampled(self._rk4_numpy(y, tau, dt), tau)
+        buffers = self._kernel_buffers()
+        if kernels.zoh(*self._kernel_args, y, tau, dt, *buffers) != kernels.OK:
+            with np.errstate(all="ignore"):      # the detailed error (non-finite input: the
+                return self._numpy_sampled(self.rk4(y, tau, dt), tau)   # caller's check)
+        return self._kernel_results(*buffers)
+
+    def _kernel_buffers(self) -> tuple[np.ndarray, ...]:
+        """The stacked result buffers of :func:`kernels.sampled` and :func:`kernels.zoh`."""
+        return (np.empty((4, 3)), np.empty((5, self.m, 3)), np.empty((6, self.m, 3, 3)),
+                np.empty((2, 3, 3)))
+
+    @staticmethod
+    def _kernel_results(vectors, arms, mats, model):
+        """State, dynamics and model as views of the stacked buffers."""
+        x_o, dx_o, ddx, G_M = vectors
+        q, dq, ddq, F_e, F_I = arms
+        D_M, C_M = model
+        return (ChainState(x_o, dx_o, q, dq, *mats), ChainDynamics(ddx, ddq, F_e, F_I),
                 ObjectSpaceModel(D_M, C_M, G_M))
 
     def _numpy_sampled(self, y: np.ndarray, tau: np.ndarray):
