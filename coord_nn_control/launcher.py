@@ -52,7 +52,7 @@ def graph_topics(m: int) -> list[tuple[str, type]]:
     """Every topic of the graph with its type."""
     return [(T.JOINT_STATES, T.JOINT_STATE_TYPE), (T.OBJECT_POSE, T.POSE_TYPE),
             (T.OBJECT_TWIST, T.TWIST_TYPE), (T.CLOCK, T.CLOCK_TYPE), (T.MARKERS, T.MARKER_TYPE),
-            (T.SIMULATOR_STATUS, T.STATUS_TYPE),
+            (T.SIMULATOR_STATUS, T.STATUS_TYPE), (T.CONTROLLER_STATUS, T.STATUS_TYPE),
             (T.CONTROLLER_DIAGNOSTICS, T.DIAGNOSTICS_TYPE),
             *((T.wrench_topic(i), T.WRENCH_TYPE) for i in range(1, m + 1)),
             *((T.command_topic(i), T.COMMAND_TYPE) for i in range(1, m + 1))]
@@ -144,8 +144,9 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
                          parameter_overrides=[Parameter("use_sim_time", value=True)])
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder_node)
-    recorder = TopicRecorder(recorder_node, out / "run.mcap", graph_topics(m),
-                             qos_overrides={T.CLOCK: T.CLOCK_QOS, T.SIMULATOR_STATUS: T.STATUS_QOS})
+    recorder = TopicRecorder(recorder_node, out / "run.mcap", graph_topics(m), T.RECORDER_QOS,
+                             qos_overrides={T.CLOCK: T.CLOCK_QOS, T.SIMULATOR_STATUS: T.STATUS_QOS,
+                                            T.CONTROLLER_STATUS: T.STATUS_QOS})
     procs, logs = {}, {}
     start = time.perf_counter()
     try:

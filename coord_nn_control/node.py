@@ -162,11 +162,10 @@ class ControllerNode(Node):
         # publishers last: a lock-step simulator starts once it sees the command publishers,
         # and by then every subscription above exists
         self._diag_pub = self.create_publisher(T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS,
-                                               T.STATE_QOS)
+                                               T.OFFERED_QOS)
         self._cmd_pubs = [self.create_publisher(T.COMMAND_TYPE, T.command_topic(i + 1),
-                                                T.COMMAND_QOS) for i in range(self._m)]
+                                                T.OFFERED_QOS) for i in range(self._m)]
         self._waiting: tuple[int, dict] | None = None      # complete, awaiting matching
-        self._all_matched = False
         self._match_timer = self.create_timer(MATCH_POLL, self._answer_waiting,
                                               clock=self._steady)
         self._match_timer.cancel()
@@ -297,7 +296,6 @@ class ControllerNode(Node):
         would take it for its own; the plant's watchdog holds it). The next measurements are
         taken as a new source (its stamps may begin again)."""
         self._source_lost, self._stale, self._plant_started = True, True, False
-        self._all_matched = False                 # a new plant must hear the first answer
         first, last = self._stream
         if first is not None:
             self._cycles_before = self.cycles
@@ -347,13 +345,10 @@ class ControllerNode(Node):
     # --- control ----------------------------------------------------------------------------
     def _matched(self) -> bool:
         """Every command publisher matched, and every publisher to each subscriber the graph
-        shows (a recorder too); once true, until the source is lost (the graph queries are
-        too slow for every step)."""
-        self._all_matched = self._all_matched or all(
-            pub.get_subscription_count() > 0 for pub in self._cmd_pubs) and all(
+        shows (a recorder too; checked every step, 20 us)."""
+        return all(pub.get_subscription_count() > 0 for pub in self._cmd_pubs) and all(
             pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
             for pub in (*self._cmd_pubs, self._diag_pub))
-        return self._all_matched
 
     def _complete(self, stamp: int, entry: dict) -> None:
         if self._waiting is not None:

@@ -111,13 +111,14 @@ class SimulatorNode(Node):
             step=self.step, t=self.step * self.dt, rejected_commands=self.rejected_commands,
             ignored_commands=self.ignored_commands, command_timeouts=self.command_timeouts))
 
-        qos = T.state_qos(self.settings.state_deadline, self.settings.liveliness_lease)
+        qos = T.state_qos(self.settings.state_deadline, self.settings.liveliness_lease,
+                          T.OFFERED_QOS)
         self._clock_pub = self.create_publisher(T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS)
         self._pose_pub = self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, qos)
         self._twist_pub = self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, qos)
         self._wrench_pubs = [self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(i), qos)
                              for i in range(1, m + 1)]
-        self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.STATE_QOS)
+        self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.OFFERED_QOS)
         self._joint_pub = self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
         self._report("configured", f"{self.settings.mode} simulator of {m} arms, time step "

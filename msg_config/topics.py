@@ -69,25 +69,39 @@ def joint_names(m: int, n: int) -> tuple[tuple[str, ...], ...]:
 
 
 # --- QoS --------------------------------------------------------------------------------
-#: State, command, marker and diagnostics topics: reliable, keep last 10, volatile.
+#: What subscribers of the state, command, marker and diagnostics topics request: reliable,
+#: keep last 10, volatile.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
+#: What the nodes offer on those topics: the same, transient local, so that a subscriber
+#: asking for it (the launcher's recorder) gets the last 10 messages it missed while it was
+#: being matched; volatile subscribers get no history.
+OFFERED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: What a recorder requests on those topics: transient local (the first messages are not
+#: lost to discovery), keep last 100.
+RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def state_qos(deadline: float = 0.0, lease: float = 0.0) -> QoSProfile:
-    """STATE_QOS with a deadline (the longest gap between two messages, s) and an automatic
-    liveliness lease (s); 0 leaves either unbounded. A publisher offers them, a subscriber
-    requests them; DDS connects the two only if the offer is at most the request (so a
-    subscriber that requests neither hears every publisher), and reports a missed deadline
-    and a lost liveliness to both sides as QoS events."""
+def state_qos(deadline: float = 0.0, lease: float = 0.0,
+              base: QoSProfile = STATE_QOS) -> QoSProfile:
+    """``base`` (STATE_QOS to subscribe, OFFERED_QOS to publish) with a deadline (the longest
+    gap between two messages, s) and an automatic liveliness lease (s); 0 leaves either
+    unbounded. A publisher offers them, a subscriber requests them; DDS connects the two only
+    if the offer is at most the request (so a subscriber that requests neither hears every
+    publisher), and reports a missed deadline and a lost liveliness to both sides as QoS
+    events."""
     def duration(seconds: float) -> Duration:
         return Duration(nanoseconds=to_nanoseconds(seconds)) if seconds > 0 else \
             Duration(seconds=0)      # rmw's "infinite" (the default)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STATE_QOS.depth,
-                      reliability=STATE_QOS.reliability, durability=STATE_QOS.durability,
-                      deadline=duration(deadline), liveliness=LivelinessPolicy.AUTOMATIC,
+    return QoSProfile(history=base.history, depth=base.depth, reliability=base.reliability,
+                      durability=base.durability, deadline=duration(deadline),
+                      liveliness=LivelinessPolicy.AUTOMATIC,
                       liveliness_lease_duration=duration(lease))
 
 #: /clock as rclcpp's ClockQoS and rclpy's time source: best effort, keep last 1.
