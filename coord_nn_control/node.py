@@ -53,7 +53,6 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from coord_nn_control import checkpoint
@@ -64,7 +63,7 @@ from coord_nn_control.params import CONTROLLER_PARAMS
 from coord_nn_control.safety import Fault, FaultKind
 from coord_sim.errors import CoordSimError
 from msg_config import topics as T
-from msg_config.node_main import run_node
+from msg_config.node_main import ConfiguredNode, run_node
 from msg_config.node_params import CONTROLLER_NODE_PARAMS
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
@@ -76,7 +75,7 @@ PENDING_STAMPS = 50
 MATCH_POLL = 0.005
 
 
-class ControllerNode(Node):
+class ControllerNode(ConfiguredNode):
     """The adaptive controller as a ROS 2 node (see the module docstring).
 
     Public attributes: ``controller`` (the core), ``fit`` (weight-fit errors), ``steps``
@@ -89,11 +88,6 @@ class ControllerNode(Node):
 
     def __init__(self, node_name: str = "controller", **node_kwargs):
         super().__init__(node_name, **node_kwargs)
-        try:
-            self._configure()
-        except BaseException:
-            self.destroy_node()
-            raise
 
     def _configure(self) -> None:
         params = declare_table(self, CONTROLLER_PARAMS)

@@ -40,7 +40,6 @@ from fractions import Fraction
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.node import Node
 
 from coord_sim.arm import PlanarArm
 from coord_sim.closed_chain import ChainState, ClosedChain
@@ -49,7 +48,7 @@ from coord_sim.integrate import zoh_step
 from coord_sim.params import SIM_PARAMS, build_chain
 from msg_config import topics as T
 from msg_config.node_params import SIMULATOR_NODE_PARAMS
-from msg_config.node_main import run_node
+from msg_config.node_main import ConfiguredNode, run_node
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
@@ -66,7 +65,7 @@ def hold_torque(chain: ClosedChain, s: ChainState, damping: float) -> np.ndarray
     return (s.J_e.transpose(0, 2, 1) @ F[..., None])[..., 0]
 
 
-class SimulatorNode(Node):
+class SimulatorNode(ConfiguredNode):
     """The simulator as a ROS 2 node (see the module docstring for topics and modes).
 
     Public attributes: ``params`` (SIM_PARAMS values), ``settings`` (SIMULATOR_NODE_PARAMS
@@ -79,11 +78,6 @@ class SimulatorNode(Node):
 
     def __init__(self, node_name: str = "simulator", **node_kwargs):
         super().__init__(node_name, **node_kwargs)
-        try:
-            self._configure()
-        except BaseException:
-            self.destroy_node()
-            raise
 
     def _configure(self) -> None:
         self.params = declare_table(self, SIM_PARAMS)

@@ -1,4 +1,5 @@
-"""The ``main()`` of every node of the package: init, build, spin, clean shutdown."""
+"""The ``main()`` of every node of the package (init, build, spin, clean shutdown) and the
+base class of the nodes that configure themselves from parameters."""
 from __future__ import annotations
 
 import sys
@@ -9,6 +10,22 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from msg_config.schema import ParameterError
+
+
+class ConfiguredNode(Node):
+    """A node that builds everything in ``_configure()`` after ``Node.__init__``; if that
+    raises (e.g. ParameterError), the half-built node is destroyed before the error goes on."""
+
+    def __init__(self, node_name: str, **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        try:
+            self._configure()
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    def _configure(self) -> None:
+        raise NotImplementedError
 
 
 def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None = None) -> int:
