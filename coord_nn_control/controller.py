@@ -261,6 +261,14 @@ class AdaptiveController:
                 self.limiter.limit)
 
     # --- runtime changes ------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) the compiled step now rather than in the
+        first control cycle (0.2 s with a warm cache, seconds with a cold one); changes no
+        state (at t = nan the kernel returns at once)."""
+        if self._kernel_args is not None:
+            zeros, zero = np.zeros((self.kin.m, self.kin.n)), np.zeros(self.kin.n)
+            self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero, zero)))
+
     def set_params(self, **changes) -> None:
         """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes."""
         bad = sorted(set(changes) - set(RUNTIME_GAINS))

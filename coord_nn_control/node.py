@@ -99,6 +99,7 @@ class ControllerNode(ConfiguredNode):
             self.controller, info = build_controller(params)
         except (CoordSimError, ValueError) as exc:
             raise ParameterError(f"the controller parameters are invalid: {exc}") from None
+        self.controller.warm_up()            # not in the first control cycle
         self.fit = info.get("fit")
         kin = self.controller.kin
         self._m, self._n = kin.m, kin.n
@@ -167,6 +168,7 @@ class ControllerNode(ConfiguredNode):
         if math.isfinite(watch):
             self.create_timer(watch / 2, self._watchdog, clock=self._steady)
         self.create_timer(s.status_period, self._heartbeat, clock=self._steady)
+        self.get_logger().info(f"ready: {self._m} arms, estimator {params.estimator}")
 
     # --- counters and status ----------------------------------------------------------------
     @property

@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -106,8 +107,17 @@ def test_installed_controller_runs_until_interrupted(prefix):
     proc = subprocess.Popen([str(exe)], env=installed_env(prefix), cwd=prefix,
                             stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(4.0)                      # imports, the weight fit, then spinning
-        assert proc.poll() is None, proc.stderr.read()
+        # imports, the weight fit, the compiled step (a fresh prefix: numba compiles), then
+        # the node logs that it is ready and spins
+        lines, watchdog = [], threading.Timer(180.0, proc.kill)   # never hang the suite
+        watchdog.start()
+        for line in proc.stderr:
+            lines.append(line)
+            if "ready:" in line:
+                break
+        watchdog.cancel()
+        assert proc.poll() is None, "".join(lines)
+        time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(10) == 0
     finally:

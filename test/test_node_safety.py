@@ -51,6 +51,12 @@ def feed(graph, node, sensors, stamps_ms) -> None:
         graph.spin_until(answered, TIMEOUT, f"the answer to {k} ms")
 
 
+def answer(sensors, k: int, since: int = 0) -> dict:
+    """The diagnostics of the answer to the measurement set stamped ``k`` ms: the first with
+    that time from diagnostics number ``since`` on (holds published after it repeat it)."""
+    return next(d for d in sensors.diagnostics()[since:] if d["t"][0] == k / 1000)
+
+
 def last_diagnostics(sensors) -> dict:
     """The diagnostics of the latest measured instant (holds after it repeat its time)."""
     return sensors.diagnostics()[-1]
@@ -60,9 +66,10 @@ def test_stale_state_holds_with_adaptation_frozen_then_tracks(graph, cached_cont
     node, sensors, log = setup(graph, **WATCHDOG)
     feed(graph, node, sensors, range(1, 11))
     weights, commands = node.controller.weights, sensors.count(T.command_topic(1))
-    assert last_diagnostics(sensors)["holding"][0] == 0
-    graph.spin_until(lambda: node.holds["stale"] >= 3, TIMEOUT, "stale holds")
-    assert sensors.count(T.command_topic(1)) > commands          # the hold is published
+    assert answer(sensors, 10)["holding"][0] == 0
+    graph.spin_until(lambda: node.holds["stale"] >= 3 and sensors.count(T.command_topic(1))
+                     >= commands + 3 and last_diagnostics(sensors)["holding"][0] == 1,
+                     TIMEOUT, "stale holds received")            # the hold is published
     hold = sensors.commands()[-1]
     assert np.isfinite(hold).all() and np.abs(hold).max() > 1.0   # gravity held, not zero
     diag = last_diagnostics(sensors)
@@ -71,7 +78,7 @@ def test_stale_state_holds_with_adaptation_frozen_then_tracks(graph, cached_cont
     assert not node.controller.fault_status.latched
     graph.spin_until(lambda: log.named("stale"), TIMEOUT, "the stale event")
     feed(graph, node, sensors, [11])                            # fresh again: tracking
-    assert last_diagnostics(sensors)["holding"][0] == 0
+    assert answer(sensors, 11)["holding"][0] == 0
     assert node.controller.weights is not weights
     graph.spin_until(lambda: log.named("fresh"), TIMEOUT, "the fresh event")
 
@@ -87,15 +94,15 @@ def test_long_gap_latches_until_rearm_and_a_restarted_source_is_held(
     response = call(graph, rearm, "rearm while stale")
     assert not response.success and "no measurement from a new source" in response.message
     # a restarted plant: its time begins again; held at its own pose, not dropped
-    weights = node.controller.weights
+    weights, seen = node.controller.weights, len(sensors.diagnostics())
     feed(graph, node, sensors, range(1, 4))
     assert "out_of_order" not in node.dropped
-    assert last_diagnostics(sensors)["holding"][0] == 1 and node.controller.weights is weights
+    assert answer(sensors, 3, seen)["holding"][0] == 1 and node.controller.weights is weights
     assert log.named("source") and "restarted" in log.named("source")[0]["message"]
     response = call(graph, rearm, "rearm")
     assert response.success and "no measurement" in response.message
     feed(graph, node, sensors, [4])
-    diag = last_diagnostics(sensors)
+    diag = answer(sensors, 4, seen)
     assert diag["holding"][0] == 0 and diag["latched"][0] == 0
     assert node.controller.weights is not weights
     assert node.cycles == 20 + 4 and node.steps == 24
