@@ -75,7 +75,7 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from coord_nn_control.launcher import start_node, stop_process
+    from coord_nn_control.launcher import start_node, stop_processes
     from msg_config import topics as T
 
     out.mkdir(parents=True, exist_ok=True)
@@ -135,9 +135,7 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
                 procs["simulator"].poll() is None and time.perf_counter() - settle < 10.0):
             executor.spin_once(timeout_sec=0.01)
     finally:
-        codes = {name: stop_process(proc) for name, proc in procs.items()}
-        for f in logs.values():
-            f.close()
+        codes = stop_processes(procs, logs)
         executor.shutdown()
         probe.destroy_node()
         rclpy.try_shutdown(context=context)

@@ -131,6 +131,14 @@ def stop_process(proc: subprocess.Popen, grace: float = 5.0) -> int:
     return proc.returncode
 
 
+def stop_processes(procs: dict[str, subprocess.Popen], logs: dict) -> dict[str, int]:
+    """Stop every process (:func:`stop_process`) and close its log; the exit codes by name."""
+    codes = {name: stop_process(proc) for name, proc in procs.items()}
+    for f in logs.values():
+        f.close()
+    return codes
+
+
 def run_graph(params_file: Path, out: Path, m: int, timeout: float,
               namespace: str | None = None) -> dict[str, Any]:
     """Start both nodes from ``params_file`` (under ``namespace`` if given), record the graph
@@ -178,9 +186,7 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
         while time.perf_counter() - settle < 0.5:          # the last command in flight
             executor.spin_once(timeout_sec=0.05)
     finally:
-        codes = {name: stop_process(proc) for name, proc in procs.items()}
-        for f in logs.values():
-            f.close()
+        codes = stop_processes(procs, logs)
         recorder.close()
         executor.shutdown()
         recorder_node.destroy_node()
