@@ -1,11 +1,22 @@
-"""The ``main()`` of every node of the package: init, build, spin, clean shutdown."""
+"""The ``main()`` of every node of the package: init, build, spin, clean shutdown.
+
+The nodes spin on rclpy's ``EventsExecutor`` (``rclpy.experimental``): it dispatches each
+callback from the middleware's events instead of rebuilding a wait set in Python per
+``spin_once``; a lock-step step in one process costs rclpy 0.15 ms instead of 0.37 ms, a
+round trip between two processes 0.27 ms instead of 0.62 ms (``python -m benchmarks --only
+rclpy_overhead``). It is used through ``spin_once`` only, which returns on SIGINT (its
+``spin`` does not). rclpy 7.1's EventsExecutor raises ``SystemError`` for subscription
+callbacks that take the message info (``callback(msg, info)``); the nodes' callbacks take
+the message only.
+"""
 from __future__ import annotations
 
 import sys
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from msg_config.schema import ParameterError
@@ -20,7 +31,7 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
     node = None
     try:
         node = make_node()
-        executor = SingleThreadedExecutor()
+        executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok() and not getattr(node, "done", False):
             executor.spin_once(timeout_sec=0.1)

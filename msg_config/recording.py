@@ -43,6 +43,7 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import McapReader, NonSeekingReader, make_reader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from mcap_ros2.decoder import DecoderFactory
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
@@ -222,6 +223,11 @@ class TopicRecorder:
     so give /clock e.g. a best-effort profile. Callbacks may run on any executor thread: writes
     are serialized by a lock. ``counts`` (per resolved topic) and ``dropped`` tell what was
     recorded. Raises :class:`RecordingError` if the file cannot be created.
+
+    Each callback also records every message already waiting on the recorder's subscriptions
+    (taken directly, about 2 us each): rclpy's SingleThreadedExecutor costs about 0.1 ms per
+    callback, so a recorder served one message per callback falls behind a fast lock-step
+    graph, and the publishers' keep-last histories overwrite what it has not taken.
     """
 
     def __init__(self, node: Node, path: str | os.PathLike, topics: TopicSpec,
@@ -282,7 +288,18 @@ class TopicRecorder:
     def _callback(self, topic: str):
         def on_message(data: bytes, info: dict) -> None:
             self._write(topic, data, info)
+            self._drain()
         return on_message
+
+    def _drain(self) -> None:
+        """Record the messages waiting on every subscription, in order per topic."""
+        for topic, sub in zip(self._types, self._subscriptions):
+            try:
+                with sub.handle:
+                    while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                        self._write(topic, *taken)
+            except InvalidHandle:            # destroyed by close()
+                return
 
     def _channel(self, topic: str) -> int:
         """The topic's channel, registered when first needed so that the publishers' offered
