@@ -260,8 +260,9 @@ def step(case: str, steps: int, repeats: int) -> Figure:
         s.close()
 
 
-def pingpong(kind: str, remote: bool, rounds: int, repeats: int) -> Figure:
-    """Round trip of a joint state through an echo node (this process or a second one)."""
+def pingpong(kind: str, remote: bool, rounds: int, repeats: int) -> list[Figure]:
+    """Round trip of a joint state through an echo node (this process or a second one),
+    and the time of the ``publish`` call in it."""
     from msg_config import topics as T
     s = Session(kind)
     child = None
@@ -279,23 +280,28 @@ def pingpong(kind: str, remote: bool, rounds: int, repeats: int) -> Figure:
             echo_node(s.node("bench_echo", start_parameter_services=False))
         s.spin_until(lambda: pub.get_subscription_count() == 1 and
                      node.count_publishers("bench/pong") == 1)
-        msg, x = build(), []
+        msg, x, x_pub = build(), [], []
 
-        def trip() -> None:
+        def trip() -> float:
             want = back[0] + 1
+            t0 = time.perf_counter()
             pub.publish(msg)
+            published = time.perf_counter() - t0
             while back[0] < want:
                 s.executor.spin_once(timeout_sec=0.1)
+            return published
         for _ in range(20):
             trip()
         for _ in range(repeats):
             t0 = time.perf_counter()
-            for _ in range(rounds):
-                trip()
+            published = sum(trip() for _ in range(rounds))
             x.append((time.perf_counter() - t0) / rounds)
-        where = "two processes" if remote else "one process"
-        return figure(f"{NAME}.pingpong.{'remote' if remote else 'local'}.{kind}",
-                      f"joint_states round trip, {where}, {kind} executor", "us", x, 1e6)
+            x_pub.append(published / rounds)
+        where, key = ("two processes", "remote") if remote else ("one process", "local")
+        return [figure(f"{NAME}.pingpong.{key}.{kind}",
+                       f"joint_states round trip, {where}, {kind} executor", "us", x, 1e6),
+                figure(f"{NAME}.pingpong.{key}.{kind}.publish", "  of which the publish call",
+                       "us", x_pub, 1e6)]
     finally:
         if child is not None:
             child.send_signal(signal.SIGINT)
@@ -337,8 +343,9 @@ def run(quick: bool) -> list[Figure]:
     out = per_message(repeats)
     out += [burst(kind, repeats) for kind in EXECUTORS]
     out += [step(case, slow(STEP_CASES[case][0], steps), repeats) for case in STEP_CASES]
-    out += [pingpong(kind, remote, slow(kind, rounds), repeats) for remote in (False, True)
-            for kind in EXECUTORS]
+    for remote in (False, True):
+        for kind in EXECUTORS:
+            out += pingpong(kind, remote, slow(kind, rounds), repeats)
     return out
 
 
