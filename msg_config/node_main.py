@@ -6,9 +6,9 @@ callback from the middleware's events instead of rebuilding a wait set in Python
 process 0.15-0.34 ms instead of 0.4-0.7 ms; between two processes less (a round trip
 0.27-0.44 ms instead of 0.45-0.65 ms), where the publish call (60-85 us to a reader in another
 process) and the delivery dominate (``python -m benchmarks --only rclpy_overhead``). It is
-used through ``spin_once`` only, which returns on SIGINT (its ``spin`` does not). rclpy 7.1's EventsExecutor raises ``SystemError`` for subscription
-callbacks that take the message info (``callback(msg, info)``); the nodes' callbacks take
-the message only.
+used through ``spin_once`` only, which returns on SIGINT (its ``spin`` does not). rclpy 7.1's
+EventsExecutor raises ``SystemError`` for subscription callbacks that take the message info
+(``callback(msg, info)``); the nodes' callbacks take the message only.
 """
 from __future__ import annotations
 
