@@ -121,7 +121,8 @@ class Monitor:
             recent = [T.diagnostics_arrays(d) for d, r in zip(diags, received)
                       if r > time.monotonic_ns() - seconds * 1e9]
             return len(recent) > 10 and all(d["holding"][0] == 0 for d in recent) and \
-                received[0] < time.monotonic_ns() - seconds * 1e9
+                received[0] < time.monotonic_ns() - seconds * 1e9 and \
+                len(self.topics.msgs[T.OBJECT_POSE]) > 60     # the poses are heard too
         self.wait(tracking, f"{seconds} s of tracking", START)
 
     def start(self, processes):
