@@ -263,6 +263,7 @@ def step(case: str, steps: int, repeats: int) -> Figure:
 def pingpong(kind: str, remote: bool, rounds: int, repeats: int) -> list[Figure]:
     """Round trip of a joint state through an echo node (this process or a second one),
     and the time of the ``publish`` call in it."""
+    from coord_nn_control.launcher import stop_process
     from msg_config import topics as T
     s = Session(kind)
     child = None
@@ -304,8 +305,7 @@ def pingpong(kind: str, remote: bool, rounds: int, repeats: int) -> list[Figure]
                        "us", x_pub, 1e6)]
     finally:
         if child is not None:
-            child.send_signal(signal.SIGINT)
-            child.wait(10)
+            stop_process(child, 10.0)            # SIGINT, SIGKILL if it does not end
         s.close()
 
 
