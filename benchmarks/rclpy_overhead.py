@@ -24,7 +24,6 @@ Sections (figure names ``rclpy_overhead.SECTION.CASE``):
 """
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import time
