@@ -135,7 +135,7 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
                 procs["simulator"].poll() is None and time.perf_counter() - settle < 10.0):
             executor.spin_once(timeout_sec=0.01)
     finally:
-        codes = stop_processes(procs, logs)
+        codes = stop_processes(procs, logs.values())
         executor.shutdown()
         probe.destroy_node()
         rclpy.try_shutdown(context=context)

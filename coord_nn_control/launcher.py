@@ -26,7 +26,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 import rclpy
@@ -131,10 +131,10 @@ def stop_process(proc: subprocess.Popen, grace: float = 5.0) -> int:
     return proc.returncode
 
 
-def stop_processes(procs: dict[str, subprocess.Popen], logs: dict) -> dict[str, int]:
-    """Stop every process (:func:`stop_process`) and close its log; the exit codes by name."""
+def stop_processes(procs: dict[str, subprocess.Popen], logs: Iterable) -> dict[str, int]:
+    """Stop every process (:func:`stop_process`) and close the logs; the exit codes by name."""
     codes = {name: stop_process(proc) for name, proc in procs.items()}
-    for f in logs.values():
+    for f in logs:
         f.close()
     return codes
 
@@ -186,7 +186,7 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
         while time.perf_counter() - settle < 0.5:          # the last command in flight
             executor.spin_once(timeout_sec=0.05)
     finally:
-        codes = stop_processes(procs, logs)
+        codes = stop_processes(procs, logs.values())
         recorder.close()
         executor.shutdown()
         recorder_node.destroy_node()

@@ -2,8 +2,8 @@
 topics of :mod:`msg_config.topics`. Every number comes from the core; this module moves data
 and watches the inputs.
 
-Subscribes to ``joint_states``, ``armI/wrench`` and (when ``object_state_source`` is
-``measured``) ``object/pose`` and ``object/twist``; pairs the messages of one instant by their
+Subscribes to ``joint_states``, ``armI/wrench``, ``object/pose`` and ``object/twist`` (the
+last two needed when ``object_state_source`` is ``measured``); pairs the messages of one instant by their
 header stamps; runs one control step per complete set and publishes ``armI/effort_controller/
 commands`` and ``controller/diagnostics``. Malformed input (wrong joint names or count,
 a bad quaternion), stale stamps (older than ``max_measurement_age`` behind the node's clock
@@ -142,12 +142,12 @@ class ControllerNode(ConfiguredNode):
         def state_sub(msg_type, topic: str, key):
             return self.create_subscription(msg_type, topic, lambda msg: self._on(key, msg),
                                             qos, event_callbacks=events(topic))
-        measured = self.controller.gains.measured_object
+        # pose and twist always: object_state_source may change to 'measured' at run time
         self._subs = [state_sub(T.JOINT_STATE_TYPE, T.JOINT_STATES, "joints"),
                       *(state_sub(T.WRENCH_TYPE, T.wrench_topic(i + 1), i)
                         for i in range(self._m)),
-                      *((state_sub(T.POSE_TYPE, T.OBJECT_POSE, "pose"),
-                         state_sub(T.TWIST_TYPE, T.OBJECT_TWIST, "twist")) if measured else ()),
+                      state_sub(T.POSE_TYPE, T.OBJECT_POSE, "pose"),
+                      state_sub(T.TWIST_TYPE, T.OBJECT_TWIST, "twist"),
                       self.create_subscription(T.STATUS_TYPE, T.SIMULATOR_STATUS,
                                                self._on_plant_status, T.STATUS_QOS)]
         self.create_service(Trigger, "~/reset_weights", self._reset)
@@ -312,7 +312,10 @@ class ControllerNode(ConfiguredNode):
         self.qos_events["deadline_missed"] += info.total_count_change
         self._status.report("deadline_missed", f"{topic}: QoS deadline missed "
                             f"({info.total_count} in all)", topic=topic)
-        if self._last_fresh is not None and not self._lockstep and not self._source_lost:
+        # one hold for a gap, not one per topic whose deadline it misses (the watchdog
+        # repeats it while the gap lasts)
+        if self._last_fresh is not None and not (self._lockstep or self._source_lost
+                                                 or self._stale):
             self._hold_stale(f"{topic}: QoS deadline {self.settings.state_deadline} s missed")
 
     def _on_liveliness(self, info) -> None:

@@ -190,8 +190,8 @@ class SimulatorNode(ConfiguredNode):
         """Realtime: one step with the latest commands, stale arms held."""
         now = self._steady.now().nanoseconds
         timeout = self.settings.command_timeout * 1e9
-        hold = hold_torque(self.chain, self.state, self.settings.hold_damping)
-        tau = np.empty_like(hold)
+        hold = None                     # computed only if an arm needs it (55 us a tick)
+        tau = np.empty((self.chain.m, self.chain.n))
         for i, received in enumerate(self._received):
             fresh = received is not None and now - received <= timeout
             if self._fresh[i] and not fresh:
@@ -199,6 +199,8 @@ class SimulatorNode(ConfiguredNode):
                 self._report("command_timeout", f"arm {i + 1}: no command for "
                              f"{self.settings.command_timeout} s, holding", arm=i + 1)
             self._fresh[i] = fresh
+            if not fresh and hold is None:
+                hold = hold_torque(self.chain, self.state, self.settings.hold_damping)
             tau[i] = self._latest[i] if fresh else hold[i]
         self._advance(tau)
 

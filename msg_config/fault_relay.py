@@ -70,12 +70,13 @@ class FaultRelay(Node):
             for topic, msg_type in topics:
                 self._link(msg_type, f"{source}/{topic}", f"{target}/{topic}", qos, True)
         self._link(T.STATUS_TYPE, f"{plant}/{T.SIMULATOR_STATUS}",
-                   f"{controller}/{T.SIMULATOR_STATUS}", T.STATUS_QOS, False)
+                   f"{controller}/{T.SIMULATOR_STATUS}", T.STATUS_QOS, False, T.STATUS_QOS)
         self.create_timer(DELAY_TICK, self._release, clock=self._steady)
 
-    def _link(self, msg_type, source: str, target: str, qos, faulty: bool) -> None:
+    def _link(self, msg_type, source: str, target: str, qos, faulty: bool,
+              sub_qos=T.STATE_QOS) -> None:
+        """Forward ``source`` to ``target`` (published with ``qos``), faults if ``faulty``."""
         pub = self.create_publisher(msg_type, target, qos)
-        sub_qos = T.STATUS_QOS if qos is T.STATUS_QOS else T.STATE_QOS
         self._links.append((pub, self.create_subscription(
             msg_type, source, lambda data: self._forward(source, pub, data, faulty), sub_qos,
             raw=True)))

@@ -69,23 +69,23 @@ def joint_names(m: int, n: int) -> tuple[tuple[str, ...], ...]:
 
 
 # --- QoS --------------------------------------------------------------------------------
+def _reliable(depth: int, durability: DurabilityPolicy) -> QoSProfile:
+    """Reliable, keep last ``depth``."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+
+
 #: What subscribers of the state, command, marker and diagnostics topics request: reliable,
 #: keep last 10, volatile.
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
+STATE_QOS = _reliable(10, DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
 #: What the nodes offer on those topics: the same, transient local, so that a subscriber
 #: asking for it (the launcher's recorder) gets the last 10 messages it missed while it was
 #: being matched; volatile subscribers get no history.
-OFFERED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+OFFERED_QOS = _reliable(10, DurabilityPolicy.TRANSIENT_LOCAL)
 #: What a recorder requests on those topics: transient local (the first messages are not
 #: lost to discovery), keep last 100.
-RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RECORDER_QOS = _reliable(100, DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def state_qos(deadline: float = 0.0, lease: float = 0.0,
@@ -109,9 +109,7 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)
 #: Status events are latched: a late subscriber still sees the last ones (e.g. ``done``).
-STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+STATUS_QOS = _reliable(10, DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class MessageError(ValueError):

@@ -12,7 +12,7 @@ printed (``pytest -s``) for the closing note.
 import numpy as np
 import yaml
 
-from coord_nn_control.launcher import start_node, stop_process
+from coord_nn_control.launcher import start_node, stop_processes
 from msg_config import topics as T
 
 from probes import Recorder, StatusLog
@@ -46,11 +46,11 @@ def test_five_percent_loss_and_delays_keep_the_object_held_and_tracked(
         (T.POSE_TYPE, f"{PLANT}/{T.OBJECT_POSE}")]))
     poses, diags = monitor.msgs[f"{PLANT}/{T.OBJECT_POSE}"], \
         monitor.msgs[f"{CONTROL}/{T.CONTROLLER_DIAGNOSTICS}"]
-    procs, logs = [], []
+    procs, logs = {}, []
 
     def start(name, namespace=None, args=()):
         proc, log = start_node(name, params, tmp_path, namespace, args)
-        procs.append(proc)
+        procs[name] = proc
         logs.append(log)
         return proc
 
@@ -66,10 +66,7 @@ def test_five_percent_loss_and_delays_keep_the_object_held_and_tracked(
         graph.spin_until(lambda: any(e["event"] == "status" and e["steps"] > 0
                                      for e in status.events[-3:]), 10, "a status report")
     finally:
-        for proc in procs:
-            stop_process(proc)
-        for log in logs:
-            log.close()
+        stop_processes(procs, logs)
 
     report = [e for e in status.events if e["event"] == "status"][-1]
     x = np.array([T.pose_array(m) for m in poses])

@@ -19,7 +19,7 @@ from std_srvs.srv import Trigger
 
 from coord_nn_control.experiment import load_parameters
 from coord_nn_control.params import controller_params
-from coord_nn_control.launcher import case_parameter_file, start_node, stop_process
+from coord_nn_control.launcher import case_parameter_file, start_node, stop_processes
 from msg_config import topics as T
 from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
 
@@ -74,10 +74,8 @@ class Processes:
     def close(self) -> None:
         for proc in self.procs.values():
             if proc.poll() is None:
-                os.kill(proc.pid, signal.SIGCONT)
-            stop_process(proc)
-        for log in self.logs:
-            log.close()
+                os.kill(proc.pid, signal.SIGCONT)       # a paused one cannot take SIGINT
+        stop_processes(self.procs, self.logs)
 
 
 @pytest.fixture
