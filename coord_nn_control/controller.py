@@ -48,7 +48,7 @@ RUNTIME_GAINS = ("K_D", "Lambda", "k_s", "boundary_layer", "K_I", "internal_forc
                  "adapt", "gamma_D", "gamma_C", "gamma_G", "desired_internal_force",
                  "trajectory_offset", "trajectory_amplitude", "trajectory_omega",
                  "trajectory_phase", "object_state_source", "hold_K_p", "hold_K_d",
-                 "hold_joint_damping",
+                 "hold_gravity", "hold_joint_damping",
                  "adaptation_robustness", "sigma", "e_modification_gain", "weight_bound",
                  "dead_zone")
 
@@ -122,6 +122,7 @@ class Gains:
     hold_K_p: np.ndarray = field(default_factory=lambda: np.zeros(3))
     hold_K_d: np.ndarray = field(default_factory=lambda: np.zeros(3))
     hold_K_q: float = 0.0
+    hold_initial: bool = True          # the hold's G^_M from the initial weights
     robustness: Robustness = Robustness()
 
     def finite(self) -> bool:
@@ -150,7 +151,7 @@ class Gains:
                        p.trajectory_phase))),
                    p.object_state_source == "measured",
                    np.asarray(p.hold_K_p, dtype=float), np.asarray(p.hold_K_d, dtype=float),
-                   p.hold_joint_damping,
+                   p.hold_joint_damping, p.hold_gravity == "initial",
                    Robustness(p.adaptation_robustness, p.sigma, p.e_modification_gain,
                               tuple(np.broadcast_to(np.asarray(p.weight_bound, dtype=float),
                                                     (3,)).tolist()), p.dead_zone))
@@ -651,16 +652,20 @@ class AdaptiveController:
         return dict(tau=tau, u_M=u_M, F_Ic=F_Ic, x=state.x, dx=state.dx, ref=ref, e=e, de=de,
                     r=r, F_I=F_I, e_I=e_I, estimate=est, rates=rates), None
 
-    def _hold_gravity(self, state: _Pose) -> np.ndarray:
-        """G^_M at a state, from the current weights, else the initial ones (corrupted
-        weights), else zero."""
-        n = self.kin.n
-        candidates = [self.weights] if self.estimator.initial is None else \
-            [w for w in (self.weights, self.estimator.initial) if _finite(w.D, w.C, w.G)]
+    def _hold_gravity(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """G^_M at joints ``q`` and pose ``x`` (at rest), from the weights ``hold_gravity``
+        names (the initial ones unless they are zero) and, if they fail, from the other
+        (e.g. corrupted current weights), else zero."""
+        n, init = self.kin.n, self.estimator.initial
+        if init is None:                                   # a model estimator: no weights
+            candidates = [self.weights]
+        else:
+            initial_first = self.gains.hold_initial and init.norm() > 0
+            order = (init, self.weights) if initial_first else (self.weights, init)
+            candidates = [w for w in order if _finite(w.D, w.C, w.G)]
         for w in candidates:
             try:
-                G = self.estimator.estimate(state.x, np.zeros(n), state.q[self.ref_arm],
-                                            np.zeros(n), w).G
+                G = self.estimator.estimate(x, np.zeros(n), q[self.ref_arm], np.zeros(n), w).G
             except (CoordSimError, np.linalg.LinAlgError):
                 continue
             if _finite(G):
@@ -672,7 +677,8 @@ class AdaptiveController:
         ``F_Ic = F_Id``, the torque by (32) minus the joint damping ``K_hold_q q'``.
 
         ``x_hold`` is the pose of the last tracking step (fixed while the hold lasts; the
-        current pose if there was none) with G^_M as estimated there. ``x, x'`` is the current
+        current pose if there was none) with G^_M estimated there from the weights
+        ``hold_gravity`` names (:meth:`_hold_gravity`). ``x, x'`` is the current
         state if usable, else the last usable measured state at rest (x' = 0: no damping from
         a velocity that is not known), so the hold is then gravity compensation at the last
         good pose. With no usable state ever, the torque is zero.
@@ -686,11 +692,12 @@ class AdaptiveController:
         current = state or (None if self._last_state is None else _Pose(
             self._last_state.q, np.zeros((m, n)), self._last_state.x, np.zeros(n)))
         if self._hold_target is None:
-            if self._last_good is not None:
-                self._hold_target = self._last_good
-            elif current is not None:
-                self._hold_target = _HoldTarget(current.q.copy(), current.x.copy(),
-                                                self._hold_gravity(current))
+            at = self._last_good or current
+            if at is self._last_good and not g.hold_initial:
+                self._hold_target = self._last_good        # G^_M of the last tracking step
+            elif at is not None:
+                self._hold_target = _HoldTarget(at.q.copy(), at.x.copy(),
+                                                self._hold_gravity(at.q, at.x))
         target = self._hold_target
         if target is None or current is None:
             faults.append(Fault(FaultKind.NO_HOLD_POSE, t_f,

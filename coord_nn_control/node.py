@@ -20,8 +20,8 @@ Watching the inputs (issue 6; the README's guard table lists the parameters):
 * no complete measurement for ``stale_timeout`` (wall clock), or a missed QoS deadline on a
   state topic: the safe hold is published (every ``stale_timeout / 2``), adaptation frozen;
   fresh measurements resume tracking;
-* no measurement for ``fault_timeout``, or the liveliness of the ``joint_states`` publisher
-  lost: a latched fault (the source is lost) and no more commands (the plant's own watchdog
+* no measurement for ``fault_timeout`` (seen by the watchdog, or on the arrival of the next
+  measurement), or the liveliness of the ``joint_states`` publisher lost: a latched fault (the source is lost) and no more commands (the plant's own watchdog
   holds it: a hold from a state that old is a guess); measurements from a new source (a
   restarted simulator, whose time may begin again) are answered with the hold at their own
   pose until ``~/rearm``;
@@ -165,8 +165,8 @@ class ControllerNode(ConfiguredNode):
                                               clock=self._steady)
         self._match_timer.cancel()
         watch = min(t for t in (s.stale_timeout, s.fault_timeout, math.inf) if t > 0)
-        if math.isfinite(watch):
-            self.create_timer(watch / 2, self._watchdog, clock=self._steady)
+        self._watchdog_timer = self.create_timer(watch / 2, self._watchdog, clock=self._steady) \
+            if math.isfinite(watch) else None
         self.create_timer(s.status_period, self._heartbeat, clock=self._steady)
         self.get_logger().info(f"ready: {self._m} arms, estimator {params.estimator}")
 
@@ -369,7 +369,14 @@ class ControllerNode(ConfiguredNode):
             self._control(*waiting)
 
     def _fresh(self, stamp: int) -> None:
-        """Book-keeping of a complete measurement: a new source, the end of a gap."""
+        """Book-keeping of a complete measurement: a new source, the end of a gap. A gap past
+        ``fault_timeout`` is a lost source here too: the watchdog may not have run in it
+        (a paused process takes its queued measurements before its timers)."""
+        if self._stream[0] is not None and not (self._lockstep or self._source_lost) and \
+                0 < self.settings.fault_timeout <= self._gap():
+            self._lose_source(FaultKind.STALE, f"no measurement for {self._gap():.3f} s "
+                              f"(fault_timeout {self.settings.fault_timeout} s), seen on "
+                              f"arrival")
         first, last = self._stream
         if first is None:
             if self._source_lost:
@@ -390,12 +397,12 @@ class ControllerNode(ConfiguredNode):
         for old in [s for s in self._pending if s < stamp]:
             self._pending.pop(old)
             self._drop("incomplete", f"instant {old} ns superseded")
+        self._fresh(stamp)
         self._last_stamp = stamp
         q, dq = entry["joints"]
         meas = Measurement(stamp / 1e9, q, dq, np.array([entry[i] for i in range(self._m)]),
                            entry.get("pose"), entry.get("twist"))
         used = self.controller.weights             # the weights behind this step's torque
-        self._fresh(stamp)
         try:
             out = self.controller.step(meas)
         except ControllerInputError as exc:

@@ -111,6 +111,11 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
           low=0.0, lengths=(3,)),
     Param("hold_K_d", [200.0, 200.0, 20.0], "safe hold: damping K_hold_d, N s/m, N s/m, "
           "N m s/rad", low=0.0, lengths=(3,)),
+    Param("hold_gravity", "initial", "safe hold: the weights G^_M(x_hold) comes from: "
+          "'initial' (the fit to the nominal model, unaffected by what adaptation did; "
+          "with initial_weights 'zero', which know no gravity, the current weights), "
+          "'adapted' (the current weights, which after a violent transient may be far off)",
+          choices=("initial", "adapted")),
     Param("hold_joint_damping", 20.0, "safe hold: joint damping K_hold_q, tau = (32) - "
           "K_hold_q q'; it scales with the arms' inertia near a singularity, where the "
           "object-space damping cannot stop them, N m s/rad", low=0.0),

@@ -6,6 +6,7 @@ from collections import defaultdict
 import numpy as np
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from coord_sim.params import build_chain, sim_params
@@ -27,6 +28,10 @@ MS = 1_000_000
 _SIM_SETTINGS = ParamSet(SIMULATOR_NODE_PARAMS)
 #: The QoS the simulator offers on its state topics (a deadline and a liveliness lease).
 SIM_STATE_QOS = T.state_qos(_SIM_SETTINGS.state_deadline, _SIM_SETTINGS.liveliness_lease)
+#: The probes' subscriptions: STATE_QOS with a queue deep enough that a test process which
+#: falls behind for a while (a loaded machine) still records every message.
+PROBE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                       reliability=ReliabilityPolicy.RELIABLE)
 
 
 def ns_stamp(ns: int) -> Time:
@@ -48,7 +53,7 @@ class Recorder(Node):
         self.msgs = defaultdict(list)
         self.received = defaultdict(list)
         self.subs = {topic: self.create_subscription(
-            msg_type, topic, lambda msg, topic=topic: self._record(topic, msg), T.STATE_QOS)
+            msg_type, topic, lambda msg, topic=topic: self._record(topic, msg), PROBE_QOS)
             for msg_type, topic in topics}
 
     def _record(self, topic, msg) -> None:

@@ -16,7 +16,7 @@ from coord_nn_control.launcher import start_node, stop_processes
 from msg_config import topics as T
 
 from probes import Recorder, StatusLog
-from test_process_faults import START, parameter_file, speeds
+from test_process_faults import START, parameter_file, pose_series, speeds
 
 RATE = 100.0
 SIM_SECONDS = 0.8
@@ -69,7 +69,7 @@ def test_five_percent_loss_and_delays_keep_the_object_held_and_tracked(
         stop_processes(procs, logs)
 
     report = [e for e in status.events if e["event"] == "status"][-1]
-    x = np.array([T.pose_array(m) for m in poses])
+    t, x = pose_series(poses)
     d = [T.diagnostics_arrays(m) for m in diags]
     settled = [v for v in d if v["t"][0] >= 0.2]
     worst = max(np.abs(v["e_o"][:2]).max() for v in settled)
@@ -77,10 +77,10 @@ def test_five_percent_loss_and_delays_keep_the_object_held_and_tracked(
     print(f"\nlossy link ({DROP:.0%} dropped, {DELAY:.0%} delayed up to {MAX_DELAY * 1e3:.0f} ms)"
           f": {report['steps']} of {report['cycles']} cycles served ({report['served']:.3f}), "
           f"dropped {report['dropped']}, holds {holds:.0f} of {len(d)} answers, worst |e_o| "
-          f"after 0.2 s {worst * 1e3:.2f} mm, object speed <= {speeds(x).max():.3f} m/s")
+          f"after 0.2 s {worst * 1e3:.2f} mm, object speed <= {speeds(t, x).max():.3f} m/s")
     # the controller's own count: served fraction near 0.95^5, less for the reordered sets
     assert 0.65 < report["served"] < 0.85
     assert report["dropped"].get("incomplete", 0) > 0           # the losses were seen
     # held and tracked: a bounded error, no fall (free fall would be metres per second)
-    assert worst < 0.02 and speeds(x).max() < 0.5
+    assert worst < 0.02 and speeds(t, x).max() < 0.5
     assert not report["latched"]

@@ -5,6 +5,7 @@ What each test trips (remove the guard and it fails):
 
 * stale state: ``_watchdog`` -> no hold published during a gap;
 * long gap: ``_lose_source`` -> no latch, no refusal of ``~/rearm`` while stale;
+* long gap the watchdog missed: the check in ``_fresh`` -> tracking resumes unlatched;
 * QoS deadline: ``_on_deadline`` -> no hold before the (slow) watchdog;
 * liveliness: ``_on_liveliness`` -> no latched fault when the publisher goes;
 * lock-step: the plant-mode check -> holds published to a lock-step simulator;
@@ -106,6 +107,23 @@ def test_long_gap_latches_until_rearm_and_a_restarted_source_is_held(
     assert diag["holding"][0] == 0 and diag["latched"][0] == 0
     assert node.controller.weights is not weights
     assert node.cycles == 20 + 4 and node.steps == 24
+
+
+def test_a_long_gap_is_seen_on_arrival_when_the_watchdog_did_not_run(
+        graph, cached_controller_build):
+    # a paused controller process takes its queued measurements before its timers: on SIGCONT
+    # the watchdog has not seen the gap; here it is cancelled to make that order certain
+    node, sensors, log = setup(graph, **WATCHDOG)
+    feed(graph, node, sensors, range(1, 6))
+    node._watchdog_timer.cancel()
+    graph.spin_for(2 * WATCHDOG["fault_timeout"])
+    assert not node.controller.fault_status.latched
+    seen = len(sensors.diagnostics())
+    feed(graph, node, sensors, [6])
+    assert node.controller.fault_status.latched
+    assert log.named("fault")[0]["kind"] == "stale"
+    diag = answer(sensors, 6, seen)
+    assert diag["holding"][0] == 1 and diag["latched"][0] == 1
 
 
 def test_missed_qos_deadline_triggers_the_hold(graph, cached_controller_build):

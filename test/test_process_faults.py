@@ -106,8 +106,8 @@ class Monitor:
     def diagnostics(self) -> list[dict]:
         return self.topics.diagnostics()
 
-    def poses(self, since: int = 0) -> np.ndarray:
-        return np.array([T.pose_array(m) for m in self.topics.msgs[T.OBJECT_POSE][since:]])
+    def poses(self, since: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        return pose_series(self.topics.msgs[T.OBJECT_POSE][since:])
 
     def tracking_for(self, seconds: float) -> None:
         """Wait until the controller tracks (no hold) in every diagnostics of ``seconds``."""
@@ -135,18 +135,26 @@ class Monitor:
         return call(self.graph, self.rearm_client, "rearm")
 
 
-def speeds(poses: np.ndarray) -> np.ndarray:
-    """Planar speeds between consecutive poses (one per time step of 1 ms), m/s."""
-    return np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) / 1e-3
+def pose_series(msgs) -> tuple[np.ndarray, np.ndarray]:
+    """The stamps (s) and the ``(x, y, theta)`` of PoseStamped messages."""
+    return (np.array([T.time_seconds(m.header.stamp) for m in msgs]),
+            np.array([T.pose_array(m) for m in msgs]))
 
 
-def assert_held(label: str, poses: np.ndarray, stop: int) -> None:
+def speeds(t: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Planar speeds between consecutive poses, m/s, over their stamps (a pose the monitor
+    missed under load is a longer interval, not a jump)."""
+    return np.linalg.norm(np.diff(poses[:, :2], axis=0), axis=1) / np.diff(t)
+
+
+def assert_held(label: str, t: np.ndarray, poses: np.ndarray, stop: int) -> None:
     """From pose ``stop`` on, the simulator's hold brakes the object (x_o'' = -d x_o' once the
     command timeout, ``command_timeout * RATE`` steps, has passed: it moves at most
     v (timeout + 1 / d)) and keeps it at rest, not falling (over the last 50 steps)."""
-    before = speeds(poses[max(stop - 50, 0):stop + 1]).max()
+    start = max(stop - 50, 0)
+    before = speeds(t[start:stop + 1], poses[start:stop + 1]).max()
     distance = np.abs(poses[stop:, :2] - poses[stop, :2]).max()
-    rest = speeds(poses[-50:]).max()
+    rest = speeds(t[-50:], poses[-50:]).max()
     bound = before * (SIMULATOR["command_timeout"] * RATE * 1e-3 + 1 / SIMULATOR["hold_damping"])
     print(f"\n{label}: object at up to {before * 1e3:.1f} mm/s moved {distance * 1e3:.2f} mm "
           f"(bound {bound * 1e3:.2f} mm), then {rest * 1e3:.3f} mm/s")
@@ -167,7 +175,7 @@ def test_simulator_holds_while_the_controller_is_paused_and_after_it_is_killed(
     stopped = len(monitor.topics.msgs[T.OBJECT_POSE])
     monitor.wait(lambda: monitor.events(T.SIMULATOR_STATUS, "command_timeout"), "the hold")
     wait_poses(monitor, stopped, 300, "0.3 s of the hold")
-    assert_held("controller paused", monitor.poses(), stopped)
+    assert_held("controller paused", *monitor.poses(), stopped)
 
     os.kill(controller.pid, signal.SIGCONT)
     monitor.wait(lambda: monitor.events(T.CONTROLLER_STATUS, "fault"), "the controller's fault")
@@ -184,7 +192,7 @@ def test_simulator_holds_while_the_controller_is_paused_and_after_it_is_killed(
     monitor.wait(lambda: len(monitor.events(T.SIMULATOR_STATUS, "command_timeout")) > timeouts,
                  "the hold after the kill")
     wait_poses(monitor, killed, 300, "0.3 s of the hold")
-    assert_held("controller killed", monitor.poses(), killed)
+    assert_held("controller killed", *monitor.poses(), killed)
 
 
 def test_controller_holds_when_the_simulator_dies_and_rearms_after_a_restart(
@@ -211,8 +219,8 @@ def test_controller_holds_when_the_simulator_dies_and_rearms_after_a_restart(
     assert len(monitor.diagnostics()) > answered + 100
     assert all(d["holding"][0] == 1 and d["latched"][0] == 1
                for d in monitor.diagnostics()[answered:])
-    poses = monitor.poses(restarted)
-    distance, rest = np.abs(poses[:, :2] - poses[0, :2]).max(), speeds(poses[-50:]).max()
+    t, poses = monitor.poses(restarted)
+    distance, rest = np.abs(poses[:, :2] - poses[0, :2]).max(), speeds(t[-50:], poses[-50:]).max()
     print(f"\nnew simulator held by the latched controller: moved {distance * 1e3:.1f} mm, "
           f"then {rest * 1e3:.3f} mm/s")
     assert distance < HOLD_SAG and rest < 2e-3

@@ -161,9 +161,17 @@ def expected_hold(ctrl, x_hold, G_hold, x, dx, q, dq):
     return u_M, F_Ic, tau
 
 
-def test_hold_is_gravity_compensation_with_damping_towards_the_last_good_pose():
+def hold_gravity_at(ctrl, x, weights) -> np.ndarray:
+    """G^_M at pose ``x`` (at rest) from ``weights`` (the networks take x_o)."""
+    zero = np.zeros(3)
+    return ctrl.estimator.estimate(x, zero, x, zero, weights).G
+
+
+@pytest.mark.parametrize("hold_gravity", ["initial", "adapted"])
+def test_hold_is_gravity_compensation_with_damping_towards_the_last_good_pose(hold_gravity):
     ctrl = controller(desired_internal_force=[2.0, 1.0, 0.0, -2.0, -1.0, 0.0],
-                      torque_rate_limit=[0.0])    # the formula itself (the limit: tested above)
+                      torque_rate_limit=[0.0],    # the formula itself (the limit: tested above)
+                      hold_gravity=hold_gravity)
     outs, states = closed_loop(ctrl, 0.3)
     last = outs[-1]                                        # the last good step
     weights = ctrl.weights
@@ -173,23 +181,34 @@ def test_hold_is_gravity_compensation_with_damping_towards_the_last_good_pose():
     out = ctrl.step(bad)
     assert out.safety.holding and out.safety.faults[0].kind is FaultKind.NON_FINITE_INPUT
     assert out.safety.adaptation == "frozen" and ctrl.weights is weights
-    u_M, F_Ic, tau = expected_hold(ctrl, last.x_o, last.estimate.G, s.x_o, s.dx_o, s.q, s.dq)
+    # G^_M at the hold pose: from the initial weights, or as the last tracking step had it
+    G_hold = hold_gravity_at(ctrl, last.x_o, ctrl.estimator.initial) \
+        if hold_gravity == "initial" else last.estimate.G
+    u_M, F_Ic, tau = expected_hold(ctrl, last.x_o, G_hold, s.x_o, s.dx_o, s.q, s.dq)
     np.testing.assert_allclose(out.u_M, u_M, atol=1e-10)
     np.testing.assert_allclose(out.F_Ic, F_Ic, atol=1e-12)
     np.testing.assert_allclose(out.tau, tau, atol=1e-9)
     assert np.abs(out.tau).max() > 10.0                   # not zero torque
-    # G^_M is the controller's own estimate at the hold pose
-    est = ctrl.estimator.estimate(last.x_o, last.dx_o, last.x_o, last.dx_o, weights)
-    assert np.linalg.norm(est.G - last.estimate.G) < 1e-2 * np.linalg.norm(est.G)
-    # held in the loop (entered at 1 m/s): the object stops near the hold pose and stays
-    # (at most 3.4 cm away, 1.5 cm at the end; 14 cm with the earlier K_hold_p of 200); the
-    # offset is the error of G^_M over K_hold_p: the networks adapted to absorb the transient
-    # of the first 0.3 s (G^ = (28.9, 41.5, 1.7) against G_M = (0.7, 51.6, 0.1))
+    # the adapted G^_M is the current weights' estimate at the hold pose
+    G_adapted = hold_gravity_at(ctrl, last.x_o, weights)
+    assert np.linalg.norm(G_adapted - last.estimate.G) < 1e-2 * np.linalg.norm(G_adapted)
+    # held in the loop (entered at 1 m/s): the object stops near the hold pose and stays.
+    # At rest u_M = G_M, so it settles (x_hold - x) = (G_M - G^_M) / K_hold_p away: the
+    # networks adapted to absorb the transient of the first 0.3 s, so the adapted G^_M
+    # (28.9, 41.5, 1.7) is further from G_M (0.7, 51.6, 0.1) than the fit's (0.6, 42.0, 0.1):
+    # 15.0 mm against 4.8 mm
     held, held_states = closed_loop(ctrl, 1.5, s.x_o, s.dx_o)
     assert all(o.safety.holding for o in held) and ctrl.weights is weights
     drift = max(np.linalg.norm(st.x_o[:2] - last.x_o[:2]) for st in held_states)
-    assert drift < 0.05
-    assert np.linalg.norm(held_states[-1].dx_o) < 0.03
+    G_M = CHAIN.sampled(np.concatenate([last.x_o, np.zeros(3)]), np.zeros((2, 3)))[2].G_M
+    sag = np.linalg.norm(((G_M - G_hold) / ctrl.gains.hold_K_p)[:2])
+    end = np.linalg.norm(held_states[-1].x_o[:2] - last.x_o[:2])
+    print(f"\nhold_gravity {hold_gravity}: G^_M {np.round(G_hold, 1)}, G_M {np.round(G_M, 1)}; "
+          f"at most {drift * 1e3:.1f} mm from the hold pose, {end * 1e3:.1f} mm at the end "
+          f"(sag {sag * 1e3:.1f} mm)")
+    assert drift < 0.05 and np.linalg.norm(held_states[-1].dx_o) < 0.03
+    assert end == pytest.approx(sag, rel=0.1)
+    assert sag < (0.006 if hold_gravity == "initial" else 0.02)
     # zero torque instead would drop it: 0.7 m in 0.5 s
     y = s
     for _ in range(500):
@@ -206,9 +225,10 @@ def test_unusable_measurement_holds_at_the_last_good_state():
     good = initial_measurement(0.1)
     out = ctrl.step(dataclasses.replace(good, q=np.full((2, 3), np.nan)))
     assert out.safety.holding and "q" in out.safety.faults[0].message
-    u_M, F_Ic, tau = expected_hold(ctrl, last.x_o, last.estimate.G, s_last.x_o, np.zeros(3),
+    G_hold = hold_gravity_at(ctrl, last.x_o, ctrl.estimator.initial)
+    u_M, F_Ic, tau = expected_hold(ctrl, last.x_o, G_hold, s_last.x_o, np.zeros(3),
                                    s_last.q, np.zeros((2, 3)))
-    np.testing.assert_allclose(out.u_M, last.estimate.G, atol=1e-12)     # x = x_hold, x' = 0
+    np.testing.assert_allclose(out.u_M, G_hold, atol=1e-12)              # x = x_hold, x' = 0
     np.testing.assert_allclose(out.tau, tau, atol=1e-9)
     np.testing.assert_array_equal(out.x_o, s_last.x_o)
 

@@ -71,6 +71,7 @@ controller:
     singular_hold: 30.0
     hold_K_p: [2000.0, 2000.0, 200.0]
     hold_K_d: [200.0, 200.0, 20.0]
+    hold_gravity: initial
     hold_joint_damping: 20.0
     latch_faults: true
     adaptation_robustness: none
