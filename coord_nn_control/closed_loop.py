@@ -15,9 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coord_nn_control.controller import (AdaptiveController, ControlOutput, Measurement,
-                                         grasp_maps)
-from coord_sim.closed_chain import ClosedChain, ObjectSpaceModel
+from coord_nn_control.controller import AdaptiveController, ControlOutput, Measurement
+from coord_sim.closed_chain import ClosedChain, ObjectSpaceModel, grasp_maps
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 

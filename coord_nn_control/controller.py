@@ -38,7 +38,7 @@ from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus
                                      time_scale)
 from coord_nn_control.trajectory import Reference, SinusoidTrajectory
 from coord_sim.arm import tip_jacobians
-from coord_sim.closed_chain import ClosedChain
+from coord_sim.closed_chain import ClosedChain, grasp_maps
 from coord_sim.errors import CoordSimError, SingularConfigurationError
 from coord_sim.params import build_chain, sim_params
 from msg_config.schema import ParamSet
@@ -202,15 +202,6 @@ def _finite(*arrays) -> bool:
     if len(arrays) == 1:
         return bool(np.isfinite(arrays[0]).all())
     return bool(np.isfinite(np.concatenate([a.ravel() for a in arrays])).all())
-
-
-def grasp_maps(J_o_stacked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(J_o^T)^+ = J_o (J_o^T J_o)^-1`` (mn x n), which distributes an object force over the
-    end-effectors (32), and ``I - (J_o^T)^+ J_o^T``, which maps end-effector forces to their
-    internal part (eq 9)."""
-    J = J_o_stacked
-    pinv_T = J @ np.linalg.inv(J.T @ J)
-    return pinv_T, np.eye(J.shape[0]) - pinv_T @ J.T
 
 
 class AdaptiveController:

@@ -2,18 +2,19 @@
 topics of :mod:`msg_config.topics`. Every number comes from the core; this module moves data
 and watches the inputs.
 
-Subscribes to ``joint_states``, ``armI/wrench``, ``object/pose`` and ``object/twist`` (the
-last two needed when ``object_state_source`` is ``measured``); pairs the messages of one instant by their
-header stamps; runs one control step per complete set and publishes ``armI/effort_controller/
-commands`` and ``controller/diagnostics``. Malformed input (wrong joint names or count,
-a bad quaternion), stale stamps (older than ``max_measurement_age`` behind the node's clock
-under ``use_sim_time``) and out-of-order stamps are dropped with a throttled warning and
-counted in ``dropped``; no torque is computed from them. NaN and infinity in a value are not
-dropped: the core answers with the safe hold in the same cycle and reports the fault (on
-``controller/status``, throttled per kind), latched until ``~/rearm``. A complete instant is
-answered once every command publisher is matched to a subscriber (a command published
-earlier would be lost, and a lock-step simulator would wait for it forever); until then the
-newest complete instant waits, and one superseded while waiting is counted as ``unmatched``.
+Subscribes to ``joint_states``, ``armI/wrench``, ``object/pose`` and ``object/twist`` (the last
+two needed when ``object_state_source`` is ``measured``); pairs the messages of one instant by
+their header stamps; runs one control step per complete set and publishes
+``armI/effort_controller/commands`` and ``controller/diagnostics``. Malformed input (wrong
+joint names or count, a bad quaternion), stale stamps (older than ``max_measurement_age``
+behind the node's clock under ``use_sim_time``) and out-of-order stamps are dropped with a
+throttled warning and counted in ``dropped``; no torque is computed from them. NaN and infinity
+in a value are not dropped: the core answers with the safe hold in the same cycle and reports
+the fault (on ``controller/status``, throttled per kind), latched until ``~/rearm``. A complete
+instant is answered once every command publisher is matched to a subscriber (a command
+published earlier would be lost, and a lock-step simulator would wait for it forever); until
+then the newest complete instant waits, and one superseded while waiting is counted as
+``unmatched``.
 
 Watching the inputs (issue 6; the README's guard table lists the parameters):
 
@@ -21,8 +22,9 @@ Watching the inputs (issue 6; the README's guard table lists the parameters):
   state topic: the safe hold is published (every ``stale_timeout / 2``), adaptation frozen;
   fresh measurements resume tracking;
 * no measurement for ``fault_timeout`` (seen by the watchdog, or on the arrival of the next
-  measurement), or the liveliness of the ``joint_states`` publisher lost: a latched fault (the source is lost) and no more commands (the plant's own watchdog
-  holds it: a hold from a state that old is a guess); measurements from a new source (a
+  measurement), or the liveliness of the ``joint_states`` publisher lost: a latched fault
+  (the source is lost) and no more commands (the plant's own watchdog holds it: a hold from
+  a state that old is a guess); measurements from a new source (a
   restarted simulator, whose time may begin again) are answered with the hold at their own
   pose until ``~/rearm``;
 * while the simulator reports lock-step on ``simulator/status`` it waits for the controller,

@@ -42,7 +42,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 
 from coord_sim.arm import PlanarArm
-from coord_sim.closed_chain import ChainState, ClosedChain
+from coord_sim.closed_chain import ChainState, ClosedChain, distribute
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 from coord_sim.params import SIM_PARAMS, build_chain
@@ -60,8 +60,7 @@ def hold_torque(chain: ClosedChain, s: ChainState, damping: float) -> np.ndarray
     ``F = (J_o^T)^+ u_M``."""
     model = chain.model(s)
     u = model.G_M + model.C_M @ s.dx_o - damping * (model.D_M @ s.dx_o)
-    J = s.J_o_stacked
-    F = (J @ np.linalg.solve(J.T @ J, u)).reshape(chain.m, chain.n)
+    F = distribute(s.J_o_stacked, u).reshape(chain.m, chain.n)
     return (s.J_e.transpose(0, 2, 1) @ F[..., None])[..., 0]
 
 

@@ -40,7 +40,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from coord_sim.closed_chain import ClosedChain  # noqa: E402
+from coord_sim.closed_chain import ClosedChain, distribute  # noqa: E402
 from coord_sim.integrate import zoh_step  # noqa: E402
 from coord_sim.params import build_chain, sim_params  # noqa: E402
 from mujoco_model import MujocoChain  # noqa: E402
@@ -76,8 +76,7 @@ def static_torque(chain: ClosedChain, x_o: np.ndarray) -> np.ndarray:
     """Joint torques (m, 3) that hold the chain still at ``x_o`` with zero internal force:
     ``F_e = (J_o^T)^+ G_o`` and ``tau_i = G_i + J_ei^T F_ei``."""
     s = chain.state(x_o, np.zeros(3))
-    J = s.J_o_stacked
-    F_e = (J @ np.linalg.solve(J.T @ J, chain.obj.gravity_vector())).reshape(chain.m, 3)
+    F_e = distribute(s.J_o_stacked, chain.obj.gravity_vector()).reshape(chain.m, 3)
     G = np.array([arm.gravity_vector(q) for arm, q in zip(chain.arms, s.q)])
     return G + np.einsum("ikj,ik->ij", s.J_e, F_e)
 
