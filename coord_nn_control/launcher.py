@@ -106,15 +106,16 @@ def namespace_arguments(namespace: str | None) -> list[str]:
 
 
 def start_node(name: str, params_file: Path, out: Path, namespace: str | None = None,
-               args: Sequence[str] = ()):
+               args: Sequence[str] = (), ros_args: Sequence[str] = ()):
     """Start node ``name`` (of NODES, or ``fault_relay``) as a process from ``params_file``
-    with command-line ``args``, under ``namespace`` if given; its output goes to
-    ``out/NAME.log``. Returns the process and the open log file."""
+    with command-line ``args`` and ROS arguments ``ros_args`` (after the file's, e.g.
+    ``-p name:=value``), under ``namespace`` if given; its output goes to ``out/NAME.log``.
+    Returns the process and the open log file."""
     log = open(out / f"{name}.log", "w")
     module = {**NODES, "fault_relay": "msg_config.fault_relay"}[name]
     proc = subprocess.Popen(
         [sys.executable, "-m", module, *args, "--ros-args", "--params-file", str(params_file),
-         *namespace_arguments(namespace)],
+         *ros_args, *namespace_arguments(namespace)],
         stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
     return proc, log
 
@@ -157,19 +158,23 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
                                             T.CONTROLLER_STATUS: T.STATUS_QOS})
     procs, logs = {}, {}
     start = time.perf_counter()
+    # the recorder hears a node's topics before the run can begin, so that it records from
+    # state 0 on: the controller first (it publishes nothing before the first state), then
+    # the simulator, whose lock-step start waits for two subscribers (the controller and
+    # the recorder: it may see the controller first, and then it would not wait for us)
+    outputs = {"controller": [T.CONTROLLER_DIAGNOSTICS,
+                              *(T.command_topic(i) for i in range(1, m + 1))],
+               "simulator": [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST,
+                             *(T.wrench_topic(i) for i in range(1, m + 1))]}
+    ros_args = {"controller": [], "simulator": ["-p", "start_subscribers:=2"]}
     try:
-        for name in NODES:
-            procs[name], logs[name] = start_node(name, params_file, out, namespace)
-            if name == "simulator":
-                # the simulator starts once the controller is up: by then the recorder must
-                # see the simulator's topics, so that it records from state 0 on
-                sensors = [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST,
-                           *(T.wrench_topic(i) for i in range(1, m + 1))]
-                while not all(recorder_node.count_publishers(t) for t in sensors):
-                    executor.spin_once(timeout_sec=0.05)
-                    if procs[name].poll() is not None or time.perf_counter() - start > timeout:
-                        raise RuntimeError(f"the simulator did not come up; see "
-                                           f"{out / 'simulator.log'}")
+        for name, topics in outputs.items():
+            procs[name], logs[name] = start_node(name, params_file, out, namespace,
+                                                 ros_args=ros_args[name])
+            while not recorder.matched(topics):
+                executor.spin_once(timeout_sec=0.05)
+                if procs[name].poll() is not None or time.perf_counter() - start > timeout:
+                    raise RuntimeError(f"the {name} did not come up; see {out / name}.log")
         first_state = None
         states = recorder_node.resolve_topic_name(T.JOINT_STATES)
         while procs["simulator"].poll() is None:

@@ -143,14 +143,14 @@ class SimulatorNode(ConfiguredNode):
     # --- the run ----------------------------------------------------------------------------
     def _start_when_connected(self) -> None:
         """Lockstep start: publish state 0 once the controller can hear and answer it: every
-        command topic has a publisher, joint_states a subscriber, every subscriber the graph
-        shows on a sensor topic (joint states, pose, twist, wrenches) or on the status topic
-        (which says lock-step) is matched, and every node publishing commands subscribes to
-        the joint states and the wrenches."""
+        command topic has a publisher, joint_states ``start_subscribers`` matched
+        subscribers, every subscriber the graph shows on a sensor topic (joint states, pose,
+        twist, wrenches) or on the status topic (which says lock-step) is matched, and every
+        node publishing commands subscribes to the joint states and the wrenches."""
         answered = all(sub.get_publisher_count() > 0 for sub in self._command_subs)
-        heard = self._joint_pub.get_subscription_count() > 0 and all(
-            pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
-            for pub in (*self._sensor_pubs, self._status.publisher))
+        heard = self._joint_pub.get_subscription_count() >= self.settings.start_subscribers \
+            and all(pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
+                    for pub in (*self._sensor_pubs, self._status.publisher))
         if answered and heard:
             # the graph may show a controller's command publishers before its subscriptions
             # (then only a recorder's would be counted above): every node that commands must

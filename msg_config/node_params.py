@@ -9,6 +9,10 @@ SIMULATOR_NODE_PARAMS: tuple[Param, ...] = (
     Param("mode", "lockstep", "'lockstep': one step per set of commands; 'realtime': one "
           "step per timer tick with the latest commands held", choices=("lockstep", "realtime"),
           read_only=True),
+    Param("start_subscribers", 1, "lockstep: state 0 is published once joint_states has at "
+          "least this many matched subscribers (the controller; 2 with a recorder, which the "
+          "graph may show only after the controller) besides the controller's other "
+          "conditions", low=1, high=1000, read_only=True),
     Param("rate", 1000.0, "realtime: steps per wall-clock second (each advances time_step; "
           "rate * time_step is the real-time factor)", low=1e-3, high=1e5, read_only=True),
     Param("command_timeout", 0.1, "realtime: an arm whose last command is older than this "

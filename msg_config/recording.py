@@ -285,6 +285,13 @@ class TopicRecorder:
         """Recorded topic (fully qualified) -> type name ``pkg/msg/Type``."""
         return {topic: type_name(t) for topic, t in self._types.items()}
 
+    def matched(self, topics: Iterable[str]) -> bool:
+        """Each of ``topics`` (resolved against the node's namespace) has a publisher matched
+        to the recorder's subscription, so that it records what they publish from now on."""
+        wanted = {self._node.resolve_topic_name(t) for t in topics}
+        return all(sub.get_publisher_count() > 0 for topic, sub in
+                   zip(self._types, self._subscriptions) if topic in wanted)
+
     def _callback(self, topic: str):
         def on_message(data: bytes, info: dict) -> None:
             self._write(topic, data, info)

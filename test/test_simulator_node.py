@@ -134,6 +134,21 @@ def test_lockstep_equals_offline_zoh_loop(graph):
     assert len(probe.msgs[T.JOINT_STATES]) == steps + 1
 
 
+def test_lockstep_start_waits_for_start_subscribers(graph):
+    """With ``start_subscribers`` 2 (the launcher's, for its recorder) state 0 waits for a
+    second joint_states subscriber, then comes."""
+    probe = graph.add(Probe(graph.context))
+    sim = graph.simulator(start_subscribers=2)
+    graph.spin_until(lambda: all(p.get_subscription_count() for p in probe.commands),
+                     what="command publishers matched")
+    graph.spin_for(0.3)
+    assert sim.step == -1 and not probe.msgs[T.JOINT_STATES]
+    second = graph.add(Node("second", context=graph.context))
+    second.create_subscription(T.JOINT_STATE_TYPE, T.JOINT_STATES, lambda msg: None,
+                               T.STATE_QOS)
+    graph.spin_until(lambda: probe.has_state(0), what="state 0")
+
+
 def test_lockstep_steps_once_per_command_set(graph):
     probe, sim = start(graph)
     first, extra, other = np.full(3, 1.0), np.full(3, 2.0), np.full(3, 3.0)
