@@ -22,11 +22,11 @@ Watching the inputs (issue 6; the README's guard table lists the parameters):
   state topic: the safe hold is published (every ``stale_timeout / 2``), adaptation frozen;
   fresh measurements resume tracking;
 * no measurement for ``fault_timeout`` (seen by the watchdog, or on the arrival of the next
-  measurement), or the liveliness of the ``joint_states`` publisher lost: a latched fault
-  (the source is lost) and no more commands (the plant's own watchdog holds it: a hold from
-  a state that old is a guess); measurements from a new source (a
-  restarted simulator, whose time may begin again) are answered with the hold at their own
-  pose until ``~/rearm``;
+  measurement), or the liveliness of the ``joint_states`` publisher lost (after a first
+  measurement; before, it is only reported): a latched fault (the source is lost) and no
+  more commands (the plant's own watchdog holds it: a hold from a state that old is a
+  guess); measurements from a new source (a restarted simulator, whose time may begin
+  again) are answered with the hold at their own pose until ``~/rearm``;
 * while the simulator reports lock-step on ``simulator/status`` it waits for the controller,
   so a wall-clock gap is no fault and no hold is published (a command would be taken as the
   answer to a state); a lost liveliness still latches.
@@ -330,6 +330,12 @@ class ControllerNode(ConfiguredNode):
             self.qos_events["liveliness_lost"] += 1
             if self._plant_done:
                 self._status.report("plant_done", "the simulator ended its run", "info",
+                                    throttle=False)
+            elif self._stream[0] is None and not self._source_lost:
+                # nothing measured from it yet, so nothing to hold (a lock-step simulator
+                # waiting for its subscribers, its process starved while compiling)
+                self._status.report("liveliness_lost", "the joint_states publisher lost its "
+                                    "liveliness before its first measurement", "warning",
                                     throttle=False)
             elif not self._source_lost:
                 self._lose_source(FaultKind.LIVELINESS_LOST, "the joint_states publisher "

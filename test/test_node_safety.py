@@ -7,7 +7,8 @@ What each test trips (remove the guard and it fails):
 * long gap: ``_lose_source`` -> no latch, no refusal of ``~/rearm`` while stale;
 * long gap the watchdog missed: the check in ``_fresh`` -> tracking resumes unlatched;
 * QoS deadline: ``_on_deadline`` -> no hold before the (slow) watchdog;
-* liveliness: ``_on_liveliness`` -> no latched fault when the publisher goes;
+* liveliness: ``_on_liveliness`` -> no latched fault when the publisher goes; a latch
+  when it goes before its first measurement;
 * lock-step: the plant-mode check -> holds published to a lock-step simulator;
 * checkpoints: ``_periodic_checkpoint`` / ``_restore`` -> no file, or initial weights;
 * non-finite values: the conversions' ``finite=False`` -> the set dropped, no hold.
@@ -154,6 +155,24 @@ def test_lost_liveliness_latches_and_blocks_rearm(graph, cached_controller_build
     graph.spin_until(lambda: node.qos_events["liveliness_regained"] == 1, TIMEOUT, "alive")
     assert last_diagnostics(sensors)["holding"][0] == 1
     assert call(graph, rearm, "rearm").success
+
+
+def test_liveliness_lost_before_the_first_measurement_does_not_latch(
+        graph, cached_controller_build):
+    # a lock-step simulator waiting for its subscribers (or starved while it compiles) may
+    # lose its liveliness before its first state: nothing to hold, so no fault
+    node, sensors, log = setup(graph, stale_timeout=1.0, fault_timeout=2.0, state_deadline=0.0)
+    sensors.publish({"joints": sensors.measurement_set(1 * MS)["joints"]})   # alive, no set
+    graph.spin_until(lambda: node._alive, TIMEOUT, "alive")
+    qos = sensors.pubs["joints"].qos_profile
+    sensors.destroy_publisher(sensors.pubs["joints"])
+    graph.spin_until(lambda: node.qos_events["liveliness_lost"] == 1, TIMEOUT, "liveliness lost")
+    assert not node.controller.fault_status.latched and not log.named("fault")
+    graph.spin_until(lambda: log.named("liveliness_lost"), TIMEOUT, "the report")
+    sensors.pubs["joints"] = sensors.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos)
+    graph.spin_until(lambda: sensors.matched(), TIMEOUT, "matched again")
+    feed(graph, node, sensors, [2, 3])
+    assert last_diagnostics(sensors)["holding"][0] == 0
 
 
 def test_no_hold_is_published_to_a_lockstep_simulator(graph, cached_controller_build):
