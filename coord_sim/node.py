@@ -87,6 +87,10 @@ class SimulatorNode(ConfiguredNode):
             m, n = self.chain.m, self.chain.n
             self.tau = np.zeros((m, n))
             self.wrenches = self.chain.forward_dynamics(self.state, self.tau).F_e
+            # compile (or load from numba's cache) the step now, not in the first step (a
+            # real-time run's first tick would be seconds late with a cold cache)
+            zoh_step(self.chain, self.state.x_o, self.state.dx_o, self.tau,
+                     self.params.time_step)
         except CoordSimError as exc:
             raise ParameterError(f"the simulator parameters give no valid initial state: "
                                  f"{exc}") from None

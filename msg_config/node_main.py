@@ -59,6 +59,13 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         return 0
+    except Exception:
+        if not rclpy.ok():
+            # SIGINT shut the context down inside a callback whose KeyboardInterrupt was
+            # swallowed (numba compiling through a ctypes callback): the callback then failed
+            # on the invalid context; that is the shutdown, not an error
+            return 0
+        raise
     finally:
         if node is not None:
             node.destroy_node()
