@@ -683,10 +683,11 @@ class AdaptiveController:
         current = state or (None if self._last_state is None else _Pose(
             self._last_state.q, np.zeros((m, n)), self._last_state.x, np.zeros(n)))
         if self._hold_target is None:
-            at = self._last_good or current
-            if at is self._last_good and not g.hold_initial:
-                self._hold_target = self._last_good        # G^_M of the last tracking step
-            elif at is not None:
+            good = self._last_good
+            if good is not None and not g.hold_initial:
+                self._hold_target = good                   # G^_M of the last tracking step
+            elif good is not None or current is not None:
+                at = good or current
                 self._hold_target = _HoldTarget(at.q.copy(), at.x.copy(),
                                                 self._hold_gravity(at.q, at.x))
         target = self._hold_target

@@ -122,6 +122,7 @@ def test_a_long_gap_is_seen_on_arrival_when_the_watchdog_did_not_run(
     seen = len(sensors.diagnostics())
     feed(graph, node, sensors, [6])
     assert node.controller.fault_status.latched
+    graph.spin_until(lambda: log.named("fault"), TIMEOUT, "the fault event")
     assert log.named("fault")[0]["kind"] == "stale"
     diag = answer(sensors, 6, seen)
     assert diag["holding"][0] == 1 and diag["latched"][0] == 1
@@ -167,8 +168,8 @@ def test_liveliness_lost_before_the_first_measurement_does_not_latch(
     qos = sensors.pubs["joints"].qos_profile
     sensors.destroy_publisher(sensors.pubs["joints"])
     graph.spin_until(lambda: node.qos_events["liveliness_lost"] == 1, TIMEOUT, "liveliness lost")
-    assert not node.controller.fault_status.latched and not log.named("fault")
     graph.spin_until(lambda: log.named("liveliness_lost"), TIMEOUT, "the report")
+    assert not node.controller.fault_status.latched and not log.named("fault")
     sensors.pubs["joints"] = sensors.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos)
     graph.spin_until(lambda: sensors.matched(), TIMEOUT, "matched again")
     feed(graph, node, sensors, [2, 3])
