@@ -269,14 +269,25 @@ class ControllerNode(ConfiguredNode):
         """Wall-clock seconds since the last complete measurement."""
         return (self._steady.now().nanoseconds - self._last_fresh) / 1e9
 
+    def _watching(self) -> bool:
+        """Wall-clock gaps count: a source has measured, is not lost, and is no lock-step
+        simulator (which waits for us)."""
+        return self._last_fresh is not None and not (self._lockstep or self._source_lost)
+
+    def _lost_after_gap(self, gap: float, seen: str = "") -> bool:
+        """Latch the loss of the source if ``gap`` reaches ``fault_timeout``; True if so."""
+        timeout = self.settings.fault_timeout
+        if not 0 < timeout <= gap:
+            return False
+        self._lose_source(FaultKind.STALE, f"no measurement for {gap:.3f} s (fault_timeout "
+                          f"{timeout} s){seen}")
+        return True
+
     def _watchdog(self) -> None:
-        if self._last_fresh is None or self._lockstep or self._source_lost:
+        if not self._watching():
             return
         s, gap = self.settings, self._gap()
-        if 0 < s.fault_timeout <= gap:
-            self._lose_source(FaultKind.STALE, f"no measurement for {gap:.3f} s "
-                              f"(fault_timeout {s.fault_timeout} s)")
-        elif gap >= (s.stale_timeout or s.fault_timeout):
+        if not self._lost_after_gap(gap) and gap >= (s.stale_timeout or s.fault_timeout):
             self._hold_stale(f"no measurement for {gap * 1e3:.1f} ms")
 
     def _hold_stale(self, reason: str) -> None:
@@ -316,8 +327,7 @@ class ControllerNode(ConfiguredNode):
                             f"({info.total_count} in all)", topic=topic)
         # one hold for a gap, not one per topic whose deadline it misses (the watchdog
         # repeats it while the gap lasts)
-        if self._last_fresh is not None and not (self._lockstep or self._source_lost
-                                                 or self._stale):
+        if self._watching() and not self._stale:
             self._hold_stale(f"{topic}: QoS deadline {self.settings.state_deadline} s missed")
 
     def _on_liveliness(self, info) -> None:
@@ -380,11 +390,8 @@ class ControllerNode(ConfiguredNode):
         """Book-keeping of a complete measurement: a new source, the end of a gap. A gap past
         ``fault_timeout`` is a lost source here too: the watchdog may not have run in it
         (a paused process takes its queued measurements before its timers)."""
-        if self._stream[0] is not None and not (self._lockstep or self._source_lost) and \
-                0 < self.settings.fault_timeout <= self._gap():
-            self._lose_source(FaultKind.STALE, f"no measurement for {self._gap():.3f} s "
-                              f"(fault_timeout {self.settings.fault_timeout} s), seen on "
-                              f"arrival")
+        if self._watching():
+            self._lost_after_gap(self._gap(), ", seen on arrival")
         first, last = self._stream
         if first is None:
             if self._source_lost:
