@@ -21,9 +21,10 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/params", glob("msg_config/params/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         (f"lib/{PACKAGE}", glob("scripts/*")),
     ],
     install_requires=["numpy>=1.26,<3", "scipy>=1.11,<2", "matplotlib>=3.7,<4", "pyyaml>=6,<7",
-                      "numba>=0.60,<1"],
+                      "numba>=0.60,<1", "mcap>=1.1,<2", "mcap-ros2-support>=0.5,<1"],
     zip_safe=True,
 )

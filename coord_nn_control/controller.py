@@ -12,7 +12,7 @@ Per control step (period dt, torque held over the step):
 6. adaptation (35)-(37), one Euler step of length dt (optionally with a remedy against drift,
    ``adaptation_robustness``, see :mod:`coord_nn_control.estimators`).
 
-Safety guards (:mod:`coord_nn_control.safety`, README "Safety guards (core)"): ``step`` never
+Safety guards (:mod:`coord_nn_control.safety`, docs/safety.md): ``step`` never
 raises for bad numbers. A non-finite measurement field, gain, trajectory parameter, reference
 or weight, a non-finite result, a singular arm (condition number of J_e past
 ``singular_hold``, or its smallest singular value below ``min_singular_value``) make it return

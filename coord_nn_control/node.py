@@ -16,7 +16,7 @@ published earlier would be lost, and a lock-step simulator would wait for it for
 then the newest complete instant waits, and one superseded while waiting is counted as
 ``unmatched``.
 
-Watching the inputs (issue 6; the README's guard table lists the parameters):
+Watching the inputs (docs/safety.md lists the parameters):
 
 * no complete measurement for ``stale_timeout`` (wall clock), or a missed QoS deadline on a
   state topic: the safe hold is published (every ``stale_timeout / 2``), adaptation frozen;

@@ -92,7 +92,7 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
           "reference arm's q (and q') (Remark 4.1)", choices=("object", "joints"),
           read_only=True),
     Param("reference_arm", 1, "arm (1-based) used by Remark 4.1", low=1, read_only=True),
-    # safety guards (coord_nn_control.safety; README "Safety guards (core)")
+    # safety guards (coord_nn_control.safety; docs/safety.md)
     Param("torque_limit", [300.0], "joint torque limit: every command is clamped to abs(tau) <= "
           "this, N m (one value, one per joint or one per joint of every arm; 0: no limit)",
           low=0.0, read_only=True),

@@ -1,9 +1,9 @@
-"""Keeps the README's parameter tables equal to the parameter tables they document.
+"""Keeps the parameter tables of ``docs/parameters.md`` equal to the tables they document.
 
-    python -m msg_config.docs [README.md]     # rewrite the tables in place
+    python -m msg_config.docs [docs/parameters.md]     # rewrite the tables in place
 
 Each table sits between ``<!-- table:NAME -->`` and ``<!-- /table -->``; a test fails when the
-README and the tables disagree.
+page and the tables disagree.
 """
 from __future__ import annotations
 
@@ -38,5 +38,5 @@ def blocks(text: str) -> list[str]:
 
 
 if __name__ == "__main__":
-    path = Path(sys.argv[1] if len(sys.argv) > 1 else "README.md")
+    path = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/parameters.md")
     path.write_text(render(path.read_text()))

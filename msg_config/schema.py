@@ -1,5 +1,5 @@
 """Declarative parameter tables: one entry per parameter feeds validation, the ROS parameter
-descriptors and the README's parameter tables. No rclpy here; the nodes turn a :class:`Param`
+descriptors and the tables of docs/parameters.md. No rclpy here; the nodes turn a :class:`Param`
 into a ``ParameterDescriptor``."""
 from __future__ import annotations
 
@@ -153,7 +153,7 @@ def load_node_parameters(path: str | Path, node_name: str,
 
 
 def markdown_table(table: tuple[Param, ...]) -> str:
-    """The README's table of a parameter table."""
+    """The Markdown table of a parameter table."""
     rows = ["| name | type | default | range | description |", "|---|---|---|---|---|"]
     for p in table:
         bounds = ", ".join(p.choices) if p.choices else (

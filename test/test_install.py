@@ -139,3 +139,74 @@ def test_installed_fault_relay_validates_its_arguments(prefix):
                         "--drop", "1.5")
     assert out.returncode == 2
     assert "invalid parameters: drop must be a probability" in out.stderr
+
+
+#: Top-level imports of the installed modules: the declaration that covers each, in package.xml
+#: (``exec_depend``) and, for what pip installs, in setup.py's install_requires.
+DECLARED = {
+    "rclpy": ("rclpy", None), "rcl_interfaces": ("rcl_interfaces", None),
+    "builtin_interfaces": ("builtin_interfaces", None), "sensor_msgs": ("sensor_msgs", None),
+    "geometry_msgs": ("geometry_msgs", None), "std_msgs": ("std_msgs", None),
+    "std_srvs": ("std_srvs", None), "rosgraph_msgs": ("rosgraph_msgs", None),
+    "visualization_msgs": ("visualization_msgs", None),
+    "ament_index_python": ("ament_index_python", None),
+    "numpy": ("python3-numpy", "numpy"), "scipy": ("python3-scipy", "scipy"),
+    "matplotlib": ("python3-matplotlib", "matplotlib"), "yaml": ("python3-yaml", "pyyaml"),
+    "numba": ("python3-numba", "numba"), "mcap": ("python3-mcap-pip", "mcap"),
+    "mcap_ros2": ("python3-mcap-ros2-support-pip", "mcap-ros2-support"),
+}
+
+
+def _third_party_imports(root: Path) -> dict[str, set[str]]:
+    """Top-level names imported by the modules under ``root`` (outside the standard library
+    and the package itself), with the files that import them."""
+    import ast
+    own = {"coord_sim", "coord_nn_control", "msg_config"}
+    found: dict[str, set[str]] = {}
+    for path in root.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
+            for name in names:
+                top = name.split(".")[0]
+                if top not in own and top not in sys.stdlib_module_names:
+                    found.setdefault(top, set()).add(path.name)
+    return found
+
+
+def test_every_import_of_the_installed_package_is_declared(prefix):
+    import re
+    xml = (prefix / "share" / PACKAGE / "package.xml").read_text()
+    exec_depends = set(re.findall(r"<exec_depend>([^<]+)</exec_depend>", xml))
+    requires = re.findall(r'"([A-Za-z0-9_.-]+)[<>=]', (ROOT / "setup.py").read_text())
+    for package in ("coord_sim", "coord_nn_control", "msg_config"):
+        for name, files in _third_party_imports(site_packages(prefix) / package).items():
+            assert name in DECLARED, f"{name} (imported by {sorted(files)}) is not declared"
+            ros_key, pip_name = DECLARED[name]
+            assert ros_key in exec_depends, f"package.xml lacks {ros_key} for {name}"
+            assert pip_name is None or pip_name in requires, f"setup.py lacks {pip_name}"
+
+
+def test_every_installed_module_imports(prefix):
+    root = site_packages(prefix)
+    modules = sorted(".".join(p.relative_to(root).with_suffix("").parts)
+                     for package in ("coord_sim", "coord_nn_control", "msg_config")
+                     for p in (root / package).rglob("*.py"))
+    modules = [m.removesuffix(".__init__") for m in modules if not m.endswith("__main__")]
+    out = run_installed(prefix, sys.executable, "-c",
+                        "import importlib, sys\n"
+                        "for name in sys.argv[1:]:\n"
+                        "    m = importlib.import_module(name)\n"
+                        f"    assert m.__file__.startswith({str(root)!r}), m.__file__\n",
+                        *modules, timeout=120)
+    assert out.returncode == 0, out.stderr
+
+
+def test_launch_file_is_installed(prefix):
+    import ast
+    launch = prefix / "share" / PACKAGE / "launch" / "graph.launch.py"
+    tree = ast.parse(launch.read_text())
+    assert "generate_launch_description" in {f.name for f in tree.body
+                                             if isinstance(f, ast.FunctionDef)}
+    text = launch.read_text()
+    assert all(f'executable="{exe}"' in text for exe in ("simulator", "controller"))
