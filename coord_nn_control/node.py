@@ -3,11 +3,18 @@ topics of :mod:`msg_config.topics`. Every number comes from the core; this modul
 and watches the inputs.
 
 Subscribes to ``joint_states``, ``armI/wrench``, ``object/pose`` and ``object/twist`` (the last
-two needed when ``object_state_source`` is ``measured``); pairs the messages of one instant by
-their header stamps; runs one control step per complete set and publishes
-``armI/effort_controller/commands`` and ``controller/diagnostics``. Malformed input (wrong
-joint names or count, a bad quaternion), stale stamps (older than ``max_measurement_age``
-behind the node's clock under ``use_sim_time``) and out-of-order stamps are dropped with a
+two needed when ``object_state_source`` is ``measured``; every name, and the joint names, are
+parameters: ``INTERFACE_PARAMS`` of :mod:`msg_config.node_params`); pairs the messages of one
+instant by their header stamps; runs one control step per complete set and publishes
+``armI/effort_controller/commands`` (each arm's torques in its ``joint_names`` order) and
+``controller/diagnostics``. Joints are matched by name: a joint state may list them in any
+order, with other joints besides. The state subscriptions request no QoS deadline and no
+liveliness lease unless ``state_deadline`` / ``liveliness_lease`` ask for them, so they hear
+any reliable publisher (ros2_control's SystemDefaultsQoS too). Malformed input (a missing
+joint, a bad quaternion), a pose, twist or wrench not in ``world_frame`` (``frame``), stale
+stamps (older than ``max_measurement_age`` behind the node's clock under ``use_sim_time``),
+stamps more than ``max_future_stamp`` ahead of it (``future``; under ``use_sim_time`` the
+simulation clock, else the system clock) and out-of-order stamps are dropped with a
 throttled warning and counted in ``dropped``; no torque is computed from them. NaN and infinity
 in a value are not dropped: the core answers with the safe hold in the same cycle and reports
 the fault (on ``controller/status``, throttled per kind), latched until ``~/rearm``. A complete
@@ -29,7 +36,14 @@ Watching the inputs (issue 6; the README's guard table lists the parameters):
   again) are answered with the hold at their own pose until ``~/rearm``;
 * while the simulator reports lock-step on ``simulator/status`` it waits for the controller,
   so a wall-clock gap is no fault and no hold is published (a command would be taken as the
-  answer to a state); a lost liveliness still latches.
+  answer to a state); a lost liveliness still latches;
+* once the simulator reported ``done`` (or ``error``) its silence is its end: no missed
+  deadline, staleness or fault is reported or held on until a simulator reports
+  ``configured`` again.
+
+A hold or fault for want of measurements says why there were none: nothing arrived, or what
+arrived was dropped (the reasons counted since the last complete set, and the last one's
+text), or which messages of the instants that did arrive were missing.
 
 Events and counters (cycles served, drops, holds, QoS events, checkpoints) go to
 ``controller/status`` as JSON, on each event and every ``status_period``.
@@ -55,6 +69,7 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidTopicNameException
 from std_srvs.srv import Trigger
 
 from coord_nn_control import checkpoint
@@ -66,7 +81,7 @@ from coord_nn_control.safety import Fault, FaultKind
 from coord_sim.errors import CoordSimError
 from msg_config import topics as T
 from msg_config.node_main import ConfiguredNode, run_node
-from msg_config.node_params import CONTROLLER_NODE_PARAMS
+from msg_config.node_params import CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
@@ -105,7 +120,9 @@ class ControllerNode(ConfiguredNode):
         self.fit = info.get("fit")
         kin = self.controller.kin
         self._m, self._n = kin.m, kin.n
-        self._names = T.joint_names(self._m, self._n)
+        self.interface = names = T.interface(declare_table(self, INTERFACE_PARAMS), self._m,
+                                             self._n)
+        self._names = names.joint_names
         self.steps = 0
         self.dropped: Counter = Counter()
         self.holds: Counter = Counter()
@@ -117,6 +134,8 @@ class ControllerNode(ConfiguredNode):
         self.last_output: ControlOutput | None = None
         self._pending: dict[int, dict] = {}
         self._last_stamp = -1
+        self._since: Counter = Counter()       # drops since the last complete set, by reason
+        self._last_drop = ""                   # the text of the last of them
         self._stream = (None, None)           # first and last stamp of the current source
         self._cycles_before = 0               # control periods of earlier (lost) sources
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -134,22 +153,25 @@ class ControllerNode(ConfiguredNode):
 
         qos = T.state_qos(s.state_deadline, s.liveliness_lease)
 
-        def events(topic: str) -> SubscriptionEventCallbacks:
+        def events(topic: str, key) -> SubscriptionEventCallbacks:
             return SubscriptionEventCallbacks(
                 deadline=lambda info: self._on_deadline(topic, info),
-                liveliness=(lambda info: self._on_liveliness(info)) if topic == T.JOINT_STATES
+                liveliness=(lambda info: self._on_liveliness(info)) if key == "joints"
                 else None,
                 incompatible_qos=lambda info: self._on_incompatible(topic, info))
 
         def state_sub(msg_type, topic: str, key):
-            return self.create_subscription(msg_type, topic, lambda msg: self._on(key, msg),
-                                            qos, event_callbacks=events(topic))
+            try:
+                return self.create_subscription(msg_type, topic, lambda msg: self._on(key, msg),
+                                                qos, event_callbacks=events(topic, key))
+            except InvalidTopicNameException as exc:
+                raise ParameterError(f"invalid topic name {topic!r}: {exc}") from None
         # pose and twist always: object_state_source may change to 'measured' at run time
-        self._subs = [state_sub(T.JOINT_STATE_TYPE, T.JOINT_STATES, "joints"),
-                      *(state_sub(T.WRENCH_TYPE, T.wrench_topic(i + 1), i)
-                        for i in range(self._m)),
-                      state_sub(T.POSE_TYPE, T.OBJECT_POSE, "pose"),
-                      state_sub(T.TWIST_TYPE, T.OBJECT_TWIST, "twist"),
+        self._subs = [state_sub(T.JOINT_STATE_TYPE, names.joint_states, "joints"),
+                      *(state_sub(T.WRENCH_TYPE, topic, i)
+                        for i, topic in enumerate(names.wrenches)),
+                      state_sub(T.POSE_TYPE, names.object_pose, "pose"),
+                      state_sub(T.TWIST_TYPE, names.object_twist, "twist"),
                       self.create_subscription(T.STATUS_TYPE, T.SIMULATOR_STATUS,
                                                self._on_plant_status, T.STATUS_QOS)]
         self.create_service(Trigger, "~/reset_weights", self._reset)
@@ -160,8 +182,11 @@ class ControllerNode(ConfiguredNode):
         # and by then every subscription above exists
         self._diag_pub = self.create_publisher(T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS,
                                                T.OFFERED_QOS)
-        self._cmd_pubs = [self.create_publisher(T.COMMAND_TYPE, T.command_topic(i + 1),
-                                                T.OFFERED_QOS) for i in range(self._m)]
+        try:
+            self._cmd_pubs = [self.create_publisher(T.COMMAND_TYPE, topic, T.OFFERED_QOS)
+                              for topic in names.commands]
+        except InvalidTopicNameException as exc:
+            raise ParameterError(f"invalid command topic name: {exc}") from None
         self._waiting: tuple[int, dict] | None = None      # complete, awaiting matching
         self._match_timer = self.create_timer(MATCH_POLL, self._answer_waiting,
                                               clock=self._steady)
@@ -201,6 +226,8 @@ class ControllerNode(ConfiguredNode):
     # --- input ------------------------------------------------------------------------------
     def _drop(self, reason: str, text: str) -> None:
         self.dropped[reason] += 1
+        self._since[reason] += 1
+        self._last_drop = f"{reason}: {text}"
         self.get_logger().warning(f"dropped input ({reason}): {text} "
                                   f"[{sum(self.dropped.values())} dropped so far]",
                                   throttle_duration_sec=1.0)
@@ -209,8 +236,8 @@ class ControllerNode(ConfiguredNode):
         """A message's arrays; NaN and infinity pass (the core holds on them in this cycle
         and reports the fault), malformed structure raises MessageError."""
         if key == "joints":
-            q, dq, _ = T.joint_state_arrays(msg, self._names, finite=False)
-            return q, dq
+            return T.joint_state_arrays(msg, self._names, finite=False,
+                                        fields=("position", "velocity"))
         if key == "pose":
             return T.pose_array(msg, finite=False)
         if key == "twist":
@@ -221,16 +248,36 @@ class ControllerNode(ConfiguredNode):
         keys = {"joints", *range(self._m)}
         return keys | {"pose", "twist"} if self.controller.gains.measured_object else keys
 
+    def _key_name(self, key) -> str:
+        """The topic of an input key."""
+        names = self.interface
+        return {"joints": names.joint_states, "pose": names.object_pose,
+                "twist": names.object_twist}.get(key) or names.wrenches[key]
+
     def _on(self, key, msg) -> None:
         stamp = T.time_nanoseconds(msg.header.stamp)
+        s = self.settings
+        if s.max_future_stamp > 0:
+            # under use_sim_time the node clock is the simulation's; else the system clock
+            ahead = stamp - self.get_clock().now().nanoseconds
+            if ahead > s.max_future_stamp * 1e9:
+                self._drop("future", f"{self._key_name(key)} stamped {ahead / 1e9:.4g} s "
+                           f"ahead of the clock (max_future_stamp {s.max_future_stamp} s)")
+                return
         if stamp <= self._last_stamp:
-            self._drop("out_of_order", f"{key} stamped {stamp} ns, already at "
-                       f"{self._last_stamp} ns")
+            self._drop("out_of_order", f"{self._key_name(key)} stamped {stamp} ns, already "
+                       f"at {self._last_stamp} ns")
             return
+        if key != "joints":
+            try:
+                T.check_frame(msg, self.interface.world_frame, self._key_name(key))
+            except T.MessageError as exc:
+                self._drop("frame", str(exc))
+                return
         if self.settings.max_measurement_age > 0 and self.get_parameter("use_sim_time").value:
             age = self.get_clock().now().nanoseconds - stamp
             if age > self.settings.max_measurement_age * 1e9:
-                self._drop("stale", f"{key} is {age / 1e9:.4f} s old")
+                self._drop("stale", f"{self._key_name(key)} is {age / 1e9:.4f} s old")
                 return
         try:
             value = self._convert(key, msg)
@@ -270,17 +317,34 @@ class ControllerNode(ConfiguredNode):
         return (self._steady.now().nanoseconds - self._last_fresh) / 1e9
 
     def _watching(self) -> bool:
-        """Wall-clock gaps count: a source has measured, is not lost, and is no lock-step
-        simulator (which waits for us)."""
-        return self._last_fresh is not None and not (self._lockstep or self._source_lost)
+        """Wall-clock gaps count: a source has measured, is not lost, has not said it is
+        done, and is no lock-step simulator (which waits for us)."""
+        return self._last_fresh is not None and not (self._lockstep or self._source_lost
+                                                     or self._plant_done)
+
+    def _no_measurement(self, gap: str) -> str:
+        """``no measurement for GAP`` if nothing arrived since the last complete set, else
+        ``no complete measurement for GAP: WHY``: what was dropped, or which messages the
+        instants that arrived lacked."""
+        if self._since:
+            counts = ", ".join(f"{n} {reason}" for reason, n in sorted(self._since.items()))
+            return f"no complete measurement for {gap}: every input since was dropped " \
+                   f"({counts}; last: {self._last_drop})"
+        if self._pending:
+            newest = self._pending[max(self._pending)]
+            lacking = [self._key_name(k) for k in sorted(self._required() - newest.keys(),
+                                                         key=str)]
+            return f"no complete measurement for {gap}: {len(self._pending)} instants " \
+                   f"arrived incomplete (the newest lacks {', '.join(lacking)})"
+        return f"no measurement for {gap}"
 
     def _lost_after_gap(self, gap: float, seen: str = "") -> bool:
         """Latch the loss of the source if ``gap`` reaches ``fault_timeout``; True if so."""
         timeout = self.settings.fault_timeout
         if not 0 < timeout <= gap:
             return False
-        self._lose_source(FaultKind.STALE, f"no measurement for {gap:.3f} s (fault_timeout "
-                          f"{timeout} s){seen}")
+        self._lose_source(FaultKind.STALE, self._no_measurement(
+            f"{gap:.3f} s (fault_timeout {timeout} s{seen})"))
         return True
 
     def _watchdog(self) -> None:
@@ -288,7 +352,7 @@ class ControllerNode(ConfiguredNode):
             return
         s, gap = self.settings, self._gap()
         if not self._lost_after_gap(gap) and gap >= (s.stale_timeout or s.fault_timeout):
-            self._hold_stale(f"no measurement for {gap * 1e3:.1f} ms")
+            self._hold_stale(self._no_measurement(f"{gap * 1e3:.1f} ms"))
 
     def _hold_stale(self, reason: str) -> None:
         """Publish the safe hold without a new measurement (not latching by itself)."""
@@ -322,6 +386,8 @@ class ControllerNode(ConfiguredNode):
         return last / 1e9 if last is not None else math.nan
 
     def _on_deadline(self, topic: str, info) -> None:
+        if self._plant_done:                     # the plant ended its run: silence is its end
+            return
         self.qos_events["deadline_missed"] += info.total_count_change
         self._status.report("deadline_missed", f"{topic}: QoS deadline missed "
                             f"({info.total_count} in all)", topic=topic)
@@ -353,11 +419,24 @@ class ControllerNode(ConfiguredNode):
 
     def _on_incompatible(self, topic: str, info) -> None:
         self.qos_events["incompatible_qos"] += info.total_count_change
-        self._status.report("incompatible_qos", f"{topic}: a publisher offers QoS this node "
-                            f"cannot accept (policy {info.last_policy_kind}); its messages are "
-                            f"not received. Its deadline and liveliness lease must be at most "
-                            f"state_deadline and liveliness_lease (0: none requested)",
-                            "error", topic=topic)
+        policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
+        s = self.settings
+        change = {"DEADLINE": f"the requested state_deadline ({s.state_deadline} s) is shorter "
+                              f"than the offer: set state_deadline to 0 (none) or at least "
+                              f"the publisher's deadline",
+                  "LIVELINESS": f"the requested liveliness_lease ({s.liveliness_lease} s) is "
+                                f"shorter than the offer: set liveliness_lease to 0 "
+                                f"(infinite) or at least the publisher's lease",
+                  "RELIABILITY": "the publisher is best effort: this node needs a reliable "
+                                 "publisher"}.get(policy, "")
+        offers = "; ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name} offers "
+                           f"{T.describe_qos(i.qos_profile)}"
+                           for i in self.get_publishers_info_by_topic(
+                               self.resolve_topic_name(topic)))
+        self._status.report("incompatible_qos", f"{topic}: a publisher's QoS is incompatible "
+                            f"(policy {policy}), its messages are not received: {change}"
+                            f"{'. ' + offers if offers else ''}", "error", topic=topic,
+                            policy=policy)
 
     # --- control ----------------------------------------------------------------------------
     def _matched(self) -> bool:
@@ -392,6 +471,7 @@ class ControllerNode(ConfiguredNode):
         (a paused process takes its queued measurements before its timers)."""
         if self._watching():
             self._lost_after_gap(self._gap(), ", seen on arrival")
+        self._since.clear()
         first, last = self._stream
         if first is None:
             if self._source_lost:

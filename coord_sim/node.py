@@ -9,7 +9,9 @@ torque held over the step that ended in state k (zero for state 0). Torques arri
 ``rejected_commands`` and never applied. Events go to ``simulator/status`` as JSON; the first,
 ``configured``, names the mode, rate and time step (a controller reads the mode from it). The
 state topics offer a QoS deadline (``state_deadline``) and an automatic liveliness lease
-(``liveliness_lease``), so a subscriber can detect a late or a dead simulator.
+(``liveliness_lease``), so a subscriber can detect a late or a dead simulator. The topic and
+joint names and the frame are parameters shared with the controller (``INTERFACE_PARAMS`` of
+:mod:`msg_config.node_params`; defaults: the names above).
 
 Modes (parameter ``mode``):
 
@@ -40,6 +42,7 @@ from fractions import Fraction
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidTopicNameException
 
 from coord_sim.arm import PlanarArm
 from coord_sim.closed_chain import ChainState, ClosedChain, distribute
@@ -47,7 +50,7 @@ from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 from coord_sim.params import SIM_PARAMS, build_chain
 from msg_config import topics as T
-from msg_config.node_params import SIMULATOR_NODE_PARAMS
+from msg_config.node_params import INTERFACE_PARAMS, SIMULATOR_NODE_PARAMS
 from msg_config.node_main import ConfiguredNode, run_node
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
@@ -81,6 +84,7 @@ class SimulatorNode(ConfiguredNode):
     def _configure(self) -> None:
         self.params = declare_table(self, SIM_PARAMS)
         self.settings = declare_table(self, SIMULATOR_NODE_PARAMS)
+        interface = declare_table(self, INTERFACE_PARAMS)
         try:
             self.chain = build_chain(self.params)
             self.state = self.chain.state(self.params.initial_pose, self.params.initial_velocity)
@@ -100,7 +104,8 @@ class SimulatorNode(ConfiguredNode):
         self.rejected_commands = self.ignored_commands = self.command_timeouts = 0
         self.error: str | None = None
         self._done = False
-        self._names = T.joint_names(m, n)
+        self.interface = names = T.interface(interface, m, n)
+        self._names, self._frame = names.joint_names, names.world_frame
         self._link_arms = [[PlanarArm(arm.lengths[:k], arm.base) for k in range(1, arm.n + 1)]
                            for arm in self.chain.arms]
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -111,20 +116,27 @@ class SimulatorNode(ConfiguredNode):
         qos = T.state_qos(self.settings.state_deadline, self.settings.liveliness_lease,
                           T.OFFERED_QOS)
         self._clock_pub = self.create_publisher(T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS)
-        self._pose_pub = self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, qos)
-        self._twist_pub = self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, qos)
-        self._wrench_pubs = [self.create_publisher(T.WRENCH_TYPE, T.wrench_topic(i), qos)
-                             for i in range(1, m + 1)]
+        try:
+            self._pose_pub = self.create_publisher(T.POSE_TYPE, names.object_pose, qos)
+            self._twist_pub = self.create_publisher(T.TWIST_TYPE, names.object_twist, qos)
+            self._wrench_pubs = [self.create_publisher(T.WRENCH_TYPE, topic, qos)
+                                 for topic in names.wrenches]
+            self._joint_pub = self.create_publisher(T.JOINT_STATE_TYPE, names.joint_states, qos)
+        except InvalidTopicNameException as exc:
+            raise ParameterError(f"invalid topic name: {exc}") from None
         self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.OFFERED_QOS)
-        self._joint_pub = self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
         self._report("configured", f"{self.settings.mode} simulator of {m} arms, time step "
                      f"{self.dt} s", "info", throttle=False, mode=self.settings.mode,
                      rate=self.settings.rate, time_step=self.dt, steps=self.steps)
-        self._command_subs = [
-            self.create_subscription(T.COMMAND_TYPE, T.command_topic(i + 1),
-                                     lambda msg, i=i: self._on_command(i, msg), T.COMMAND_QOS)
-            for i in range(m)]
+        try:
+            self._command_subs = [
+                self.create_subscription(T.COMMAND_TYPE, topic,
+                                         lambda msg, i=i: self._on_command(i, msg),
+                                         T.COMMAND_QOS)
+                for i, topic in enumerate(names.commands)]
+        except InvalidTopicNameException as exc:
+            raise ParameterError(f"invalid command topic name: {exc}") from None
         self._pending: list[np.ndarray | None] = [None] * m       # lockstep
         self._latest: list[np.ndarray | None] = [None] * m        # realtime
         self._received: list[int | None] = [None] * m               # steady ns
@@ -222,15 +234,15 @@ class SimulatorNode(ConfiguredNode):
         stamp = T.time_msg(self.step * Fraction(self.dt))
         s = self.state
         self._clock_pub.publish(T.clock_msg(stamp))
-        self._pose_pub.publish(T.pose_msg(s.x_o, stamp))
-        self._twist_pub.publish(T.twist_msg(s.dx_o, stamp))
+        self._pose_pub.publish(T.pose_msg(s.x_o, stamp, self._frame))
+        self._twist_pub.publish(T.twist_msg(s.dx_o, stamp, self._frame))
         for pub, F in zip(self._wrench_pubs, self.wrenches):
-            pub.publish(T.wrench_msg(F, stamp))
+            pub.publish(T.wrench_msg(F, stamp, self._frame))
         if self.settings.publish_markers and self.step % self.settings.marker_period == 0:
             arms = [np.vstack([arm.base, *(a.forward_kinematics(q[:a.n])[:2] for a in links)])
                     for arm, links, q in zip(self.chain.arms, self._link_arms, s.q)]
             grasps = self.chain.obj.grasp_poses(s.x_o)[:, :2]
-            self._marker_pub.publish(T.markers_msg(arms, grasps, stamp))
+            self._marker_pub.publish(T.markers_msg(arms, grasps, stamp, self._frame))
         self._joint_pub.publish(T.joint_state_msg(self._names, s.q, s.dq, self.tau, stamp))
         if self.step == 0:
             self._report("started", f"{self.settings.mode} run of {self.steps} steps of "

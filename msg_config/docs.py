@@ -13,7 +13,8 @@ from pathlib import Path
 
 from coord_nn_control.params import CONTROLLER_PARAMS, SHARED_NAMES
 from coord_sim.params import SIM_PARAMS
-from msg_config.node_params import CONTROLLER_NODE_PARAMS, SIMULATOR_NODE_PARAMS
+from msg_config.node_params import (CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS,
+                                    SIMULATOR_NODE_PARAMS)
 from msg_config.schema import markdown_table
 
 TABLES = {
@@ -22,6 +23,7 @@ TABLES = {
     "controller": tuple(p for p in CONTROLLER_PARAMS if p.name not in SHARED_NAMES),
     "simulator_node": SIMULATOR_NODE_PARAMS,
     "controller_node": CONTROLLER_NODE_PARAMS,
+    "interface": INTERFACE_PARAMS,
 }
 _BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 

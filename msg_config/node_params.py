@@ -4,6 +4,33 @@ from __future__ import annotations
 
 from msg_config.schema import Param
 
+#: The names of the interface, read by both nodes (so one ``/**`` section of a parameter file
+#: configures both; docs/ros_interface.md shows one for a ros2_control cell). Empty lists
+#: mean today's names for the number of arms m and joints per arm n of the physics
+#: parameters; see :func:`msg_config.topics.interface`.
+INTERFACE_PARAMS: tuple[Param, ...] = (
+    Param("joint_names", (), "the m*n joint names, arm after arm, each arm's joints base to "
+          "tip (the order of its command's values); a joint_states message may hold them in "
+          "any order and other joints besides ([]: arm1_joint1 .. armM_jointN)",
+          read_only=True),
+    Param("joint_states_topic", "joint_states", "sensor_msgs/JointState of all arms' joints "
+          "(ros2_control's joint_state_broadcaster: /joint_states)", read_only=True),
+    Param("wrench_topics", (), "one geometry_msgs/WrenchStamped topic per arm: the wrench "
+          "the arm exerts on the object, in world_frame (force_torque_sensor_broadcaster: "
+          "<name>/wrench) ([]: armI/wrench)", read_only=True),
+    Param("command_topics", (), "one std_msgs/Float64MultiArray topic per arm: its joint "
+          "torques in joint_names order (a ros2_control effort controller: "
+          "<controller_name>/commands) ([]: armI/effort_controller/commands)",
+          read_only=True),
+    Param("object_pose_topic", "object/pose", "geometry_msgs/PoseStamped of the object, in "
+          "world_frame", read_only=True),
+    Param("object_twist_topic", "object/twist", "geometry_msgs/TwistStamped of the object, "
+          "in world_frame", read_only=True),
+    Param("world_frame", "world", "frame_id of the pose, twist and wrenches: the simulator "
+          "stamps them with it, the controller drops any other (counted as 'frame')",
+          read_only=True),
+)
+
 #: Settings of the simulator node (coord_sim.node), on top of coord_sim.params.SIM_PARAMS.
 SIMULATOR_NODE_PARAMS: tuple[Param, ...] = (
     Param("mode", "lockstep", "'lockstep': one step per set of commands; 'realtime': one "
@@ -34,18 +61,23 @@ SIMULATOR_NODE_PARAMS: tuple[Param, ...] = (
 CONTROLLER_NODE_PARAMS: tuple[Param, ...] = (
     Param("max_measurement_age", 0.05, "under use_sim_time: drop measurements stamped more "
           "than this behind the node's clock, s (0: no check)", low=0.0, read_only=True),
-    Param("stale_timeout", 0.02, "no complete measurement for this long (wall-clock s; 20 "
-          "cycles at 1 kHz): publish the safe hold, adaptation frozen, until fresh "
-          "measurements return (0: off; off while the simulator reports lock-step)", low=0.0,
-          read_only=True),
-    Param("fault_timeout", 0.1, "no complete measurement for this long (wall-clock s), or the "
+    Param("max_future_stamp", 0.5, "drop measurements stamped more than this ahead of the "
+          "node's clock (under use_sim_time the simulation clock, else the system clock), s, "
+          "counted as 'future' (0: no check)", low=0.0, read_only=True),
+    Param("stale_timeout", 0.1, "no complete measurement for this long (wall-clock s): "
+          "publish the safe hold, adaptation frozen, until fresh measurements return (0: "
+          "off; off while the simulator reports lock-step and after it reported done)",
+          low=0.0, read_only=True),
+    Param("fault_timeout", 0.5, "no complete measurement for this long (wall-clock s), or the "
           "joint_states publisher's liveliness lost: a latched fault; the hold stays until "
           "~/rearm (0: off)", low=0.0, read_only=True),
-    Param("state_deadline", 0.02, "QoS deadline requested on the state topics, s (at least "
-          "the publisher's offer); a missed deadline is counted and triggers the hold (0: "
-          "none, hears any publisher)", low=0.0, read_only=True),
-    Param("liveliness_lease", 0.5, "QoS liveliness lease requested on the state topics, s (at "
-          "least the publisher's offer; 0: infinite)", low=0.0, read_only=True),
+    Param("state_deadline", 0.0, "QoS deadline requested on the state topics, s (0: none, "
+          "hears any publisher, e.g. ros2_control's SystemDefaultsQoS; else at least the "
+          "publisher's offer, and a missed deadline is counted and triggers the hold)",
+          low=0.0, read_only=True),
+    Param("liveliness_lease", 0.0, "QoS automatic liveliness lease requested on the state "
+          "topics, s (0: infinite, hears any publisher; else at least the publisher's offer)",
+          low=0.0, read_only=True),
     Param("weights_file", "", "weight checkpoint (checkpoint.py format): written by "
           "~/save_weights, every checkpoint_period and at shutdown, restored at start "
           "('': no checkpoints)", read_only=True),

@@ -9,12 +9,14 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from msg_config.schema import Param, ParameterError, ParamSet
 
 _TYPES = {"bool": ParameterType.PARAMETER_BOOL, "int": ParameterType.PARAMETER_INTEGER,
           "float": ParameterType.PARAMETER_DOUBLE, "str": ParameterType.PARAMETER_STRING,
-          "float[]": ParameterType.PARAMETER_DOUBLE_ARRAY}
+          "float[]": ParameterType.PARAMETER_DOUBLE_ARRAY,
+          "str[]": ParameterType.PARAMETER_STRING_ARRAY}
 _INT64 = 2**63 - 1
 
 
@@ -50,8 +52,13 @@ def declare_table(node: Node, table: tuple[Param, ...]) -> ParamSet:
     parameter when rclpy rejects an override's type or range, or the table its value."""
     values: dict[str, Any] = {}
     for p in table:
+        # an empty str[] default cannot be told from a byte array by rclpy: it is declared by
+        # type, and unset means the default
+        default = Parameter.Type.STRING_ARRAY if p.kind == "str[]" and not p.default \
+            else list(p.default) if p.kind == "str[]" else p.default
         try:
-            values[p.name] = node.declare_parameter(p.name, p.default, descriptor(p)).value
+            value = node.declare_parameter(p.name, default, descriptor(p)).value
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
             raise ParameterError(f"{p.name}: {exc}") from None
+        values[p.name] = p.default if value is None else value
     return ParamSet(table, values)

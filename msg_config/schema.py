@@ -17,11 +17,14 @@ class ParameterError(ValueError):
 
 @dataclass(frozen=True)
 class Param:
-    """One parameter: its default fixes the type (float, int, str, bool or a list of floats).
+    """One parameter: its default fixes the type (float, int, str, bool, a list of floats, or
+    a tuple of strings: ``str[]``).
 
     ``low``/``high`` bound a number or every element of a list; ``lengths`` lists the allowed
     list lengths (empty: any non-empty length); ``choices`` restricts a string;
-    ``read_only`` parameters cannot change while a node runs.
+    ``read_only`` parameters cannot change while a node runs. A ``str[]`` parameter whose
+    default is the empty tuple also accepts an empty list (its node derives the value, e.g.
+    names from the number of arms); its names must be non-empty and distinct.
     """
 
     name: str
@@ -43,6 +46,8 @@ class Param:
             return "float"
         if isinstance(self.default, str):
             return "str"
+        if isinstance(self.default, tuple):
+            return "str[]"
         return "float[]"
 
     def validate(self, value: Any) -> Any:
@@ -60,12 +65,29 @@ class Param:
             return value
         if kind in ("int", "float"):
             return self._number(value, kind == "int")
+        if kind == "str[]":
+            return self._strings(value)
         if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
             raise ParameterError(f"{self.name}: expected a list of numbers, got {value!r}")
         values = [self._number(v, False) for v in value]
         if not values or (self.lengths and len(values) not in self.lengths):
             allowed = list(self.lengths) if self.lengths else "non-empty"
             raise ParameterError(f"{self.name}: length {len(values)} not allowed ({allowed})")
+        return values
+
+    def _strings(self, value: Any) -> tuple[str, ...]:
+        if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
+            raise ParameterError(f"{self.name}: expected a list of strings, got {value!r}")
+        values = tuple(value)
+        if not all(isinstance(v, str) and v for v in values):
+            raise ParameterError(f"{self.name}: expected non-empty strings, got {list(values)}")
+        if len(set(values)) != len(values):
+            raise ParameterError(f"{self.name}: repeated entries in {list(values)}")
+        if not values and self.default:
+            raise ParameterError(f"{self.name}: must not be empty")
+        if values and self.lengths and len(values) not in self.lengths:
+            raise ParameterError(f"{self.name}: length {len(values)} not allowed "
+                                 f"({list(self.lengths)})")
         return values
 
     def _number(self, value: Any, integral: bool):
@@ -158,9 +180,10 @@ def markdown_table(table: tuple[Param, ...]) -> str:
     for p in table:
         bounds = ", ".join(p.choices) if p.choices else (
             f"[{'-inf' if p.low is None else p.low}, {'inf' if p.high is None else p.high}]"
-            if p.kind not in ("str", "bool") else "")
+            if p.kind not in ("str", "bool", "str[]") else "")
         if p.lengths:
             bounds += f" length {'/'.join(map(str, p.lengths))}"
         ro = " (read-only)" if p.read_only else ""
-        rows.append(f"| `{p.name}` | {p.kind} | `{p.default}` | {bounds} | {p.description}{ro} |")
+        default = list(p.default) if p.kind == "str[]" else p.default
+        rows.append(f"| `{p.name}` | {p.kind} | `{default}` | {bounds} | {p.description}{ro} |")
     return "\n".join(rows)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import array
 import json
 import math
+from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any, Mapping, Sequence
 
@@ -29,6 +30,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 from visualization_msgs.msg import Marker, MarkerArray
+
+from msg_config.schema import ParameterError
 
 # --- names ------------------------------------------------------------------------------
 WORLD_FRAME = "world"
@@ -68,6 +71,51 @@ def joint_names(m: int, n: int) -> tuple[tuple[str, ...], ...]:
     return tuple(tuple(f"arm{i}_joint{j}" for j in range(1, n + 1)) for i in range(1, m + 1))
 
 
+@dataclass(frozen=True)
+class Interface:
+    """The names one system's nodes use (from the ``INTERFACE_PARAMS`` of
+    :mod:`msg_config.node_params`): joint names (m, n), the state topics, one wrench and one
+    command topic per arm, and the frame of the pose, twist and wrenches."""
+
+    joint_names: tuple[tuple[str, ...], ...]
+    joint_states: str
+    wrenches: tuple[str, ...]
+    commands: tuple[str, ...]
+    object_pose: str
+    object_twist: str
+    world_frame: str
+
+
+def interface(settings: Mapping[str, Any], m: int, n: int) -> Interface:
+    """The :class:`Interface` of ``settings`` (validated ``INTERFACE_PARAMS`` values) for m
+    arms of n joints; an empty list means today's names (:func:`joint_names`,
+    :func:`wrench_topic`, :func:`command_topic`). Raises ParameterError when a list has not
+    one entry per joint or per arm.
+
+    >>> interface({"joint_names": (), "joint_states_topic": "joint_states",
+    ...            "wrench_topics": ("l/wrench", "r/wrench"), "command_topics": (),
+    ...            "object_pose_topic": "object/pose", "object_twist_topic": "object/twist",
+    ...            "world_frame": "world"}, 2, 1).commands
+    ('arm1/effort_controller/commands', 'arm2/effort_controller/commands')
+    """
+    def listed(name: str, default: tuple[str, ...], count: int, what: str) -> tuple[str, ...]:
+        values = tuple(settings[name]) or default
+        if len(values) != count:
+            raise ParameterError(f"{name}: {len(values)} entries, expected {count} ({what})")
+        return values
+    flat = listed("joint_names", tuple(j for arm in joint_names(m, n) for j in arm), m * n,
+                  f"{m} arms of {n} joints, arm after arm")
+    return Interface(
+        joint_names=tuple(flat[i * n:(i + 1) * n] for i in range(m)),
+        joint_states=settings["joint_states_topic"],
+        wrenches=listed("wrench_topics", tuple(wrench_topic(i) for i in range(1, m + 1)), m,
+                        "one per arm"),
+        commands=listed("command_topics", tuple(command_topic(i) for i in range(1, m + 1)),
+                        m, "one per arm"),
+        object_pose=settings["object_pose_topic"], object_twist=settings["object_twist_topic"],
+        world_frame=settings["world_frame"])
+
+
 # --- QoS --------------------------------------------------------------------------------
 def _reliable(depth: int, durability: DurabilityPolicy) -> QoSProfile:
     """Reliable, keep last ``depth``."""
@@ -76,7 +124,8 @@ def _reliable(depth: int, durability: DurabilityPolicy) -> QoSProfile:
 
 
 #: What subscribers of the state, command, marker and diagnostics topics request: reliable,
-#: keep last 10, volatile.
+#: keep last 10, volatile (so they hear a volatile publisher, e.g. ros2_control's
+#: SystemDefaultsQoS, as well as a transient local one).
 STATE_QOS = _reliable(10, DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
 #: What the nodes offer on those topics: the same, transient local, so that a subscriber
@@ -103,6 +152,21 @@ def state_qos(deadline: float = 0.0, lease: float = 0.0,
                       durability=base.durability, deadline=duration(deadline),
                       liveliness=LivelinessPolicy.AUTOMATIC,
                       liveliness_lease_duration=duration(lease))
+
+def describe_qos(profile: QoSProfile) -> str:
+    """A QoS profile in words, e.g. ``reliable, volatile, keep last 10, deadline none,
+    liveliness automatic lease infinite``."""
+    def seconds(duration: Duration, unbounded: str) -> str:
+        ns = duration.nanoseconds
+        return unbounded if ns <= 0 or ns >= 2**62 else f"{ns / 1e9:g} s"
+    history = f"keep last {profile.depth}" if profile.history == HistoryPolicy.KEEP_LAST \
+        else profile.history.name.lower().replace("_", " ")
+    return (f"{profile.reliability.name.lower().replace('_', ' ')}, "
+            f"{profile.durability.name.lower().replace('_', ' ')}, {history}, deadline "
+            f"{seconds(profile.deadline, 'none')}, liveliness "
+            f"{profile.liveliness.name.lower().replace('_', ' ')} lease "
+            f"{seconds(profile.liveliness_lease_duration, 'infinite')}")
+
 
 #: /clock as rclcpp's ClockQoS and rclpy's time source: best effort, keep last 1.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -175,27 +239,40 @@ def joint_state_msg(names: Sequence[Sequence[str]], q, dq, tau, stamp: Time) -> 
     return msg
 
 
-def joint_state_arrays(msg: JointState, names: Sequence[Sequence[str]], finite: bool = True):
-    """``(q, dq, effort)``, each (m, n) in the order of ``names`` (m, n), from a JointState
-    in any joint order. Raises MessageError on missing, unknown or repeated names, arrays
-    whose length is not the number of names, and (with ``finite``) non-finite values."""
+def joint_state_arrays(msg: JointState, names: Sequence[Sequence[str]], finite: bool = True,
+                       fields: Sequence[str] = ("position", "velocity", "effort")):
+    """One (m, n) array per entry of ``fields`` (default ``(q, dq, effort)``) in the order of
+    ``names`` (m, n), from a JointState holding them in any order, and maybe other joints
+    (ignored, as are the fields not asked for: joint_state_broadcaster fills what a joint
+    lacks with NaN). Raises MessageError on missing or repeated names, an asked-for array
+    whose length is not the number of names, and (with ``finite``) non-finite values of the
+    named joints."""
     expected = [name for arm in names for name in arm]
     got = list(msg.name)
     if len(set(got)) != len(got):
         raise MessageError(f"joint_states: repeated joint names in {got}")
-    if set(got) != set(expected):
-        missing, unknown = sorted(set(expected) - set(got)), sorted(set(got) - set(expected))
-        raise MessageError(f"joint_states: missing joints {missing}, unknown joints {unknown}")
-    index = [got.index(name) for name in expected]
+    missing = [name for name in expected if name not in set(got)]
+    if missing:
+        raise MessageError(f"joint_states: missing joints {missing} (it has {got})")
+    position = {name: k for k, name in enumerate(got)}
+    index = [position[name] for name in expected]
     shape = (len(names), len(expected) // max(len(names), 1))
     out = []
-    for field in ("position", "velocity", "effort"):
+    for field in fields:
         values = getattr(msg, field)
         if len(values) != len(got):
             raise MessageError(f"joint_states: {field} has {len(values)} values for "
                                f"{len(got)} joints")
-        out.append(_finite(values, f"joint_states {field}", finite)[index].reshape(shape))
+        out.append(_finite(np.asarray(values, dtype=float)[index], f"joint_states {field}",
+                           finite).reshape(shape))
     return tuple(out)
+
+
+def check_frame(msg, frame: str, what: str) -> None:
+    """MessageError unless the header's frame_id is ``frame`` (this package transforms
+    nothing: a pose, twist or wrench in another frame would be read wrong)."""
+    if msg.header.frame_id != frame:
+        raise MessageError(f"{what} is in frame {msg.header.frame_id!r}, expected {frame!r}")
 
 
 # --- object pose, twist, wrenches --------------------------------------------------------

@@ -27,6 +27,9 @@ from probes import MS, TIMEOUT, Recorder, Sensors, StatusLog, call
 
 #: A watchdog fast enough to see in a test, with the QoS deadline off (tested on its own).
 WATCHDOG = dict(stale_timeout=0.02, fault_timeout=0.15, state_deadline=0.0)
+#: Liveliness is opt-in (the default requests an infinite lease, and then DDS reports no loss);
+#: the probe offers the simulator's 0.5 s lease; a slow watchdog.
+LIVELINESS = dict(stale_timeout=1.0, fault_timeout=2.0, liveliness_lease=0.5)
 
 
 def setup(graph, mode: str = "realtime", **values):
@@ -139,7 +142,7 @@ def test_missed_qos_deadline_triggers_the_hold(graph, cached_controller_build):
 
 
 def test_lost_liveliness_latches_and_blocks_rearm(graph, cached_controller_build):
-    node, sensors, log = setup(graph, stale_timeout=1.0, fault_timeout=2.0, state_deadline=0.0)
+    node, sensors, log = setup(graph, **LIVELINESS)
     rearm = sensors.create_client(Trigger, "/controller/rearm")
     feed(graph, node, sensors, range(1, 6))
     sensors.destroy_publisher(sensors.pubs["joints"])          # the plant is gone
@@ -162,7 +165,7 @@ def test_liveliness_lost_before_the_first_measurement_does_not_latch(
         graph, cached_controller_build):
     # a lock-step simulator waiting for its subscribers (or starved while it compiles) may
     # lose its liveliness before its first state: nothing to hold, so no fault
-    node, sensors, log = setup(graph, stale_timeout=1.0, fault_timeout=2.0, state_deadline=0.0)
+    node, sensors, log = setup(graph, **LIVELINESS)
     sensors.publish({"joints": sensors.measurement_set(1 * MS)["joints"]})   # alive, no set
     graph.spin_until(lambda: node._alive, TIMEOUT, "alive")
     qos = sensors.pubs["joints"].qos_profile
