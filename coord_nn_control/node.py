@@ -420,6 +420,7 @@ class ControllerNode(ConfiguredNode):
     def _on_incompatible(self, topic: str, info) -> None:
         self.qos_events["incompatible_qos"] += info.total_count_change
         policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
+        policy = policy.removeprefix("RMW_QOS_POLICY_")
         s = self.settings
         change = {"DEADLINE": f"the requested state_deadline ({s.state_deadline} s) is shorter "
                               f"than the offer: set state_deadline to 0 (none) or at least "

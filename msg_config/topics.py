@@ -155,14 +155,15 @@ def state_qos(deadline: float = 0.0, lease: float = 0.0,
 
 def describe_qos(profile: QoSProfile) -> str:
     """A QoS profile in words, e.g. ``reliable, volatile, keep last 10, deadline none,
-    liveliness automatic lease infinite``."""
+    liveliness automatic lease infinite`` (the history is left out where unknown, as in the
+    profiles the graph reports for other nodes' endpoints)."""
     def seconds(duration: Duration, unbounded: str) -> str:
         ns = duration.nanoseconds
         return unbounded if ns <= 0 or ns >= 2**62 else f"{ns / 1e9:g} s"
-    history = f"keep last {profile.depth}" if profile.history == HistoryPolicy.KEEP_LAST \
-        else profile.history.name.lower().replace("_", " ")
+    history = {HistoryPolicy.KEEP_LAST: f"keep last {profile.depth}, ",
+               HistoryPolicy.KEEP_ALL: "keep all, "}.get(profile.history, "")  # graph: unknown
     return (f"{profile.reliability.name.lower().replace('_', ' ')}, "
-            f"{profile.durability.name.lower().replace('_', ' ')}, {history}, deadline "
+            f"{profile.durability.name.lower().replace('_', ' ')}, {history}deadline "
             f"{seconds(profile.deadline, 'none')}, liveliness "
             f"{profile.liveliness.name.lower().replace('_', ' ')} lease "
             f"{seconds(profile.liveliness_lease_duration, 'infinite')}")

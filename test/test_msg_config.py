@@ -11,7 +11,8 @@ from coord_sim.params import sim_params
 from msg_config import topics as T
 from msg_config.parameter_file import (DEFAULT_PARAMETER_FILE, default_parameters,
                                        load_node_parameters, write_default_parameter_file)
-from msg_config.schema import ParameterError, load_parameters
+from msg_config.node_params import INTERFACE_PARAMS
+from msg_config.schema import ParameterError, ParamSet, load_parameters
 
 NAMES = T.joint_names(2, 3)
 RNG = np.random.default_rng(0)
@@ -125,3 +126,55 @@ def test_node_section_overrides_shared_section(tmp_path):
     assert load_node_parameters(path, "controller") == {"time_step": 0.002, "gravity": 1.0}
     with pytest.raises(ParameterError, match="not found"):
         load_node_parameters(tmp_path / "missing.yaml", "simulator")
+
+
+def test_joint_state_extra_joints_are_ignored_and_names_matched_in_any_order():
+    q, dq = RNG.normal(size=(2, 3)), RNG.normal(size=(2, 3))
+    flat = [name for arm in NAMES for name in arm]
+    values = dict(zip(flat, zip(q.ravel(), dq.ravel())))
+    values["gripper_joint"] = (math.nan, math.nan)        # another joint, NaN: not ours
+    order = ["arm2_joint2", "gripper_joint", "arm1_joint3", "arm1_joint1", "arm2_joint3",
+             "arm1_joint2", "arm2_joint1"]
+    msg = T.JOINT_STATE_TYPE(name=order, position=[values[j][0] for j in order],
+                             velocity=[values[j][1] for j in order])      # no effort
+    got_q, got_dq = T.joint_state_arrays(msg, NAMES, fields=("position", "velocity"))
+    assert np.array_equal(got_q, q) and np.array_equal(got_dq, dq)
+    with pytest.raises(T.MessageError, match="effort has 0 values"):
+        T.joint_state_arrays(msg, NAMES)
+    msg.name = [j if j != "arm1_joint3" else "arm1_wrist" for j in order]
+    with pytest.raises(T.MessageError, match=r"missing joints \['arm1_joint3'\]"):
+        T.joint_state_arrays(msg, NAMES, fields=("position",))
+
+
+INTERFACE_DEFAULTS = ParamSet(INTERFACE_PARAMS)
+
+
+def test_interface_defaults_are_the_default_graph_names():
+    names = T.interface(INTERFACE_DEFAULTS, 3, 2)
+    assert names.joint_names == T.joint_names(3, 2)
+    assert names.wrenches == ("arm1/wrench", "arm2/wrench", "arm3/wrench")
+    assert names.commands == tuple(T.command_topic(i) for i in (1, 2, 3))
+    assert (names.joint_states, names.object_pose, names.object_twist, names.world_frame) == (
+        T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST, T.WORLD_FRAME)
+    cell = T.interface(INTERFACE_DEFAULTS.replace(joint_names=["a1", "a2", "b1", "b2"]), 2, 2)
+    assert cell.joint_names == (("a1", "a2"), ("b1", "b2"))
+    with pytest.raises(ParameterError, match="joint_names: 4 entries, expected 6"):
+        T.interface(INTERFACE_DEFAULTS.replace(joint_names=["a1", "a2", "b1", "b2"]), 2, 3)
+    with pytest.raises(ParameterError, match="wrench_topics: 1 entries, expected 2"):
+        T.interface(INTERFACE_DEFAULTS.replace(wrench_topics=["w"]), 2, 3)
+
+
+@pytest.mark.parametrize("value, match", [
+    (["a", "a"], "repeated"), (["a", ""], "non-empty strings"), ([1, 2], "non-empty strings"),
+    ("a", "a list of strings")])
+def test_string_list_parameters_are_validated(value, match):
+    with pytest.raises(ParameterError, match=match):
+        INTERFACE_DEFAULTS.replace(joint_names=value)
+
+
+def test_qos_in_words():
+    assert T.describe_qos(T.state_qos(0.02, 0.5, T.OFFERED_QOS)) == (
+        "reliable, transient local, keep last 10, deadline 0.02 s, liveliness automatic lease "
+        "0.5 s")
+    assert T.describe_qos(T.state_qos()) == ("reliable, volatile, keep last 10, deadline none, "
+                                             "liveliness automatic lease infinite")
