@@ -257,9 +257,11 @@ class ControllerNode(ConfiguredNode):
     def _on(self, key, msg) -> None:
         stamp = T.time_nanoseconds(msg.header.stamp)
         s = self.settings
-        if s.max_future_stamp > 0:
-            # under use_sim_time the node clock is the simulation's; else the system clock
-            ahead = stamp - self.get_clock().now().nanoseconds
+        now = self.get_clock().now().nanoseconds
+        # under use_sim_time the node clock is the simulation's (0 before the first /clock:
+        # not started, nothing to compare with); else the system clock
+        if s.max_future_stamp > 0 and now > 0:
+            ahead = stamp - now
             if ahead > s.max_future_stamp * 1e9:
                 self._drop("future", f"{self._key_name(key)} stamped {ahead / 1e9:.4g} s "
                            f"ahead of the clock (max_future_stamp {s.max_future_stamp} s)")
@@ -274,9 +276,9 @@ class ControllerNode(ConfiguredNode):
             except T.MessageError as exc:
                 self._drop("frame", str(exc))
                 return
-        if self.settings.max_measurement_age > 0 and self.get_parameter("use_sim_time").value:
-            age = self.get_clock().now().nanoseconds - stamp
-            if age > self.settings.max_measurement_age * 1e9:
+        if s.max_measurement_age > 0 and self.get_parameter("use_sim_time").value:
+            age = now - stamp
+            if age > s.max_measurement_age * 1e9:
                 self._drop("stale", f"{self._key_name(key)} is {age / 1e9:.4f} s old")
                 return
         try:
@@ -429,7 +431,8 @@ class ControllerNode(ConfiguredNode):
                                 f"shorter than the offer: set liveliness_lease to 0 "
                                 f"(infinite) or at least the publisher's lease",
                   "RELIABILITY": "the publisher is best effort: this node needs a reliable "
-                                 "publisher"}.get(policy, "")
+                                 "publisher"}.get(policy, f"the publisher's {policy} offer is "
+                                                  f"weaker than this node's request")
         offers = "; ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name} offers "
                            f"{T.describe_qos(i.qos_profile)}"
                            for i in self.get_publishers_info_by_topic(
