@@ -306,8 +306,11 @@ class ControllerNode(ConfiguredNode):
                 self.plant_mode = fields.get("mode")
                 self._status.report("plant_mode", f"the simulator runs in {self.plant_mode} "
                                     "mode", "info", throttle=False)
-        elif fields["event"] in ("done", "error"):
+        elif fields["event"] in ("done", "error") and not self._plant_done:
             self._plant_done = True
+            self._status.report("plant_done", f"the simulator ended its run "
+                                f"({fields['event']}): its silence is no fault", "info",
+                                throttle=False)
 
     # --- watching the inputs ----------------------------------------------------------------
     @property
@@ -406,16 +409,15 @@ class ControllerNode(ConfiguredNode):
                                 "again", "info", throttle=False)
         if info.alive_count == 0 and was:        # not alive, or gone
             self.qos_events["liveliness_lost"] += 1
-            if self._plant_done:
-                self._status.report("plant_done", "the simulator ended its run", "info",
-                                    throttle=False)
-            elif self._stream[0] is None and not self._source_lost:
+            if self._plant_done or self._source_lost:
+                return                  # its end (reported with its done event), or known
+            if self._stream[0] is None:
                 # nothing measured from it yet, so nothing to hold (a lock-step simulator
                 # waiting for its subscribers, its process starved while compiling)
                 self._status.report("liveliness_lost", "the joint_states publisher lost its "
                                     "liveliness before its first measurement", "warning",
                                     throttle=False)
-            elif not self._source_lost:
+            else:
                 self._lose_source(FaultKind.LIVELINESS_LOST, "the joint_states publisher "
                                   "lost its liveliness")
 

@@ -220,11 +220,12 @@ def test_no_deadline_or_stale_reports_after_the_plant_is_done(graph, cached_cont
         sensors.send(k * MS)
         graph.spin_until(lambda: node.steps == k, TIMEOUT, f"the answer to {k} ms")
     sensors.status.publish(T.status_msg("done"))
-    graph.spin_until(lambda: node._plant_done, TIMEOUT, "the done event")
-    seen, deadlines, holds = len(log.events), dict(node.qos_events), dict(node.holds)
+    graph.spin_until(lambda: log.named("plant_done"), TIMEOUT, "the controller heard done")
+    deadlines, holds = dict(node.qos_events), dict(node.holds)
     latched = node.controller.fault_status.latched    # (a loaded machine's gap before done)
     graph.spin_for(0.5)                                # 25 deadlines, 3 fault timeouts
-    after = [e["event"] for e in log.events[seen:]]
+    # what the controller reported after it heard done (one publisher: in order)
+    after = [e["event"] for e in log.events[log.events.index(log.named("plant_done")[0]):]]
     assert not {"deadline_missed", "stale", "fault"} & set(after), after
     assert node.qos_events == deadlines and node.holds == holds
     assert node.controller.fault_status.latched == latched
