@@ -1,6 +1,6 @@
-"""Keeps the parameter tables of ``docs/parameters.md`` equal to the tables they document.
+"""Keeps the parameter tables of the documentation equal to the tables they document.
 
-    python -m msg_config.docs [docs/parameters.md]     # rewrite the tables in place
+    python -m msg_config.docs [PAGE ...]     # rewrite the tables in place (default: docs/*.md)
 
 Each table sits between ``<!-- table:NAME -->`` and ``<!-- /table -->``; a test fails when the
 page and the tables disagree.
@@ -13,7 +13,8 @@ from pathlib import Path
 
 from coord_nn_control.params import CONTROLLER_PARAMS, SHARED_NAMES
 from coord_sim.params import SIM_PARAMS
-from msg_config.node_params import CONTROLLER_NODE_PARAMS, SIMULATOR_NODE_PARAMS
+from msg_config.node_params import (CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS,
+                                    SIMULATOR_NODE_PARAMS)
 from msg_config.schema import markdown_table
 
 TABLES = {
@@ -22,6 +23,7 @@ TABLES = {
     "controller": tuple(p for p in CONTROLLER_PARAMS if p.name not in SHARED_NAMES),
     "simulator_node": SIMULATOR_NODE_PARAMS,
     "controller_node": CONTROLLER_NODE_PARAMS,
+    "interface": INTERFACE_PARAMS,
 }
 _BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 
@@ -38,5 +40,5 @@ def blocks(text: str) -> list[str]:
 
 
 if __name__ == "__main__":
-    path = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/parameters.md")
-    path.write_text(render(path.read_text()))
+    for path in map(Path, sys.argv[1:]) if len(sys.argv) > 1 else Path("docs").glob("*.md"):
+        path.write_text(render(path.read_text()))

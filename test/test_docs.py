@@ -1,7 +1,9 @@
-"""The documentation says what the code does: the parameter tables of docs/parameters.md are
-the code's tables, and no page points outside the repository."""
+"""The documentation says what the code does: its parameter tables are the code's tables, every
+table is documented, and no page points outside the repository."""
 import re
 from pathlib import Path
+
+import pytest
 
 from msg_config.docs import TABLES, blocks, render
 
@@ -9,18 +11,23 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
-def test_parameter_tables_are_current():
-    text = (ROOT / "docs" / "parameters.md").read_text()
-    assert sorted(blocks(text)) == sorted(TABLES)
-    assert render(text) == text, "run: python -m msg_config.docs docs/parameters.md"
+@pytest.mark.parametrize("path", PAGES, ids=lambda p: p.name)
+def test_parameter_tables_are_current(path):
+    text = path.read_text()
+    assert set(blocks(text)) <= set(TABLES)
+    assert render(text) == text, "run: python -m msg_config.docs"
 
 
-def test_links_stay_inside_the_repository():
-    for page in PAGES:
-        text = page.read_text()
-        assert "../shared" not in text, page
-        for target in re.findall(r"\]\(([^)#]+)\)", text):
-            if "://" in target:
-                continue
-            assert (page.parent / target).resolve().is_relative_to(ROOT), (page, target)
-            assert (page.parent / target).exists(), (page, target)
+def test_every_table_is_documented():
+    assert set().union(*(blocks(p.read_text()) for p in PAGES)) == set(TABLES)
+
+
+@pytest.mark.parametrize("path", PAGES, ids=lambda p: p.name)
+def test_links_stay_inside_the_repository(path):
+    text = path.read_text()
+    assert "../shared" not in text
+    for target in re.findall(r"\]\(([^)#]+)\)", text):
+        if "://" in target:
+            continue
+        assert (path.parent / target).resolve().is_relative_to(ROOT), target
+        assert (path.parent / target).exists(), target
