@@ -16,17 +16,25 @@ graph's relative topics, and ``-r /clock:=/pair1/clock``, since ``/clock`` is gl
 ``use_sim_time`` every node (and rclpy's time source) would otherwise hear every simulator's
 clock. The case file keys the node sections by the nodes' qualified names (``/pair1/simulator``)
 and the recorder node gets the same arguments; the recording holds the qualified topic names.
+
+Before it starts anything the launcher confines discovery to this host unless the user chose a
+range, checks the DDS security it is asked for (:mod:`msg_config.network`; every node gets
+the enclave ``/coord_nn_control/NAME``), takes an exclusive lock on ``DIR`` (a second launcher
+on the same ``--out`` is refused) and refuses a graph in which foreign nodes already publish
+on its topics or take its commands (:func:`foreign_endpoints`); each refusal is one line on
+stderr and exit status 2.
 """
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Sequence, TextIO
 
 import numpy as np
 import rclpy
@@ -40,12 +48,25 @@ from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
 from coord_nn_control.report import figures_of_merit, write_case, write_comparison
 from coord_sim.params import build_chain
 from msg_config import topics as T
+from msg_config.network import NetworkError, confine_discovery, check_security
 from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
 from msg_config.recording import TopicRecorder, read_messages
 from msg_config.recording import summary as recording_summary
 from msg_config.schema import ParameterError, ParamSet, namespace_prefix, node_section
 
 NODES = {"simulator": "coord_sim.node", "controller": "coord_nn_control.node"}
+#: The SROS2 enclave of node NAME (the launcher's recorder: ``recorder``) is ENCLAVE_ROOT/NAME.
+ENCLAVE_ROOT = "/coord_nn_control"
+LOCK_FILE = ".launcher.lock"
+
+
+class LaunchRefused(RuntimeError):
+    """The launcher must not start (the message says why, in one line)."""
+
+
+def enclave_arguments(name: str) -> list[str]:
+    """The ROS arguments that give process ``name`` its SROS2 enclave."""
+    return ["--enclave", f"{ENCLAVE_ROOT}/{name}"]
 
 
 def graph_topics(m: int) -> list[tuple[str, type]]:
@@ -115,7 +136,7 @@ def start_node(name: str, params_file: Path, out: Path, namespace: str | None = 
     module = {**NODES, "fault_relay": "msg_config.fault_relay"}[name]
     proc = subprocess.Popen(
         [sys.executable, "-m", module, *args, "--ros-args", "--params-file", str(params_file),
-         *ros_args, *namespace_arguments(namespace)],
+         *ros_args, *namespace_arguments(namespace), *enclave_arguments(name)],
         stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
     return proc, log
 
@@ -147,7 +168,7 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
     the run time (from the first state), exit codes and the recording's summary."""
     out.mkdir(parents=True, exist_ok=True)
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, args=["--ros-args", *enclave_arguments("recorder")])
     recorder_node = Node("recorder", context=context,
                          cli_args=["--ros-args", *namespace_arguments(namespace)],
                          parameter_overrides=[Parameter("use_sim_time", value=True)])
@@ -244,6 +265,82 @@ def recorded_run(path: Path, sim: ParamSet,
             "weight_norm": np.array([d["norm_weights"][0] for d in diags])}
 
 
+def lock_output(out: Path) -> TextIO:
+    """Take the exclusive lock of output directory ``out`` (``out/.launcher.lock``, holding
+    the owner's pid); it lasts while the returned file is open, and the kernel drops it when
+    its process dies, so a stale lock file does not block. Raises LaunchRefused if another
+    process holds it."""
+    out.mkdir(parents=True, exist_ok=True)
+    lock = open(out / LOCK_FILE, "a+")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.seek(0)
+        owner = lock.read().strip() or "unknown"
+        lock.close()
+        raise LaunchRefused(f"another launcher (pid {owner}) is writing to {out}; "
+                            "choose another --out") from None
+    lock.truncate(0)
+    lock.write(f"{os.getpid()}\n")
+    lock.flush()
+    return lock
+
+
+def foreign_endpoints(m: int, namespace: str | None = None,
+                      wait: float = 1.0) -> list[str]:
+    """The nodes already in the graph that would disturb a run under ``namespace``: every
+    publisher on one of its topics (a second simulator or controller, a stray command) and
+    every subscriber to its commands (another simulator that would be driven by them), as
+    ``/node publishes /topic`` lines. Discovery gets ``wait`` seconds."""
+    context = Context()
+    rclpy.init(context=context, args=["--ros-args", *enclave_arguments("recorder")])
+    try:
+        node = Node("launcher_graph_check", context=context, enable_rosout=False,
+                    start_parameter_services=False)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        end = time.monotonic() + wait
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        commands = {T.command_topic(i) for i in range(1, m + 1)}
+        found = []
+        for topic, _ in graph_topics(m):
+            name = topic_name(topic, namespace)
+            endpoints = [("publishes", info) for info in node.get_publishers_info_by_topic(name)]
+            if topic in commands:
+                endpoints += [("subscribes to", info)
+                              for info in node.get_subscriptions_info_by_topic(name)]
+            for verb, info in endpoints:
+                owner = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                found.append(f"{owner} {verb} {name}")
+        executor.shutdown()
+        node.destroy_node()
+        return sorted(set(found))
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def check_before_start(out: Path, m: int, namespace: str | None,
+                       discovery_wait: float) -> TextIO:
+    """The launcher's guards, in order: discovery confined unless chosen, DDS security as
+    asked (msg_config.network), the lock of ``out``, no foreign node on the graph's topics.
+    Returns the held lock; raises LaunchRefused."""
+    try:
+        confine_discovery(os.environ)
+        warning = check_security(["--ros-args", *enclave_arguments("recorder")], os.environ)
+    except NetworkError as exc:
+        raise LaunchRefused(str(exc)) from None
+    if warning:
+        print(f"launcher: {warning}", file=sys.stderr, flush=True)
+    lock = lock_output(out)
+    foreign = foreign_endpoints(m, namespace, discovery_wait) if discovery_wait > 0 else []
+    if foreign:
+        lock.close()
+        raise LaunchRefused(f"foreign nodes already use the graph's topics "
+                            f"({'; '.join(foreign)}); stop them or choose another --namespace")
+    return lock
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--case", action="append", help=f"one of {', '.join(CASES)} or 'all' "
@@ -254,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--namespace", help="run the graph under this namespace (its /clock too)")
     ap.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per case")
+    ap.add_argument("--discovery-wait", type=float, default=1.0,
+                    help="seconds to look for foreign nodes on the graph's topics before "
+                    "starting (0: do not look)")
     args = ap.parse_args(argv)
     cases = args.case or ["adaptive", "non-adaptive"]
     cases = list(CASES) if "all" in cases else cases
@@ -264,6 +364,19 @@ def main(argv: list[str] | None = None) -> int:
         sim, _ = load_parameters(args.params)
     except ParameterError as exc:
         ap.error(str(exc))
+    try:
+        lock = check_before_start(args.out, len(sim.arm_bases) // 2, args.namespace,
+                                  args.discovery_wait)
+    except LaunchRefused as exc:
+        print(f"launcher: {exc}", file=sys.stderr)
+        return 2
+    with lock:
+        print(write_comparison(args.out, run_cases(args, cases, sim)))
+    return 0
+
+
+def run_cases(args: argparse.Namespace, cases: list[str], sim: ParamSet) -> dict[str, Any]:
+    """Run each case through the graph and write its report; the summaries by case."""
     summaries = {}
     for case in cases:
         out = args.out / case
@@ -289,8 +402,7 @@ def main(argv: list[str] | None = None) -> int:
               f"in {info['run_time_s']:.1f} s ({summary['steps_per_second']:.0f} steps/s, "
               f"{info['wall_time_s']:.1f} s with start-up)",
               file=sys.stderr, flush=True)
-    print(write_comparison(args.out, summaries))
-    return 0
+    return summaries
 
 
 if __name__ == "__main__":

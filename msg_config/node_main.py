@@ -21,6 +21,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
+from msg_config.network import NetworkError, describe_network, prepare_network
 from msg_config.schema import ParameterError
 
 
@@ -44,8 +45,19 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
     """Build the node and spin it until it is ``done`` (a node may have that property) or
     the process is interrupted (SIGINT) or shut down. Returns the exit status: the node's
     ``finish()`` if it has one, else 0; 2 for invalid parameters (the message names the
-    parameter)."""
+    parameter) or for a network it must not start on (discovery or security settings,
+    :func:`msg_config.network.prepare_network`). The node logs its domain id, discovery range
+    and static peers first."""
+    try:
+        security_warning = prepare_network(sys.argv if args is None else args)
+    except NetworkError as exc:
+        print(f"{label}: {exc}", file=sys.stderr)
+        return 2
     rclpy.init(args=args)
+    logger = rclpy.logging.get_logger(label)
+    logger.info(describe_network(rclpy.get_default_context().get_domain_id()))
+    if security_warning:
+        logger.warning(security_warning)
     node = None
     try:
         node = make_node()
