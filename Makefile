@@ -5,6 +5,10 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= results/demo
+# The demo and the tests discover nodes on this host only unless the caller chose a range
+# (e.g. `ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET make demo`; docs/security.md).
+ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_AUTOMATIC_DISCOVERY_RANGE
 
 .PHONY: demo test bench venv clean
 

@@ -127,15 +127,17 @@ def namespace_arguments(namespace: str | None) -> list[str]:
 
 
 def start_node(name: str, params_file: Path, out: Path, namespace: str | None = None,
-               args: Sequence[str] = (), ros_args: Sequence[str] = ()):
+               args: Sequence[str] = (), ros_args: Sequence[str] = (),
+               wrapper: Sequence[str] = ()):
     """Start node ``name`` (of NODES, or ``fault_relay``) as a process from ``params_file``
     with command-line ``args`` and ROS arguments ``ros_args`` (after the file's, e.g.
-    ``-p name:=value``), under ``namespace`` if given; its output goes to ``out/NAME.log``.
-    Returns the process and the open log file."""
+    ``-p name:=value``), under ``namespace`` if given, through the command ``wrapper`` if
+    given (e.g. ``ip netns exec NS``); its output goes to ``out/NAME.log``. Returns the
+    process and the open log file."""
     log = open(out / f"{name}.log", "w")
     module = {**NODES, "fault_relay": "msg_config.fault_relay"}[name]
     proc = subprocess.Popen(
-        [sys.executable, "-m", module, *args, "--ros-args", "--params-file", str(params_file),
+        [*wrapper, sys.executable, "-m", module, *args, "--ros-args", "--params-file", str(params_file),
          *ros_args, *namespace_arguments(namespace), *enclave_arguments(name)],
         stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
     return proc, log
@@ -162,9 +164,11 @@ def stop_processes(procs: dict[str, subprocess.Popen], logs: Iterable) -> dict[s
 
 
 def run_graph(params_file: Path, out: Path, m: int, timeout: float,
-              namespace: str | None = None) -> dict[str, Any]:
-    """Start both nodes from ``params_file`` (under ``namespace`` if given), record the graph
-    to ``out/run.mcap`` until the simulator exits; returns the wall time (with start-up) and
+              namespace: str | None = None,
+              wrappers: dict[str, Sequence[str]] | None = None) -> dict[str, Any]:
+    """Start both nodes from ``params_file`` (under ``namespace`` if given; node NAME through
+    the command ``wrappers[NAME]`` if given, see :func:`start_node`), record the graph to
+    ``out/run.mcap`` until the simulator exits; returns the wall time (with start-up) and
     the run time (from the first state), exit codes and the recording's summary."""
     out.mkdir(parents=True, exist_ok=True)
     context = Context()
@@ -191,7 +195,8 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
     try:
         for name, topics in outputs.items():
             procs[name], logs[name] = start_node(name, params_file, out, namespace,
-                                                 ros_args=ros_args[name])
+                                                 ros_args=ros_args[name],
+                                                 wrapper=(wrappers or {}).get(name, ()))
             while not recorder.matched(topics):
                 executor.spin_once(timeout_sec=0.05)
                 if procs[name].poll() is not None or time.perf_counter() - start > timeout:
