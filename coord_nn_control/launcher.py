@@ -21,7 +21,7 @@ Before it starts anything the launcher confines discovery to this host unless th
 range, checks the DDS security it is asked for (:mod:`msg_config.network`; every node gets
 the enclave ``/coord_nn_control/NAME``), takes an exclusive lock on ``DIR`` (a second launcher
 on the same ``--out`` is refused) and refuses a graph in which foreign nodes already publish
-on its topics or take its commands (:func:`foreign_endpoints`); each refusal is one line on
+on its topics or take its commands (:func:`foreign_endpoints`, after a discovery wait); each refusal is one line on
 stderr and exit status 2.
 """
 from __future__ import annotations
@@ -291,12 +291,27 @@ def lock_output(out: Path) -> TextIO:
     return lock
 
 
-def foreign_endpoints(m: int, namespace: str | None = None,
-                      wait: float = 1.0) -> list[str]:
-    """The nodes already in the graph that would disturb a run under ``namespace``: every
+def foreign_endpoints(node: Node, m: int, namespace: str | None = None) -> list[str]:
+    """The endpoints ``node`` knows of that would disturb a run under ``namespace``: every
     publisher on one of its topics (a second simulator or controller, a stray command) and
-    every subscriber to its commands (another simulator that would be driven by them), as
-    ``/node publishes /topic`` lines. Discovery gets ``wait`` seconds."""
+    every subscriber to its commands (another simulator, which they would drive), as
+    ``/node publishes /topic`` lines."""
+    commands = {T.command_topic(i) for i in range(1, m + 1)}
+    found = set()
+    for topic, _ in graph_topics(m):
+        name = topic_name(topic, namespace)
+        endpoints = [("publishes", info) for info in node.get_publishers_info_by_topic(name)]
+        if topic in commands:
+            endpoints += [("subscribes to", info)
+                          for info in node.get_subscriptions_info_by_topic(name)]
+        for verb, info in endpoints:
+            found.add(f"{info.node_namespace.rstrip('/')}/{info.node_name} {verb} {name}")
+    return sorted(found)
+
+
+def discover_foreign_endpoints(m: int, namespace: str | None, wait: float) -> list[str]:
+    """:func:`foreign_endpoints` of the graph as a node of a fresh context discovers it in
+    ``wait`` seconds."""
     context = Context()
     rclpy.init(context=context, args=["--ros-args", *enclave_arguments("recorder")])
     try:
@@ -307,20 +322,10 @@ def foreign_endpoints(m: int, namespace: str | None = None,
         end = time.monotonic() + wait
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
-        commands = {T.command_topic(i) for i in range(1, m + 1)}
-        found = []
-        for topic, _ in graph_topics(m):
-            name = topic_name(topic, namespace)
-            endpoints = [("publishes", info) for info in node.get_publishers_info_by_topic(name)]
-            if topic in commands:
-                endpoints += [("subscribes to", info)
-                              for info in node.get_subscriptions_info_by_topic(name)]
-            for verb, info in endpoints:
-                owner = f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                found.append(f"{owner} {verb} {name}")
+        found = foreign_endpoints(node, m, namespace)
         executor.shutdown()
         node.destroy_node()
-        return sorted(set(found))
+        return found
     finally:
         rclpy.try_shutdown(context=context)
 
@@ -338,7 +343,8 @@ def check_before_start(out: Path, m: int, namespace: str | None,
     if warning:
         print(f"launcher: {warning}", file=sys.stderr, flush=True)
     lock = lock_output(out)
-    foreign = foreign_endpoints(m, namespace, discovery_wait) if discovery_wait > 0 else []
+    foreign = (discover_foreign_endpoints(m, namespace, discovery_wait)
+               if discovery_wait > 0 else [])
     if foreign:
         lock.close()
         raise LaunchRefused(f"foreign nodes already use the graph's topics "
