@@ -16,11 +16,12 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(include=["coord_nn_control*", "coord_sim*", "msg_config*"]),
-    package_data={"msg_config": ["params/*.yaml"]},
+    package_data={"msg_config": ["params/*.yaml", "params/*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/params", glob("msg_config/params/*.yaml")),
+        (f"share/{PACKAGE}/params", glob("msg_config/params/*.yaml")
+         + glob("msg_config/params/*.xml")),
         (f"lib/{PACKAGE}", glob("scripts/*")),
     ],
     install_requires=["numpy>=1.26,<3", "scipy>=1.11,<2", "matplotlib>=3.7,<4", "pyyaml>=6,<7",

@@ -4,7 +4,8 @@ only inside them; each namespace has its own ``lo``, so LOCALHOST there is that 
 
 * discovery: a simulator started with the package's defaults in one namespace is not seen
   from the other on the same domain; started with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` it
-  is (multicast over the veth);
+  is (multicast over the veth); a host that lists it as a static peer reaches it even so,
+  unless it runs with the package's loopback-only Fast DDS profile;
 * lock-step: the simulator and the launcher's recorder in one namespace, the controller in
   the other, discovery opened to the link by SUBNET; the 2 s run equals the offline loop to
   1e-9;
@@ -35,6 +36,7 @@ from conftest import next_domain_id, offline_parity
 from test_process_faults import CONTROLLER, gentle_trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
+LOOPBACK_PROFILE = ROOT / "msg_config" / "params" / "fastdds_loopback.xml"
 ADDRESSES = ("10.231.0.1", "10.231.0.2")
 PREFIX = 24
 M = 2
@@ -139,9 +141,11 @@ rclpy.shutdown()
 """
 
 
-def nodes_seen_across(hosts, tmp_path, simulator_env: dict[str, str], seconds: float = 4.0):
+def nodes_seen_across(hosts, tmp_path, simulator_env: dict[str, str], seconds: float = 4.0,
+                      listener_env: dict[str, str] | None = None):
     """Start a real-time simulator in namespace 0 with ``simulator_env``; the node names a
-    SUBNET listener in namespace 1 on the same domain discovers."""
+    listener in namespace 1 on the same domain discovers (by SUBNET unless ``listener_env``
+    says otherwise)."""
     params = tmp_path / "params.yaml"
     params.write_text(yaml.safe_dump({"simulator": {"ros__parameters": {
         "mode": "realtime", "rate": 100.0, "duration": 600.0, "publish_markers": False}}}))
@@ -153,7 +157,8 @@ def nodes_seen_across(hosts, tmp_path, simulator_env: dict[str, str], seconds: f
         for line in sim.stderr:                       # up and publishing
             if "realtime run" in line or sim.poll() is not None:
                 break
-        listener_env = {**simulator_env, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+        listener_env = listener_env or {**simulator_env,
+                                        "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
         out = subprocess.run([*hosts.exec(1), sys.executable, "-c", LISTENER, str(seconds)],
                              env=listener_env, cwd=ROOT, capture_output=True, text=True,
                              timeout=60)
@@ -170,6 +175,19 @@ def test_a_default_started_node_is_not_discovered_from_another_host(hosts, tmp_p
     assert nodes_seen_across(hosts, tmp_path, environment(domain)) == []
     opened = environment(domain, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
     assert nodes_seen_across(hosts, tmp_path, opened) == ["simulator"]
+
+
+def test_a_confined_node_is_reached_by_static_peers_unless_bound_to_loopback(hosts, tmp_path):
+    """LOCALHOST stops a node announcing itself, not answering: Fast DDS binds its unicast
+    ports on every interface, so a host that lists it as a static peer finds it; the
+    package's loopback profile (msg_config/params/fastdds_loopback.xml) closes that."""
+    domain = next_domain_id()
+    prober = environment(domain, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                         ROS_STATIC_PEERS=ADDRESSES[0])
+    assert nodes_seen_across(hosts, tmp_path, environment(domain),
+                             listener_env=prober) == ["simulator"]
+    loopback = environment(domain, FASTRTPS_DEFAULT_PROFILES_FILE=str(LOOPBACK_PROFILE))
+    assert nodes_seen_across(hosts, tmp_path, loopback, listener_env=prober) == []
 
 
 #: Runs the launcher's run_graph in namespace 0 (simulator and recorder) with the controller in
