@@ -16,6 +16,7 @@ import time
 import rclpy
 from rclpy.node import Node
 
+from msg_config.network import NetworkError, prepare_network
 from msg_config.topics import STATE_QOS
 
 
@@ -67,6 +68,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--count", type=int, default=0, help="exit after this many messages")
     ap.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the topic")
     args, ros_args = ap.parse_known_args(argv)
+    try:
+        warning = prepare_network(ros_args)
+    except NetworkError as exc:
+        print(f"echo: {exc}", file=sys.stderr)
+        return 2
+    if warning:
+        print(f"echo: {warning}", file=sys.stderr)
     rclpy.init(args=ros_args)
     node = Node("echo")
     topic = node.resolve_topic_name(args.topic)

@@ -224,10 +224,13 @@ def test_lockstep_across_two_hosts_equals_the_offline_loop(hosts, tmp_path):
                                  "lockstep")
     domain = next_domain_id()
     subnet = environment(domain, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
-    run_across(hosts, params, tmp_path, (subnet, subnet))
+    info = run_across(hosts, params, tmp_path, (subnet, subnet))
     assert "discovery SUBNET" in (tmp_path / "controller.log").read_text()
-    graph, _ = offline_parity(params, tmp_path / "run.mcap")
+    graph, offline = offline_parity(params, tmp_path / "run.mcap")
     assert len(graph["t"]) == 2001
+    deviation = max(np.abs(graph[k] - offline[k]).max() for k in ("x_o", "tau"))
+    print(f"lock-step across two hosts: 2001 steps in {info['run_time_s']:.2f} s "
+          f"({2000 / info['run_time_s']:.0f} steps/s), max deviation {deviation:.1e}")
 
 
 def test_realtime_across_two_hosts_tracks(hosts, tmp_path):
