@@ -21,8 +21,8 @@ Before it starts anything the launcher confines discovery to this host unless th
 range, checks the DDS security it is asked for (:mod:`msg_config.network`; every node gets
 the enclave ``/coord_nn_control/NAME``), takes an exclusive lock on ``DIR`` (a second launcher
 on the same ``--out`` is refused) and refuses a graph in which foreign nodes already publish
-on its topics or take its commands (:func:`foreign_endpoints`, after a discovery wait); each refusal is one line on
-stderr and exit status 2.
+on its topics or take its commands (:func:`foreign_endpoints`, after a discovery wait); each
+refusal is one line on stderr and exit status 2.
 """
 from __future__ import annotations
 
@@ -137,8 +137,8 @@ def start_node(name: str, params_file: Path, out: Path, namespace: str | None = 
     log = open(out / f"{name}.log", "w")
     module = {**NODES, "fault_relay": "msg_config.fault_relay"}[name]
     proc = subprocess.Popen(
-        [*wrapper, sys.executable, "-m", module, *args, "--ros-args", "--params-file", str(params_file),
-         *ros_args, *namespace_arguments(namespace), *enclave_arguments(name)],
+        [*wrapper, sys.executable, "-m", module, *args, "--ros-args", "--params-file",
+         str(params_file), *ros_args, *namespace_arguments(namespace), *enclave_arguments(name)],
         stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
     return proc, log
 
@@ -343,12 +343,16 @@ def check_before_start(out: Path, m: int, namespace: str | None,
     if warning:
         print(f"launcher: {warning}", file=sys.stderr, flush=True)
     lock = lock_output(out)
-    foreign = (discover_foreign_endpoints(m, namespace, discovery_wait)
-               if discovery_wait > 0 else [])
-    if foreign:
+    try:
+        foreign = (discover_foreign_endpoints(m, namespace, discovery_wait)
+                   if discovery_wait > 0 else [])
+        if foreign:
+            raise LaunchRefused(f"foreign nodes already use the graph's topics "
+                                f"({'; '.join(foreign)}); stop them or choose another "
+                                "--namespace")
+    except BaseException:
         lock.close()
-        raise LaunchRefused(f"foreign nodes already use the graph's topics "
-                            f"({'; '.join(foreign)}); stop them or choose another --namespace")
+        raise
     return lock
 
 
@@ -371,6 +375,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in cases if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {unknown}; choose from {list(CASES)}")
+    if args.discovery_wait < 0:
+        ap.error(f"--discovery-wait must be >= 0, not {args.discovery_wait}")
     try:
         sim, _ = load_parameters(args.params)
     except ParameterError as exc:

@@ -69,7 +69,8 @@ def describe_network(domain_id: int, env: MutableMapping[str, str] = os.environ)
     """One line for a node's start-up log: the domain id, the discovery range and the static
     peers as rcl applies them (``ROS_LOCALHOST_ONLY=1`` overrides both)."""
     if env.get(LOCALHOST_ONLY) == "1":
-        return f"ROS domain {domain_id}, discovery LOCALHOST (ROS_LOCALHOST_ONLY=1), no static peers"
+        return (f"ROS domain {domain_id}, discovery LOCALHOST (ROS_LOCALHOST_ONLY=1), "
+                "no static peers")
     peers = static_peers(env)
     return (f"ROS domain {domain_id}, discovery {env.get(RANGE) or 'SUBNET (Jazzy default)'}, "
             f"static peers {', '.join(peers) if peers else 'none'}")

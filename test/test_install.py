@@ -64,6 +64,9 @@ def test_layout(prefix):
         exe = prefix / "lib" / PACKAGE / name
         assert exe.is_file() and os.access(exe, os.X_OK), exe
     assert (site_packages(prefix) / "msg_config/params/section5.yaml").is_file()
+    for path in (share / "params", site_packages(prefix) / "msg_config/params"):
+        assert (path / "fastdds_loopback.xml").read_text() == \
+            (ROOT / "msg_config/params/fastdds_loopback.xml").read_text()
 
 
 def test_ament_index_finds_the_package(prefix, monkeypatch):
