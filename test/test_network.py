@@ -182,3 +182,19 @@ def test_a_confined_node_does_not_listen_for_multicast_discovery(range_, multica
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make command")
+@pytest.mark.parametrize("given, expected", [(None, "LOCALHOST"), ("SUBNET", "SUBNET")])
+def test_make_confines_discovery_unless_a_range_is_given(given, expected):
+    """The Makefile's recipes (make demo, make test) get LOCALHOST unless the caller set a
+    range."""
+    env = {k: v for k, v in os.environ.items() if k != "ROS_AUTOMATIC_DISCOVERY_RANGE"}
+    if given:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = given
+    out = subprocess.run(["make", "-s", "--eval",
+                          "show-range: ; @echo range=$$ROS_AUTOMATIC_DISCOVERY_RANGE",
+                          "show-range"], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == f"range={expected}"
