@@ -88,6 +88,7 @@ class NamespacePair:
         return ["ip", "netns", "exec", self.names[index]]
 
     def close(self) -> None:
+        _ip("link", "del", self.links[0])         # only there if open() failed half-way
         for ns in self.created:
             _ip("netns", "del", ns)
         self.created.clear()
