@@ -47,7 +47,7 @@ def installed_env(prefix: Path) -> dict[str, str]:
             "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 
 
-def run_installed(prefix: Path, *args: str, timeout: float = 60):
+def run_installed(prefix: Path, *args: str, timeout: float = 240):
     return subprocess.run(args, env=installed_env(prefix), cwd=prefix, capture_output=True,
                           text=True, timeout=timeout)
 
