@@ -6,26 +6,36 @@ State k (time ``k * time_step``, every message stamped with it) is published as 
 ``markers``, and last ``joint_states``. Its wrenches and joint efforts are those under the
 torque held over the step that ended in state k (zero for state 0). Torques arrive per arm on
 ``armI/effort_controller/commands``; malformed ones (wrong length, non-finite) are counted in
-``rejected_commands`` and never applied. Events go to ``simulator/status`` as JSON; the first,
-``configured``, names the mode, rate and time step (a controller reads the mode from it). The
-state topics offer a QoS deadline (``state_deadline``) and an automatic liveliness lease
-(``liveliness_lease``), so a subscriber can detect a late or a dead simulator.
+``rejected_commands`` and never applied. What is applied passes the actuators' own limits
+(:mod:`coord_sim.limits`; changed elements counted in ``limited_torques``). Events go to
+``simulator/status`` as JSON; the first, ``configured``, names the mode, rate and time step (a
+controller reads the mode from it). The state topics offer a QoS deadline
+(``state_deadline``) and an automatic liveliness lease (``liveliness_lease``).
+
+Command authority (:mod:`coord_sim.authority`): only ``command_authority`` may command. A
+command topic is judged again whenever its match count changes (the subscription's matched
+event, and a count comparison on every command, tick and state); while one is not clean the
+whole chain is held with :func:`~coord_sim.hold.hold_torque`, that topic's commands are
+dropped (counted in ``foreign_commands``), ``foreign_publisher`` names who publishes and
+``foreign_publisher_gone`` follows when it left; ``resumed`` when commands apply again.
 
 Modes (parameter ``mode``):
 
 * ``lockstep``: deterministic and as fast as the graph allows. State 0 is published once
-  every command topic has a publisher, ``joint_states`` a subscriber, and every subscriber
-  the graph shows on a sensor topic (joint states, pose, twist, wrenches) is matched. After
-  state k, the next command of each arm is its command for state k (commands carry no
-  stamp); once every arm has one, the node advances one
+  every command topic has a publisher and none a foreign one, ``joint_states``
+  ``start_subscribers`` subscribers, every subscriber the graph shows on a sensor topic is
+  matched and the commanding node subscribes to joint states and wrenches (``waiting`` says
+  every 2 s what is missing). After state k, the next command of each arm is its command for
+  state k (commands carry no stamp); once every arm has one, the node advances one
   :func:`~coord_sim.integrate.zoh_step` and publishes state k+1. Further commands of an arm
-  before that are ignored and counted in ``ignored_commands``. A controller therefore
-  creates its subscriptions before its command publishers, answers every state exactly
-  once, and waits until its command publishers are matched before answering state 0.
-* ``realtime``: a steady-clock timer at ``rate`` Hz advances one step per tick with each
-  arm's latest command held. An arm without a command for ``command_timeout`` seconds (or
-  none yet) gets its share of the safe hold (:func:`hold_torque`); every lapse is counted in
-  ``command_timeouts`` and reported.
+  before that are ignored and counted in ``ignored_commands``. While a command topic is not
+  clean, time stands still; afterwards, once the clean arms answered state k, the step from
+  state k is the safe hold if an answer may have been dropped, so that later answers pair with
+  their states.
+* ``realtime``: a steady-clock timer at ``rate`` Hz advances one step per tick. Until every
+  arm has an authorised command the chain is held (``holding``, then ``commanded``); then each
+  arm's latest command is held over the tick, and an arm without one for ``command_timeout``
+  seconds gets its share of the safe hold (counted in ``command_timeouts`` and reported).
 
 The run ends after ``round(duration / time_step)`` steps with a ``done`` status event, or
 earlier with an ``error`` event when the physics fails (unreachable or singular state);
@@ -40,11 +50,14 @@ from fractions import Fraction
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 
 from coord_sim.arm import PlanarArm
-from coord_sim.closed_chain import ChainState, ClosedChain, distribute
+from coord_sim.authority import CommandGate, resolve_authority
 from coord_sim.errors import CoordSimError
+from coord_sim.hold import hold_torque
 from coord_sim.integrate import zoh_step
+from coord_sim.limits import ActuatorLimits, per_joint
 from coord_sim.params import SIM_PARAMS, build_chain
 from msg_config import topics as T
 from msg_config.node_params import SIMULATOR_NODE_PARAMS
@@ -53,15 +66,8 @@ from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
 
-
-def hold_torque(chain: ClosedChain, s: ChainState, damping: float) -> np.ndarray:
-    """Safe hold (m, n): the torques whose object force is ``u_M = G_M + C_M x_o' - d D_M
-    x_o'`` (so ``x_o'' = -d x_o'``) with zero internal force, ``tau_i = J_ei^T F_i`` with
-    ``F = (J_o^T)^+ u_M``."""
-    model = chain.model(s)
-    u = model.G_M + model.C_M @ s.dx_o - damping * (model.D_M @ s.dx_o)
-    F = distribute(s.J_o_stacked, u).reshape(chain.m, chain.n)
-    return (s.J_e.transpose(0, 2, 1) @ F[..., None])[..., 0]
+__all__ = ["SimulatorNode", "hold_torque", "main"]
+WAITING_PERIOD = 2.0    #: s between two ``waiting`` reports of a lock-step start
 
 
 class SimulatorNode(ConfiguredNode):
@@ -70,9 +76,10 @@ class SimulatorNode(ConfiguredNode):
     Public attributes: ``params`` (SIM_PARAMS values), ``settings`` (SIMULATOR_NODE_PARAMS
     values), ``chain``, ``dt``, ``steps`` (run length in steps), ``step`` (index of the last
     published state, -1 before the first), ``state`` (its ChainState), ``wrenches`` (its F_e,
-    (m, n)), ``tau`` (the torque held over the step into it), the counters
-    ``rejected_commands``, ``ignored_commands``, ``command_timeouts``, ``error`` (text or
-    None) and ``done``.
+    (m, n)), ``tau`` (the torque held over the step into it), ``gate`` (the
+    :class:`~coord_sim.authority.CommandGate`), the counters ``rejected_commands``,
+    ``ignored_commands``, ``command_timeouts``, ``foreign_commands``, ``limited_torques``,
+    ``error`` (text or None) and ``done``.
     """
 
     def __init__(self, node_name: str = "simulator", **node_kwargs):
@@ -81,6 +88,7 @@ class SimulatorNode(ConfiguredNode):
     def _configure(self) -> None:
         self.params = declare_table(self, SIM_PARAMS)
         self.settings = declare_table(self, SIMULATOR_NODE_PARAMS)
+        s = self.settings
         try:
             self.chain = build_chain(self.params)
             self.state = self.chain.state(self.params.initial_pose, self.params.initial_velocity)
@@ -95,21 +103,31 @@ class SimulatorNode(ConfiguredNode):
             raise ParameterError(f"the simulator parameters give no valid initial state: "
                                  f"{exc}") from None
         self.dt = self.params.time_step
+        try:
+            authority = resolve_authority(s.command_authority, self.get_namespace())
+            self._limits = ActuatorLimits(
+                per_joint(s.actuator_torque_limit, m, n, "actuator_torque_limit"),
+                per_joint(s.actuator_rate_limit, m, n, "actuator_rate_limit"), self.dt)
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
+        self._realtime = s.mode == "realtime"
+        self.gate = CommandGate(m, authority, round(s.resume_quiet * 1e9), not self._realtime)
         self.steps = round(self.params.duration / self.dt)
         self.step = -1
         self.rejected_commands = self.ignored_commands = self.command_timeouts = 0
+        self.foreign_commands = 0
         self.error: str | None = None
-        self._done = False
+        self._done = self._commanded = self._held = False
         self._names = T.joint_names(m, n)
         self._link_arms = [[PlanarArm(arm.lengths[:k], arm.base) for k in range(1, arm.n + 1)]
                            for arm in self.chain.arms]
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._status = StatusReporter(self, T.SIMULATOR_STATUS, lambda: dict(
             step=self.step, t=self.step * self.dt, rejected_commands=self.rejected_commands,
-            ignored_commands=self.ignored_commands, command_timeouts=self.command_timeouts))
+            ignored_commands=self.ignored_commands, command_timeouts=self.command_timeouts,
+            foreign_commands=self.foreign_commands, limited_torques=self._limits.limited))
 
-        qos = T.state_qos(self.settings.state_deadline, self.settings.liveliness_lease,
-                          T.OFFERED_QOS)
+        qos = T.state_qos(s.state_deadline, s.liveliness_lease, T.OFFERED_QOS)
         self._clock_pub = self.create_publisher(T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS)
         self._pose_pub = self.create_publisher(T.POSE_TYPE, T.OBJECT_POSE, qos)
         self._twist_pub = self.create_publisher(T.TWIST_TYPE, T.OBJECT_TWIST, qos)
@@ -118,96 +136,189 @@ class SimulatorNode(ConfiguredNode):
         self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.OFFERED_QOS)
         self._joint_pub = self.create_publisher(T.JOINT_STATE_TYPE, T.JOINT_STATES, qos)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
-        self._report("configured", f"{self.settings.mode} simulator of {m} arms, time step "
-                     f"{self.dt} s", "info", throttle=False, mode=self.settings.mode,
-                     rate=self.settings.rate, time_step=self.dt, steps=self.steps)
-        self._command_subs = [
-            self.create_subscription(T.COMMAND_TYPE, T.command_topic(i + 1),
-                                     lambda msg, i=i: self._on_command(i, msg), T.COMMAND_QOS)
-            for i in range(m)]
+        self._report("configured", f"{s.mode} simulator of {m} arms, time step {self.dt} s, "
+                     f"commanded by {authority}", "info", throttle=False, mode=s.mode,
+                     rate=s.rate, time_step=self.dt, steps=self.steps, authority=authority)
+        self._command_subs = [self.create_subscription(
+            T.COMMAND_TYPE, T.command_topic(i + 1), lambda msg, i=i: self._on_command(i, msg),
+            T.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks(
+                matched=lambda _, i=i: self._judge(i, force=True))) for i in range(m)]
         self._pending: list[np.ndarray | None] = [None] * m       # lockstep
         self._latest: list[np.ndarray | None] = [None] * m        # realtime
         self._received: list[int | None] = [None] * m               # steady ns
         self._fresh = [False] * m
+        self._waiting_reported: int | None = None
 
-        realtime = self.settings.mode == "realtime"
         self._timer = None
-        if realtime or self.steps == 0:
+        if self._realtime:
+            self._report("holding", "holding the object until every arm is commanded by "
+                         f"{authority}", "info", throttle=False, reason="no_command_yet")
+        if self._realtime or self.steps == 0:
             self._publish_state()
         if not self.done:
-            self._timer = self.create_timer(
-                1.0 / self.settings.rate if realtime else 0.02,
-                self._tick if realtime else self._start_when_connected, clock=self._steady)
+            self._timer = self.create_timer(1.0 / s.rate if self._realtime else 0.02,
+                                            self._tick if self._realtime else self._watch,
+                                            clock=self._steady)
 
     @property
     def done(self) -> bool:
         """True once the run ended (its last state published, or a physics error)."""
         return self._done
 
+    # --- command authority ------------------------------------------------------------------
+    def _now(self) -> int:
+        return self._steady.now().nanoseconds
+
+    def _judge(self, i: int | None = None, force: bool = False) -> None:
+        """Judge command topic ``i`` (all if None) again if its match count changed (or
+        ``force``: its matched event); report a changed verdict."""
+        for j in range(self.chain.m) if i is None else (i,):
+            sub, now = self._command_subs[j], self._now()
+            matched = sub.get_publisher_count()
+            if not (force or self.gate.stale(j, matched)):
+                continue
+            infos = self.get_publishers_info_by_topic(sub.topic_name)
+            verdict = self.gate.update(j, [(x.node_namespace, x.node_name) for x in infos],
+                                       matched, now)
+            if verdict is None:
+                continue
+            if verdict.clean:
+                self._report("foreign_publisher_gone", f"only {self.gate.authority} publishes "
+                             f"on {sub.topic_name} again", "info", throttle=False,
+                             topic=sub.topic_name)
+            else:
+                self._report("foreign_publisher", f"{sub.topic_name} has publishers other "
+                             f"than {self.gate.authority}: {verdict.describe()}; holding the "
+                             f"chain, dropping its commands", "error", throttle=False,
+                             topic=sub.topic_name, nodes=verdict.foreign,
+                             unidentified=verdict.unidentified)
+
+    def _held_now(self) -> bool:
+        """The gate holds the chain; on a change, realtime forgets its commands (a command
+        from before is not applied after) and reports the resumption."""
+        held = self.gate.held(self._now())
+        if held and not self._held:
+            self._latest, self._received = [None] * self.chain.m, [None] * self.chain.m
+        elif self._held and not held:
+            self._report("resumed", f"commands of {self.gate.authority} apply again", "info",
+                         throttle=False)
+        self._held = held
+        return held
+
     # --- the run ----------------------------------------------------------------------------
+    def _watch(self) -> None:
+        """Lockstep timer: judge the command topics, start the run when connected, and after
+        a foreign publisher take the step from the state it interrupted."""
+        self._judge()
+        if self.step < 0:
+            self._start_when_connected()
+        else:
+            self._try_advance()
+
+    def _start_blockers(self) -> list[str]:
+        """What the lockstep start waits for (empty: start): every command topic has a
+        publisher and none a foreign one, joint_states ``start_subscribers`` matched
+        subscribers, every subscriber the graph shows on a sensor topic or on the status topic
+        (which says lock-step) is matched, and the commanding node subscribes to the joint
+        states and the wrenches (the graph may show its publishers first)."""
+        blockers = [f"a publisher on {sub.topic_name}" for sub in self._command_subs
+                    if sub.get_publisher_count() == 0]
+        blockers += [f"the foreign publishers to leave ({who})" for who in self.gate.foreign()]
+        if self._joint_pub.get_subscription_count() < self.settings.start_subscribers:
+            blockers.append(f"{self.settings.start_subscribers} subscribers on joint_states")
+        blockers += [f"the subscribers of {pub.topic_name} to match" for pub in
+                     (*self._sensor_pubs, self._status.publisher)
+                     if pub.get_subscription_count() < self.count_subscribers(pub.topic_name)]
+        if not blockers:
+            who = self.gate.authority
+            blockers = [f"{who} to subscribe to {pub.topic_name}"
+                        for pub in (self._joint_pub, *self._wrench_pubs)
+                        if who not in {f"{x.node_namespace.rstrip('/')}/{x.node_name}" for x
+                                       in self.get_subscriptions_info_by_topic(pub.topic_name)}]
+        if not blockers and self.gate.held(self._now()):
+            blockers.append(f"{self.settings.resume_quiet} s of silence on the command topics")
+        return blockers
+
     def _start_when_connected(self) -> None:
-        """Lockstep start: publish state 0 once the controller can hear and answer it: every
-        command topic has a publisher, joint_states ``start_subscribers`` matched
-        subscribers, every subscriber the graph shows on a sensor topic (joint states, pose,
-        twist, wrenches) or on the status topic (which says lock-step) is matched, and every
-        node publishing commands subscribes to the joint states and the wrenches."""
-        answered = all(sub.get_publisher_count() > 0 for sub in self._command_subs)
-        heard = self._joint_pub.get_subscription_count() >= self.settings.start_subscribers \
-            and all(pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
-                    for pub in (*self._sensor_pubs, self._status.publisher))
-        if answered and heard:
-            # the graph may show a controller's command publishers before its subscriptions
-            # (then only a recorder's would be counted above): every node that commands must
-            # be seen subscribing to the joint states and the wrenches
-            def nodes(infos) -> set:
-                return {(i.node_namespace, i.node_name) for i in infos}
-            commanders = set().union(*(nodes(self.get_publishers_info_by_topic(sub.topic_name))
-                                       for sub in self._command_subs))
-            heard = all(commanders <= nodes(self.get_subscriptions_info_by_topic(pub.topic_name))
-                        for pub in (self._joint_pub, *self._wrench_pubs))
-        if answered and heard:
+        blockers, now = self._start_blockers(), self._now()
+        if not blockers:
             self._timer.cancel()
+            self._timer = self.create_timer(0.02, self._watch, clock=self._steady)
             self._publish_state()
+        elif self._waiting_reported is None or \
+                now - self._waiting_reported >= WAITING_PERIOD * 1e9:
+            self._waiting_reported = now
+            self._report("waiting", "lock-step start waits for " + "; ".join(blockers),
+                         throttle=False, waiting_for=tuple(blockers))
 
     def _on_command(self, i: int, msg) -> None:
+        self._judge(i)
+        if not self.gate.message(i, self._now()):
+            self.foreign_commands += 1
+            return
         try:
             tau_i = T.command_array(msg, self.chain.n)
         except T.MessageError as exc:
             self.rejected_commands += 1
             self._report("command_rejected", f"arm {i + 1}: rejected command: {exc}", arm=i + 1)
             return
-        realtime = self.settings.mode == "realtime"
-        if self.done or not realtime and (self.step < 0 or self._pending[i] is not None):
+        if self.done or not self._realtime and (self.step < 0 or self._pending[i] is not None):
             self.ignored_commands += 1
             self._report("command_ignored", f"arm {i + 1}: command ignored (no state "
                          f"awaits it)", arm=i + 1)
-        elif realtime:
-            self._latest[i], self._received[i] = tau_i, self._steady.now().nanoseconds
+        elif self._realtime:
+            self._latest[i], self._received[i] = tau_i, self._now()
         else:
             self._pending[i] = tau_i
-            if all(p is not None for p in self._pending):
-                tau, self._pending = np.array(self._pending), [None] * self.chain.m
-                self._advance(tau)
+            self._try_advance()
+
+    def _try_advance(self) -> None:
+        """Lockstep: the step from the current state once every arm answered it, or, after a
+        foreign publisher, with the safe hold once the arms that stayed clean answered."""
+        if self.done or self._held_now():
+            return
+        pending, tainted = self._pending, self.gate.tainted
+        if all(p is not None for p in pending):
+            tau = np.array(pending)
+        elif tainted and all(p is not None for i, p in enumerate(pending) if i not in tainted):
+            tau = hold_torque(self.chain, self.state, self.settings.hold_damping)
+            self._report("resumed", f"lock-step resumes with the safe hold over the step from "
+                         f"state {self.step} (the answers of arms {sorted(j + 1 for j in tainted)}"
+                         f" may have been dropped)", "info", throttle=False)
+        else:
+            return
+        self._pending = [None] * self.chain.m
+        self._advance(tau)
 
     def _tick(self) -> None:
-        """Realtime: one step with the latest commands, stale arms held."""
-        now = self._steady.now().nanoseconds
+        """Realtime: one step with the latest commands, the chain held while the gate holds
+        or until every arm was commanded, stale arms held."""
+        self._judge()
+        now, hold = self._now(), None     # the hold is computed only if needed (55 us a tick)
         timeout = self.settings.command_timeout * 1e9
-        hold = None                     # computed only if an arm needs it (55 us a tick)
+        fresh = [r is not None and now - r <= timeout for r in self._received]
+        if not self._held_now() and not self._commanded and all(fresh):
+            self._commanded = True
+            self._report("commanded", f"{self.gate.authority} commands every arm", "info",
+                         throttle=False)
         tau = np.empty((self.chain.m, self.chain.n))
-        for i, received in enumerate(self._received):
-            fresh = received is not None and now - received <= timeout
-            if self._fresh[i] and not fresh:
+        for i in range(self.chain.m):
+            if self._fresh[i] and not fresh[i] and not self._held:
                 self.command_timeouts += 1
                 self._report("command_timeout", f"arm {i + 1}: no command for "
                              f"{self.settings.command_timeout} s, holding", arm=i + 1)
-            self._fresh[i] = fresh
-            if not fresh and hold is None:
+            self._fresh[i] = fresh[i]
+            use = fresh[i] and self._commanded and not self._held
+            if not use and hold is None:
                 hold = hold_torque(self.chain, self.state, self.settings.hold_damping)
-            tau[i] = self._latest[i] if fresh else hold[i]
+            tau[i] = self._latest[i] if use else hold[i]
         self._advance(tau)
 
     def _advance(self, tau: np.ndarray) -> None:
+        tau, limited = self._limits.apply(tau)
+        if limited:
+            self._report("torque_limited", f"{limited} torque elements limited to the "
+                         f"actuator limits in the step from state {self.step}")
         try:
             out = zoh_step(self.chain, self.state.x_o, self.state.dx_o, tau, self.dt)
         except (CoordSimError, np.linalg.LinAlgError) as exc:
@@ -219,6 +330,7 @@ class SimulatorNode(ConfiguredNode):
 
     def _publish_state(self) -> None:
         self.step += 1
+        self.gate.tainted.clear()
         stamp = T.time_msg(self.step * Fraction(self.dt))
         s = self.state
         self._clock_pub.publish(T.clock_msg(stamp))
@@ -250,6 +362,10 @@ class SimulatorNode(ConfiguredNode):
                 **fields) -> None:
         """A status event with the counters (see :class:`~msg_config.status.StatusReporter`)."""
         self._status.report(event, text, level, throttle, **fields)
+
+    @property
+    def limited_torques(self) -> int:
+        return self._limits.limited
 
     def finish(self) -> int:
         """Exit status of a run that ended: what was sent is delivered first (if done), then

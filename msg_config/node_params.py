@@ -17,6 +17,20 @@ SIMULATOR_NODE_PARAMS: tuple[Param, ...] = (
           "rate * time_step is the real-time factor)", low=1e-3, high=1e5, read_only=True),
     Param("command_timeout", 0.1, "realtime: an arm whose last command is older than this "
           "(wall-clock s) is held", low=1e-6, read_only=True),
+    Param("command_authority", "controller", "the one node whose commands the arms obey: a "
+          "node name in the simulator's namespace or a fully qualified /namespace/name; while "
+          "any other node (or an unidentified one) publishes on a command topic the whole "
+          "chain is held and that topic's commands are dropped", read_only=True),
+    Param("resume_quiet", 0.2, "after a foreign publisher left: its topic's commands are "
+          "still dropped until the topic was silent this long (lock-step) or for this long "
+          "(realtime), wall-clock s", low=0.0, high=60.0, read_only=True),
+    Param("actuator_torque_limit", [600.0], "the simulator's own joint torque limit: every "
+          "applied torque is clamped to abs(tau) <= this, N m (one value, one per joint or one "
+          "per joint of every arm; 0: no limit)", low=0.0, read_only=True),
+    Param("actuator_rate_limit", [60000.0], "the simulator's own limit on the change of a "
+          "joint torque between consecutive steps, N m/s: at most this times time_step per "
+          "step (one value, one per joint or one per joint of every arm; 0: no limit)",
+          low=0.0, read_only=True),
     Param("hold_damping", 10.0, "safe hold: decay rate d of x_o'' = -d x_o', 1/s", low=0.0,
           read_only=True),
     Param("state_deadline", 0.02, "QoS deadline offered on the state topics (joint states, "

@@ -12,7 +12,8 @@ from rclpy.node import Node
 
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
 from coord_sim.integrate import zoh_step
-from coord_sim.node import SimulatorNode, hold_torque
+from coord_sim.hold import hold_torque
+from coord_sim.node import SimulatorNode
 from coord_sim.params import build_chain, sim_params
 from msg_config import topics as T
 from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
@@ -62,9 +63,10 @@ class Probe(Node):
 
 
 def start(graph, **overrides):
-    """A probe and a simulator, commands matched and state 0 received."""
+    """A probe and a simulator that takes its commands, commands matched and state 0
+    received."""
     probe = graph.add(Probe(graph.context))
-    sim = graph.simulator(**overrides)
+    sim = graph.simulator(command_authority="probe", **overrides)
     graph.spin_until(lambda: all(p.get_subscription_count() for p in probe.commands),
                      what="command publishers matched")
     graph.spin_until(lambda: probe.has_state(0), what="state 0")
@@ -138,7 +140,7 @@ def test_lockstep_start_waits_for_start_subscribers(graph):
     """With ``start_subscribers`` 2 (the launcher's, for its recorder) state 0 waits for a
     second joint_states subscriber, then comes."""
     probe = graph.add(Probe(graph.context))
-    sim = graph.simulator(start_subscribers=2)
+    sim = graph.simulator(start_subscribers=2, command_authority="probe")
     graph.spin_until(lambda: all(p.get_subscription_count() for p in probe.commands),
                      what="command publishers matched")
     graph.spin_for(0.3)
@@ -224,7 +226,7 @@ def test_realtime_holds_on_command_timeout(graph):
     damping = 10.0
     probe = graph.add(Probe(graph.context))
     sim = graph.simulator(mode="realtime", rate=200.0, command_timeout=0.3, duration=100.0,
-                          hold_damping=damping)
+                          hold_damping=damping, command_authority="probe")
     chain = build_chain(sim_params())
     s0 = chain.state(sim_params().initial_pose, np.zeros(3))
     graph.spin_until(lambda: sim.step >= 1, what="first tick")
