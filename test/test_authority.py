@@ -1,0 +1,132 @@
+"""The simulator's ROS-free guards: command authority (coord_sim.authority), actuator limits
+(coord_sim.limits) and the safe hold (coord_sim.hold), with fake graph data and a fake clock."""
+import numpy as np
+import pytest
+
+from coord_sim.authority import (UNKNOWN_NAME, UNKNOWN_NAMESPACE, CommandGate, Verdict, judge,
+                                 resolve_authority)
+from coord_sim.hold import held_poses, hold_torque
+from coord_sim.integrate import zoh_step
+from coord_sim.limits import ActuatorLimits, per_joint
+from coord_sim.params import build_chain, sim_params
+
+AUTH = "/pair/controller"
+CTRL = ("/pair", "controller")
+ROGUE = ("/", "_ros2cli_1234")
+UNKNOWN = (UNKNOWN_NAMESPACE, UNKNOWN_NAME)
+MS = 1_000_000
+
+
+@pytest.mark.parametrize("value, namespace, expected", [
+    ("controller", "/", "/controller"),
+    ("controller", "/pair", "/pair/controller"),
+    ("/other/ctl", "/pair", "/other/ctl"),
+    ("/ctl", "/pair", "/ctl"),
+])
+def test_authority_resolves_in_the_simulators_namespace(value, namespace, expected):
+    assert resolve_authority(value, namespace) == expected
+
+
+@pytest.mark.parametrize("value", ["", "/", "con troller", "1controller", "/pair/", "a//b"])
+def test_invalid_authority_is_rejected_by_name(value):
+    with pytest.raises(ValueError, match="command_authority"):
+        resolve_authority(value, "/")
+
+
+@pytest.mark.parametrize("publishers, matched, verdict", [
+    ([], 0, Verdict()),                                  # no publisher yet: nothing foreign
+    ([CTRL], 1, Verdict()),
+    ([CTRL], 0, Verdict()),                              # in the graph, not matched yet
+    ([CTRL, ROGUE], 2, Verdict(("/_ros2cli_1234",))),
+    ([ROGUE], 1, Verdict(("/_ros2cli_1234",))),
+    ([CTRL], 2, Verdict(unidentified=1)),                # matched before the graph names it
+    ([], 1, Verdict(unidentified=1)),
+    ([CTRL, UNKNOWN], 2, Verdict(unidentified=1)),       # in the graph without its node
+    ([CTRL, UNKNOWN], 1, Verdict(unidentified=1)),
+    ([CTRL, CTRL], 2, Verdict((AUTH,))),                 # a second node of the same name
+    ([("/", "controller")], 1, Verdict(("/controller",))),   # same name, other namespace
+    ([CTRL, ROGUE, ("/x", "y"), ROGUE], 4, Verdict(("/_ros2cli_1234", "/x/y"))),
+])
+def test_verdict_from_graph_and_match_count(publishers, matched, verdict):
+    got = judge(AUTH, publishers, matched)
+    assert got == verdict and got.clean == (verdict == Verdict())
+
+
+def test_verdict_describes_who_publishes():
+    assert Verdict(("/a", "/b"), 2).describe() == "/a, /b, 2 unidentified"
+    assert Verdict().describe() == "none"
+
+
+def test_gate_holds_every_topic_while_one_is_foreign_then_waits_a_quiet_time_realtime():
+    gate = CommandGate(2, AUTH, 200 * MS, restart=False)
+    assert not gate.stale(0, 0) and not gate.held(0)
+    assert gate.stale(0, 1)                              # the count changed: judge again
+    assert gate.update(0, [CTRL], 1, 0) is None          # clean, as before
+    assert gate.message(0, 1 * MS) and not gate.tainted
+    assert gate.update(0, [CTRL, ROGUE], 2, 10 * MS) == Verdict(("/_ros2cli_1234",))
+    assert gate.stale(0, 2)                              # not clean: judged on every check
+    assert gate.held(11 * MS) and gate.tainted == {0}
+    assert not gate.message(0, 11 * MS) and gate.message(1, 11 * MS)
+    assert gate.update(0, [CTRL, ROGUE], 2, 20 * MS) is None     # no change, no report
+    assert gate.update(0, [CTRL], 1, 100 * MS) == Verdict()      # gone
+    assert gate.held(299 * MS) and not gate.message(0, 299 * MS)
+    assert not gate.held(300 * MS) and gate.message(0, 300 * MS)
+    assert gate.foreign() == []
+
+
+def test_gate_quiet_period_restarts_on_every_message_in_lockstep():
+    gate = CommandGate(2, AUTH, 200 * MS, restart=True)
+    gate.update(1, [], 1, 0)                             # an unidentified publisher
+    assert gate.foreign() == ["arm 2: 1 unidentified"] and gate.held(0)
+    assert not gate.message(1, 50 * MS)
+    gate.update(1, [], 0, 100 * MS)                      # gone: quiet until 300 ms
+    assert not gate.message(1, 250 * MS)                 # a straggler: quiet until 450 ms
+    assert gate.held(400 * MS) and not gate.held(450 * MS)
+    gate.tainted.clear()
+    assert gate.message(1, 450 * MS) and not gate.tainted
+
+
+def test_per_joint_limits_broadcast_and_zero_means_none():
+    assert np.array_equal(per_joint([5.0], 2, 3, "x"), np.full((2, 3), 5.0))
+    assert np.array_equal(per_joint([1.0, 2.0, 0.0], 2, 3, "x")[1], [1.0, 2.0, np.inf])
+    assert np.array_equal(per_joint(list(range(1, 7)), 2, 3, "x")[1], [4.0, 5.0, 6.0])
+    with pytest.raises(ValueError, match="lim: 2 values, expected 1, 3 or 6"):
+        per_joint([1.0, 2.0], 2, 3, "lim")
+    with pytest.raises(ValueError, match="lim: negative"):
+        per_joint([-1.0], 2, 3, "lim")
+
+
+def test_actuator_limits_clamp_torque_and_rate_and_count():
+    limits = ActuatorLimits(np.full((1, 2), 100.0), np.full((1, 2), 1000.0), 1e-3)
+    tau, changed = limits.apply(np.array([[1e6, -50.0]]))       # first: no rate limit
+    assert np.array_equal(tau, [[100.0, -50.0]]) and changed == 1
+    tau, changed = limits.apply(np.array([[0.0, -50.5]]))       # step 1 N m per 1 ms
+    assert np.array_equal(tau, [[99.0, -50.5]]) and changed == 1
+    inside = np.array([[98.5, -50.0]])
+    tau, changed = limits.apply(inside)
+    assert tau is not inside and np.array_equal(tau, inside) and changed == 0
+    assert limits.limited == 2
+
+
+def test_unlimited_actuators_pass_torques_bit_for_bit():
+    limits = ActuatorLimits(per_joint([0.0], 2, 3, "a"), per_joint([0.0], 2, 3, "b"), 1e-3)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        tau = rng.normal(0.0, 1e3, (2, 3))
+        assert np.array_equal(limits.apply(tau)[0], tau)
+    assert limits.limited == 0
+
+
+def test_hold_keeps_the_object_at_rest_and_brakes_a_moving_one():
+    """The hold's own sag from rest (5 s, the paper's model and time step) is zero to rounding;
+    from 0.2 m/s it stops within v / d plus a discretisation remainder."""
+    p = sim_params()
+    chain = build_chain(p)
+    rest = held_poses(chain, chain.state(p.initial_pose, np.zeros(3)), 10.0, p.time_step, 5000)
+    assert np.abs(rest - rest[0]).max() < 1e-12
+    moving = chain.state(p.initial_pose, np.array([0.2, 0.0, 0.0]))
+    poses = held_poses(chain, moving, 10.0, p.time_step, 1000)
+    travel = poses[:, 0] - poses[0, 0]
+    assert 0.019 < travel[-1] < 0.0201 and np.all(np.diff(travel) >= -1e-12)
+    out = zoh_step(chain, moving.x_o, moving.dx_o, hold_torque(chain, moving, 10.0), 1e-3)
+    assert out.state.dx_o[0] == pytest.approx(0.2 * np.exp(-10.0 * 1e-3), rel=1e-3)
