@@ -25,12 +25,15 @@ DROP, DELAY, MAX_DELAY = 0.05, 0.05, 0.005
 
 
 def lossy_parameter_file(tmp_path):
-    """The real-time test file with the node sections under their namespaces and wall-clock
-    time (the relay does not carry /clock)."""
+    """The real-time test file with the node sections under their namespaces, wall-clock
+    time (the relay does not carry /clock) and the relay as the simulator's command
+    authority."""
     path = parameter_file(tmp_path)
     data = yaml.safe_load(path.read_text())
     data["/**"]["ros__parameters"]["use_sim_time"] = False
     data[f"{PLANT}/simulator"] = data.pop("simulator")
+    # the relay, not the controller, publishes the simulator's commands
+    data[f"{PLANT}/simulator"]["ros__parameters"]["command_authority"] = "/fault_relay"
     data[f"{CONTROL}/controller"] = data.pop("controller")
     path.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100))
     return path
