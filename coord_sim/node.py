@@ -54,6 +54,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 
 from coord_sim.arm import PlanarArm
 from coord_sim.authority import CommandGate, resolve_authority
+from coord_sim.commands import LatestCommands, LockstepAnswers
 from coord_sim.errors import CoordSimError
 from coord_sim.hold import hold_torque
 from coord_sim.integrate import zoh_step
@@ -117,7 +118,7 @@ class SimulatorNode(ConfiguredNode):
         self.rejected_commands = self.ignored_commands = self.command_timeouts = 0
         self.foreign_commands = 0
         self.error: str | None = None
-        self._done = self._commanded = self._held = False
+        self._done = self._held = False
         self._names = T.joint_names(m, n)
         self._link_arms = [[PlanarArm(arm.lengths[:k], arm.base) for k in range(1, arm.n + 1)]
                            for arm in self.chain.arms]
@@ -143,10 +144,8 @@ class SimulatorNode(ConfiguredNode):
             T.COMMAND_TYPE, T.command_topic(i + 1), lambda msg, i=i: self._on_command(i, msg),
             T.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks(
                 matched=lambda _, i=i: self._judge(i, force=True))) for i in range(m)]
-        self._pending: list[np.ndarray | None] = [None] * m       # lockstep
-        self._latest: list[np.ndarray | None] = [None] * m        # realtime
-        self._received: list[int | None] = [None] * m               # steady ns
-        self._fresh = [False] * m
+        self._answers = LockstepAnswers(m)
+        self._latest = LatestCommands(m, round(s.command_timeout * 1e9))
         self._waiting_reported: int | None = None
 
         self._timer = None
@@ -198,7 +197,7 @@ class SimulatorNode(ConfiguredNode):
         from before is not applied after) and reports the resumption."""
         held = self.gate.held(self._now())
         if held and not self._held:
-            self._latest, self._received = [None] * self.chain.m, [None] * self.chain.m
+            self._latest.forget()
         elif self._held and not held:
             self._report("resumed", f"commands of {self.gate.authority} apply again", "info",
                          throttle=False)
@@ -262,14 +261,13 @@ class SimulatorNode(ConfiguredNode):
             self.rejected_commands += 1
             self._report("command_rejected", f"arm {i + 1}: rejected command: {exc}", arm=i + 1)
             return
-        if self.done or not self._realtime and (self.step < 0 or self._pending[i] is not None):
+        if self._realtime and not self.done:
+            self._latest.receive(i, tau_i, self._now())
+        elif self.done or self.step < 0 or not self._answers.offer(i, tau_i):
             self.ignored_commands += 1
             self._report("command_ignored", f"arm {i + 1}: command ignored (no state "
                          f"awaits it)", arm=i + 1)
-        elif self._realtime:
-            self._latest[i], self._received[i] = tau_i, self._now()
         else:
-            self._pending[i] = tau_i
             self._try_advance()
 
     def _try_advance(self) -> None:
@@ -277,41 +275,30 @@ class SimulatorNode(ConfiguredNode):
         foreign publisher, with the safe hold once the arms that stayed clean answered."""
         if self.done or self._held_now():
             return
-        pending, tainted = self._pending, self.gate.tainted
-        if all(p is not None for p in pending):
-            tau = np.array(pending)
-        elif tainted and all(p is not None for i, p in enumerate(pending) if i not in tainted):
-            tau = hold_torque(self.chain, self.state, self.settings.hold_damping)
+        tainted = sorted(j + 1 for j in self.gate.tainted)
+        tau, held = self._answers.step_torque(self.gate.tainted, self._hold)
+        if held:
             self._report("resumed", f"lock-step resumes with the safe hold over the step from "
-                         f"state {self.step} (the answers of arms {sorted(j + 1 for j in tainted)}"
-                         f" may have been dropped)", "info", throttle=False)
-        else:
-            return
-        self._pending = [None] * self.chain.m
-        self._advance(tau)
+                         f"state {self.step} (answers of arms {tainted} may have been dropped)",
+                         "info", throttle=False)
+        if tau is not None:
+            self._advance(tau)
+
+    def _hold(self) -> np.ndarray:
+        return hold_torque(self.chain, self.state, self.settings.hold_damping)
 
     def _tick(self) -> None:
-        """Realtime: one step with the latest commands, the chain held while the gate holds
-        or until every arm was commanded, stale arms held."""
+        """Realtime: one step with the latest commands (see
+        :class:`~coord_sim.commands.LatestCommands`)."""
         self._judge()
-        now, hold = self._now(), None     # the hold is computed only if needed (55 us a tick)
-        timeout = self.settings.command_timeout * 1e9
-        fresh = [r is not None and now - r <= timeout for r in self._received]
-        if not self._held_now() and not self._commanded and all(fresh):
-            self._commanded = True
+        tau, lapsed, first = self._latest.step_torque(self._now(), self._held_now(), self._hold)
+        if first:
             self._report("commanded", f"{self.gate.authority} commands every arm", "info",
                          throttle=False)
-        tau = np.empty((self.chain.m, self.chain.n))
-        for i in range(self.chain.m):
-            if self._fresh[i] and not fresh[i] and not self._held:
-                self.command_timeouts += 1
-                self._report("command_timeout", f"arm {i + 1}: no command for "
-                             f"{self.settings.command_timeout} s, holding", arm=i + 1)
-            self._fresh[i] = fresh[i]
-            use = fresh[i] and self._commanded and not self._held
-            if not use and hold is None:
-                hold = hold_torque(self.chain, self.state, self.settings.hold_damping)
-            tau[i] = self._latest[i] if use else hold[i]
+        for i in lapsed:
+            self.command_timeouts += 1
+            self._report("command_timeout", f"arm {i + 1}: no command for "
+                         f"{self.settings.command_timeout} s, holding", arm=i + 1)
         self._advance(tau)
 
     def _advance(self, tau: np.ndarray) -> None:

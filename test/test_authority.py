@@ -1,10 +1,12 @@
-"""The simulator's ROS-free guards: command authority (coord_sim.authority), actuator limits
-(coord_sim.limits) and the safe hold (coord_sim.hold), with fake graph data and a fake clock."""
+"""The simulator's ROS-free decisions: command authority (coord_sim.authority), the torque of a
+step (coord_sim.commands), actuator limits (coord_sim.limits) and the safe hold
+(coord_sim.hold), with fake graph data and a fake clock."""
 import numpy as np
 import pytest
 
 from coord_sim.authority import (UNKNOWN_NAME, UNKNOWN_NAMESPACE, CommandGate, Verdict, judge,
                                  resolve_authority)
+from coord_sim.commands import LatestCommands, LockstepAnswers
 from coord_sim.hold import held_poses, hold_torque
 from coord_sim.integrate import zoh_step
 from coord_sim.limits import ActuatorLimits, per_joint
@@ -130,3 +132,55 @@ def test_hold_keeps_the_object_at_rest_and_brakes_a_moving_one():
     assert 0.019 < travel[-1] < 0.0201 and np.all(np.diff(travel) >= -1e-12)
     out = zoh_step(chain, moving.x_o, moving.dx_o, hold_torque(chain, moving, 10.0), 1e-3)
     assert out.state.dx_o[0] == pytest.approx(0.2 * np.exp(-10.0 * 1e-3), rel=1e-3)
+
+
+HOLD = np.full((2, 3), -1.0)
+
+
+def test_lockstep_answers_pair_with_the_state_and_ignore_repeats():
+    answers = LockstepAnswers(2)
+    assert answers.offer(0, np.full(3, 1.0)) and not answers.offer(0, np.full(3, 9.0))
+    assert answers.step_torque(set(), lambda: HOLD) == (None, False)
+    assert answers.offer(1, np.full(3, 2.0))
+    tau, held = answers.step_torque(set(), lambda: HOLD)
+    assert not held and np.array_equal(tau, [[1.0] * 3, [2.0] * 3])
+    assert answers.offer(0, np.full(3, 3.0))          # the next state's answers begin
+
+
+def test_lockstep_step_after_a_foreign_publisher_is_the_hold_once_the_clean_arms_answered():
+    answers = LockstepAnswers(2)
+    assert answers.step_torque({0}, lambda: HOLD) == (None, False)   # arm 2 not answered
+    answers.offer(1, np.full(3, 2.0))
+    tau, held = answers.step_torque({0}, lambda: HOLD)
+    assert held and tau is HOLD
+    answers.offer(0, np.full(3, 1.0))                 # a tainted arm's answer that did come
+    answers.offer(1, np.full(3, 2.0))
+    tau, held = answers.step_torque({0}, lambda: HOLD)
+    assert not held and np.array_equal(tau[0], [1.0] * 3)
+
+
+def test_latest_commands_hold_until_every_arm_is_commanded_then_time_out():
+    cmd = LatestCommands(2, 100 * MS)
+    a, b = np.full(3, 1.0), np.full(3, 2.0)
+    assert np.array_equal(cmd.step_torque(0, False, lambda: HOLD)[0], HOLD)
+    cmd.receive(0, a, 1 * MS)
+    tau, lapsed, first = cmd.step_torque(2 * MS, False, lambda: HOLD)
+    assert np.array_equal(tau, HOLD) and not first and not cmd.commanded   # arm 2: none yet
+    cmd.receive(1, b, 3 * MS)
+    tau, lapsed, first = cmd.step_torque(4 * MS, False, lambda: HOLD)
+    assert first and np.array_equal(tau, [a, b]) and lapsed == []
+    tau, lapsed, first = cmd.step_torque(102 * MS, False, lambda: HOLD)
+    assert not first and lapsed == [0] and np.array_equal(tau, [HOLD[0], b])
+    tau, lapsed, _ = cmd.step_torque(200 * MS, True, lambda: HOLD)    # held: not counted
+    assert lapsed == [] and np.array_equal(tau, HOLD)
+
+
+def test_latest_commands_held_by_the_gate_and_forgotten():
+    cmd = LatestCommands(2, 100 * MS)
+    cmd.receive(0, np.ones(3), 0)
+    cmd.receive(1, np.ones(3), 0)
+    assert cmd.step_torque(1 * MS, False, lambda: HOLD)[2]
+    assert np.array_equal(cmd.step_torque(2 * MS, True, lambda: HOLD)[0], HOLD)
+    cmd.forget()
+    tau, lapsed, first = cmd.step_torque(3 * MS, False, lambda: HOLD)
+    assert np.array_equal(tau, HOLD) and lapsed == [] and not first and cmd.commanded
