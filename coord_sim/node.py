@@ -12,30 +12,25 @@ torque held over the step that ended in state k (zero for state 0). Torques arri
 controller reads the mode from it). The state topics offer a QoS deadline
 (``state_deadline``) and an automatic liveliness lease (``liveliness_lease``).
 
-Command authority (:mod:`coord_sim.authority`): only ``command_authority`` may command. A
-command topic is judged again whenever its match count changes (the subscription's matched
-event, and a count comparison on every command, tick and state); while one is not clean the
-whole chain is held with :func:`~coord_sim.hold.hold_torque`, that topic's commands are
-dropped (counted in ``foreign_commands``), ``foreign_publisher`` names who publishes and
-``foreign_publisher_gone`` follows when it left; ``resumed`` when commands apply again.
+Only ``command_authority`` may command (:mod:`coord_sim.authority`): a command topic is
+judged on its matched event and whenever its match count differs on a command, tick or
+lock-step watch; while one is not clean the whole chain is held with
+:func:`~coord_sim.hold.hold_torque`, that topic's commands are dropped (``foreign_commands``),
+and ``foreign_publisher``, ``foreign_publisher_gone`` and ``resumed`` are reported.
 
-Modes (parameter ``mode``):
+Modes (parameter ``mode``; the torque of a step: :mod:`coord_sim.commands`):
 
-* ``lockstep``: deterministic and as fast as the graph allows. State 0 is published once
-  every command topic has a publisher and none a foreign one, ``joint_states``
-  ``start_subscribers`` subscribers, every subscriber the graph shows on a sensor topic is
-  matched and the commanding node subscribes to joint states and wrenches (``waiting`` says
-  every 2 s what is missing). After state k, the next command of each arm is its command for
-  state k (commands carry no stamp); once every arm has one, the node advances one
-  :func:`~coord_sim.integrate.zoh_step` and publishes state k+1. Further commands of an arm
-  before that are ignored and counted in ``ignored_commands``. While a command topic is not
-  clean, time stands still; afterwards, once the clean arms answered state k, the step from
-  state k is the safe hold if an answer may have been dropped, so that later answers pair with
-  their states.
-* ``realtime``: a steady-clock timer at ``rate`` Hz advances one step per tick. Until every
-  arm has an authorised command the chain is held (``holding``, then ``commanded``); then each
-  arm's latest command is held over the tick, and an arm without one for ``command_timeout``
-  seconds gets its share of the safe hold (counted in ``command_timeouts`` and reported).
+* ``lockstep``: deterministic, as fast as the graph allows. State 0 is published once every
+  command topic has a publisher and no foreign one, ``joint_states`` ``start_subscribers``
+  subscribers, every subscriber the graph shows on a sensor or the status topic is matched
+  and the authority subscribes to joint states and wrenches (``waiting`` says what is missing,
+  every 2 s). The next command of each arm after state k is its answer to state k; once all
+  arms answered, one :func:`~coord_sim.integrate.zoh_step` gives state k+1 (further commands
+  are counted in ``ignored_commands``). While a topic is not clean time stands still.
+* ``realtime``: a steady-clock timer at ``rate`` Hz advances one step per tick, the chain held
+  until every arm was commanded (``holding``, then ``commanded``); then each arm's latest
+  command is held over the tick, and an arm without one for ``command_timeout`` seconds gets
+  its share of the hold (``command_timeouts``, reported).
 
 The run ends after ``round(duration / time_step)`` steps with a ``done`` status event, or
 earlier with an ``error`` event when the physics fails (unreachable or singular state);
@@ -53,7 +48,7 @@ from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 
 from coord_sim.arm import PlanarArm
-from coord_sim.authority import CommandGate, resolve_authority
+from coord_sim.authority import CommandGate, qualified_name, resolve_authority
 from coord_sim.commands import LatestCommands, LockstepAnswers
 from coord_sim.errors import CoordSimError
 from coord_sim.hold import hold_torque
@@ -215,11 +210,9 @@ class SimulatorNode(ConfiguredNode):
             self._try_advance()
 
     def _start_blockers(self) -> list[str]:
-        """What the lockstep start waits for (empty: start): every command topic has a
-        publisher and none a foreign one, joint_states ``start_subscribers`` matched
-        subscribers, every subscriber the graph shows on a sensor topic or on the status topic
-        (which says lock-step) is matched, and the commanding node subscribes to the joint
-        states and the wrenches (the graph may show its publishers first)."""
+        """What the lockstep start waits for (empty: start; see the module docstring). The
+        status topic's subscribers count too (it says lock-step); the authority's
+        subscriptions are checked last (the graph may show its publishers first)."""
         blockers = [f"a publisher on {sub.topic_name}" for sub in self._command_subs
                     if sub.get_publisher_count() == 0]
         blockers += [f"the foreign publishers to leave ({who})" for who in self.gate.foreign()]
@@ -232,7 +225,7 @@ class SimulatorNode(ConfiguredNode):
             who = self.gate.authority
             blockers = [f"{who} to subscribe to {pub.topic_name}"
                         for pub in (self._joint_pub, *self._wrench_pubs)
-                        if who not in {f"{x.node_namespace.rstrip('/')}/{x.node_name}" for x
+                        if who not in {qualified_name(x.node_namespace, x.node_name) for x
                                        in self.get_subscriptions_info_by_topic(pub.topic_name)}]
         if not blockers and self.gate.held(self._now()):
             blockers.append(f"{self.settings.resume_quiet} s of silence on the command topics")
@@ -241,14 +234,13 @@ class SimulatorNode(ConfiguredNode):
     def _start_when_connected(self) -> None:
         blockers, now = self._start_blockers(), self._now()
         if not blockers:
-            self._timer.cancel()
-            self._timer = self.create_timer(0.02, self._watch, clock=self._steady)
             self._publish_state()
         elif self._waiting_reported is None or \
                 now - self._waiting_reported >= WAITING_PERIOD * 1e9:
             self._waiting_reported = now
             self._report("waiting", "lock-step start waits for " + "; ".join(blockers),
-                         throttle=False, waiting_for=tuple(blockers))
+                         "warning" if self.gate.foreign() else "info", throttle=False,
+                         waiting_for=tuple(blockers))
 
     def _on_command(self, i: int, msg) -> None:
         self._judge(i)
