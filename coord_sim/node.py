@@ -193,7 +193,7 @@ class SimulatorNode(ConfiguredNode):
         held = self.gate.held(self._now())
         if held and not self._held:
             self._latest.forget()
-        elif self._held and not held:
+        elif self._held and not held and self._realtime:
             self._report("resumed", f"commands of {self.gate.authority} apply again", "info",
                          throttle=False)
         self._held = held
@@ -269,12 +269,14 @@ class SimulatorNode(ConfiguredNode):
             return
         tainted = sorted(j + 1 for j in self.gate.tainted)
         tau, held = self._answers.step_torque(self.gate.tainted, self._hold)
-        if held:
-            self._report("resumed", f"lock-step resumes with the safe hold over the step from "
-                         f"state {self.step} (answers of arms {tainted} may have been dropped)",
-                         "info", throttle=False)
-        if tau is not None:
-            self._advance(tau)
+        if tau is None:
+            return
+        if tainted:
+            how = (f"the safe hold (answers of arms {tainted} may have been dropped)" if held
+                   else "the answers of every arm")
+            self._report("resumed", f"lock-step resumes: the step from state {self.step} "
+                         f"with {how}", "info", throttle=False, hold=held)
+        self._advance(tau)
 
     def _hold(self) -> np.ndarray:
         return hold_torque(self.chain, self.state, self.settings.hold_damping)

@@ -141,7 +141,8 @@ def test_lockstep_stands_still_while_a_rogue_publishes_mid_run(
     poses, efforts = watch.poses(), watch.efforts()
     assert np.abs(poses[:, :2] - SIM.initial_pose[:2]).max() < CONTROLLER_SAG
     assert_never_applied(watch, torque)
-    if resumed["step"] == k:        # an answer may have been dropped: the step is the hold
+    assert resumed["step"] == k
+    if resumed["hold"]:             # an answer may have been dropped: the step is the hold
         assert np.array_equal(efforts[k + 1], hold_torque(CHAIN, state, sim.settings.hold_damping))
 
 
