@@ -22,13 +22,15 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, PoseStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import (Point, PoseStamped, Transform, Twist, TwistStamped,
+                               WrenchStamped)
 from rclpy.duration import Duration
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_config.schema import ParameterError
@@ -44,11 +46,14 @@ MARKERS = "markers"                      #: visualization_msgs/MarkerArray
 SIMULATOR_STATUS = "simulator/status"    #: std_msgs/String, one JSON object per event
 CONTROLLER_DIAGNOSTICS = "controller/diagnostics"   #: std_msgs/Float64MultiArray, see below
 CONTROLLER_STATUS = "controller/status"  #: std_msgs/String, one JSON object per event
+OBJECT_TRAJECTORY = "object/trajectory"  #: trajectory_msgs/MultiDOFJointTrajectory, the object
+OBJECT_TARGET = "object/target"          #: geometry_msgs/PoseStamped, a pose to reach
 
 # message type of each topic
 JOINT_STATE_TYPE, POSE_TYPE, TWIST_TYPE = JointState, PoseStamped, TwistStamped
 WRENCH_TYPE, CLOCK_TYPE, MARKER_TYPE = WrenchStamped, Clock, MarkerArray
 COMMAND_TYPE, STATUS_TYPE, DIAGNOSTICS_TYPE = Float64MultiArray, String, Float64MultiArray
+TRAJECTORY_TYPE, TARGET_TYPE = MultiDOFJointTrajectory, PoseStamped
 
 
 def wrench_topic(arm: int) -> str:
@@ -329,6 +334,94 @@ def wrench_array(msg: WrenchStamped, finite: bool = True) -> np.ndarray:
     """``(fx, fy, mz)`` of a WrenchStamped (the out-of-plane components are ignored)."""
     w = msg.wrench
     return _finite([w.force.x, w.force.y, w.torque.z], "wrench", finite)
+
+
+# --- object references -----------------------------------------------------------------
+def _yaw(rotation, what: str, tol: float = 1e-6) -> float:
+    """The yaw of a quaternion that is a unit rotation about z; MessageError otherwise."""
+    qx, qy, qz, qw = _finite([rotation.x, rotation.y, rotation.z, rotation.w], what)
+    if abs(math.hypot(qx, qy, qz, qw) - 1.0) > tol or math.hypot(qx, qy) > tol:
+        raise MessageError(f"{what} {[qx, qy, qz, qw]} is not a unit yaw rotation")
+    return 2.0 * math.atan2(qz, qw) if qw >= 0 else 2.0 * math.atan2(-qz, -qw)
+
+
+def target_array(msg: PoseStamped, frame: str = WORLD_FRAME) -> np.ndarray:
+    """``(x, y, theta)`` of an ``object/target`` pose: in ``frame``, z = 0 (within 1e-6 m),
+    a yaw rotation, finite; MessageError otherwise."""
+    check_frame(msg, frame, "target")
+    if abs(msg.pose.position.z) > 1e-6 or not math.isfinite(msg.pose.position.z):
+        raise MessageError(f"target z = {msg.pose.position.z}: the object moves in the plane z = 0")
+    p = msg.pose.position
+    return np.array([*_finite([p.x, p.y], "target position"),
+                     _yaw(msg.pose.orientation, "target orientation")])
+
+
+def trajectory_msg(times, poses, vels=None, accs=None, frame_id: str = WORLD_FRAME,
+                   joint: str = "object") -> MultiDOFJointTrajectory:
+    """An ``object/trajectory`` message: one joint (the object), per point its pose
+    ``(x, y, theta)`` as a transform and, if given, its velocity and acceleration as twists."""
+    msg = MultiDOFJointTrajectory(joint_names=[joint])
+    msg.header.frame_id = frame_id
+    for k, (t, x) in enumerate(zip(times, np.asarray(poses, dtype=float))):
+        point = MultiDOFJointTrajectoryPoint()
+        point.transforms = [_transform(x)]
+        for values, field in ((vels, "velocities"), (accs, "accelerations")):
+            if values is not None:
+                twist = Twist()
+                twist.linear.x, twist.linear.y, twist.angular.z = (float(v) for v in values[k])
+                setattr(point, field, [twist])
+        point.time_from_start = Duration(nanoseconds=to_nanoseconds(t)).to_msg()
+        msg.points.append(point)
+    return msg
+
+
+def _transform(x) -> Transform:
+    tf = Transform()
+    tf.translation.x, tf.translation.y = float(x[0]), float(x[1])
+    tf.rotation.z, tf.rotation.w = math.sin(x[2] / 2), math.cos(x[2] / 2)
+    return tf
+
+
+def trajectory_arrays(msg: MultiDOFJointTrajectory, frame: str = WORLD_FRAME):
+    """``(times, poses, vels, accs)`` of an ``object/trajectory`` message: times (k,) from
+    ``time_from_start`` (s), poses (k, 3) with the yaw unwrapped along the points, and
+    velocities and accelerations (k, 3) or None when no point gives them (all points or none).
+    MessageError on another frame, not exactly one joint, a point without exactly one
+    transform, an out-of-plane pose, a non-yaw rotation or non-finite values. Times are
+    checked by the reference's feasibility check (empty, unordered), not here."""
+    check_frame(msg, frame, "trajectory")
+    if len(msg.joint_names) != 1:
+        raise MessageError(f"trajectory has joints {list(msg.joint_names)}: expected one, the "
+                           f"object")
+    times, poses, derivatives = [], [], {"velocities": [], "accelerations": []}
+    for k, point in enumerate(msg.points):
+        if len(point.transforms) != 1:
+            raise MessageError(f"trajectory point {k}: {len(point.transforms)} transforms, "
+                               f"expected 1")
+        tr = point.transforms[0].translation
+        if abs(tr.z) > 1e-6 or not math.isfinite(tr.z):
+            raise MessageError(f"trajectory point {k}: z = {tr.z}, the object moves in z = 0")
+        poses.append([*_finite([tr.x, tr.y], f"trajectory point {k} position"),
+                      _yaw(point.transforms[0].rotation, f"trajectory point {k} rotation")])
+        times.append(point.time_from_start.sec + point.time_from_start.nanosec * 1e-9)
+        for field, values in derivatives.items():
+            given = getattr(point, field)
+            if len(given) > 1:
+                raise MessageError(f"trajectory point {k}: {len(given)} {field}, expected 0 "
+                                   f"or 1")
+            values.append(None if not given else _finite(
+                [given[0].linear.x, given[0].linear.y, given[0].angular.z],
+                f"trajectory point {k} {field}"))
+    out = []
+    for field, values in derivatives.items():
+        given = [v is not None for v in values]
+        if any(given) and not all(given):
+            raise MessageError(f"trajectory: {field} given for some points only")
+        out.append(np.array(values) if values and all(given) else None)
+    poses = np.array(poses, dtype=float).reshape(-1, 3)
+    if len(poses):
+        poses[:, 2] = np.unwrap(poses[:, 2])
+    return np.array(times, dtype=float), poses, out[0], out[1]
 
 
 # --- commands ---------------------------------------------------------------------------

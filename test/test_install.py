@@ -152,6 +152,7 @@ DECLARED = {
     "geometry_msgs": ("geometry_msgs", None), "std_msgs": ("std_msgs", None),
     "std_srvs": ("std_srvs", None), "rosgraph_msgs": ("rosgraph_msgs", None),
     "visualization_msgs": ("visualization_msgs", None),
+    "trajectory_msgs": ("trajectory_msgs", None),
     "ament_index_python": ("ament_index_python", None),
     "numpy": ("python3-numpy", "numpy"), "scipy": ("python3-scipy", "scipy"),
     "matplotlib": ("python3-matplotlib", "matplotlib"), "yaml": ("python3-yaml", "pyyaml"),

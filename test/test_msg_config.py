@@ -178,3 +178,44 @@ def test_qos_in_words():
         "0.5 s")
     assert T.describe_qos(T.state_qos()) == ("reliable, volatile, keep last 10, deadline none, "
                                              "liveliness automatic lease infinite")
+
+
+def test_trajectory_message_round_trip_and_yaw_unwrapped():
+    times = [0.5, 1.0, 2.0]
+    poses = np.array([[0.0, 0.7, 3.1], [0.1, 0.75, -3.1], [0.05, 0.8, 0.0]])
+    vels = np.array([[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.0]])
+    t, x, v, a = T.trajectory_arrays(T.trajectory_msg(times, poses, vels))
+    np.testing.assert_allclose(t, times)
+    np.testing.assert_allclose(x[:, :2], poses[:, :2])
+    # -3.1 follows 3.1 as 2 pi - 3.1, not as a turn back through zero
+    np.testing.assert_allclose(x[:, 2], [3.1, 2 * np.pi - 3.1, 2 * np.pi], atol=1e-12)
+    np.testing.assert_allclose(v, vels)
+    assert a is None
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda m: setattr(m.header, "frame_id", "map"), "frame 'map'"),
+    (lambda m: m.joint_names.append("other"), "expected one, the object"),
+    (lambda m: m.points[0].transforms.clear(), "0 transforms"),
+    (lambda m: setattr(m.points[1].transforms[0].translation, "z", 0.3), "z = 0.3"),
+    (lambda m: setattr(m.points[1].transforms[0].rotation, "x", 0.5), "not a unit yaw"),
+    (lambda m: setattr(m.points[0].transforms[0].translation, "x", float("nan")), "non-finite"),
+    (lambda m: m.points[0].velocities.append(T.Twist()), "velocities given for some points"),
+])
+def test_malformed_trajectory_messages_are_refused(mutate, message):
+    msg = T.trajectory_msg([0.5, 1.0], [[0.0, 0.7, 0.0], [0.1, 0.7, 0.0]])
+    mutate(msg)
+    with pytest.raises(T.MessageError, match=message):
+        T.trajectory_arrays(msg)
+
+
+def test_target_pose_is_read_in_the_world_frame_only():
+    stamp = T.time_msg(0.0)
+    np.testing.assert_allclose(T.target_array(T.pose_msg([0.1, 0.8, -0.05], stamp)),
+                               [0.1, 0.8, -0.05])
+    with pytest.raises(T.MessageError, match="frame 'tool'"):
+        T.target_array(T.pose_msg([0.1, 0.8, 0.0], stamp, frame_id="tool"))
+    msg = T.pose_msg([0.1, 0.8, 0.0], stamp)
+    msg.pose.position.z = 0.2
+    with pytest.raises(T.MessageError, match="plane z = 0"):
+        T.target_array(msg)
