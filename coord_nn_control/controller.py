@@ -125,6 +125,12 @@ class Gains:
     hold_initial: bool = True          # the hold's G^_M from the initial weights
     robustness: Robustness = Robustness()
 
+    @property
+    def uniform_K_I(self) -> bool:
+        """One common K_I for every component: ``(I + K_I)`` then commutes with the
+        projector onto the internal forces, and its inverse there is ``1 / (1 + K_I)``."""
+        return bool(np.all(self.K_I == self.K_I[0]))
+
     def finite(self) -> bool:
         """Every number of the law is finite (set_params guarantees it; a corrupted array
         in memory does not)."""
@@ -195,6 +201,16 @@ class _HoldTarget:
     q: np.ndarray
     x: np.ndarray
     G: np.ndarray
+
+
+def internal_force_solve(P: np.ndarray, K_I: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The internal force ``y = P y`` with ``P (I + K_I) y = P b``: ``(P (I + K_I) P)^+ b``,
+    the inverse of ``I + K_I`` (diagonal, K_I >= 0) on the internal forces, the range of the
+    projector ``P`` (9). ``P (I + K_I) P + (I - P)`` is the same map on the internal forces
+    and the identity on their complement, so it is invertible and one solve gives ``y``
+    (docs/strict_inputs.md derives it). For one common K_I it is ``P b / (1 + K_I)``."""
+    M = (P * (1.0 + K_I)) @ P + np.eye(P.shape[0]) - P
+    return P @ np.linalg.solve(M, P @ b)
 
 
 def _finite(*arrays) -> bool:
@@ -461,10 +477,12 @@ class AdaptiveController:
         """``(F_Ic, e_I)`` from the measured internal force F_I (m, n): (33) or the filtered
         law, with ``e_I = F_Id - F_I`` (F_Id projected onto the internal forces).
 
-        ``filtered``: ``F_Ic(k) = F_Ic(k-1) + (I + K_I)^-1 (F_Id + K_I e_I(k) - F_Ic(k-1))``.
-        Its fixed point is the paper's (33) solved with ``F_I = F_Ic + w``; in the sampled
-        loop (where ``F_I(k+1) = F_Ic(k) + w``) it reaches it in one step for any K_I >= 0,
-        while (33) multiplies the error by ``-K_I`` every step.
+        ``filtered``: ``F_Ic(k) = F_Ic(k-1) + (I + K_I)_P^-1 (F_Id + K_I e_I(k) - F_Ic(k-1))``
+        with ``(I + K_I)_P^-1`` the inverse of ``I + K_I`` on the internal forces
+        (:func:`internal_force_solve`; for one common K_I simply ``1 / (1 + K_I)``). Its fixed
+        point is the paper's (33) solved with ``F_I = F_Ic + w``; in the sampled loop (where
+        ``F_I(k+1) = F_Ic(k) + w``) it reaches it in one step for any K_I >= 0, while (33)
+        multiplies the error by ``-K_I`` every step.
         """
         g = self.gains
         F_Id = P @ g.F_Id.ravel()
@@ -473,8 +491,11 @@ class AdaptiveController:
         if g.law == "paper":
             return (P @ paper).reshape(F_I.shape), e_I.reshape(F_I.shape)
         prev = self._F_Ic_prev.ravel()
-        return (P @ (prev + (paper - prev) / (1.0 + g.K_I))).reshape(F_I.shape), \
-            e_I.reshape(F_I.shape)
+        if g.uniform_K_I:
+            step = (paper - prev) / (1.0 + g.K_I)
+        else:
+            step = internal_force_solve(P, g.K_I, paper - prev)
+        return (P @ (prev + step)).reshape(F_I.shape), e_I.reshape(F_I.shape)
 
     def step(self, meas: Measurement) -> ControlOutput:
         """One sampled-data control step: the torque to hold over the next period, then the

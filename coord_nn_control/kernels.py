@@ -325,12 +325,32 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
         for j in range(n):
             flat[n * i + j] = F_Id[i, j]
     _matvec(P, flat, F_Id_int)
+    uniform = True
     for l in range(mn):
+        uniform = uniform and K_I[l] == K_I[0]
         e_l = F_Id_int[l] - F_I_flat[l]
         paper = F_Id_int[l] + K_I[l] * e_l
         prev = F_Ic_prev[l // n, l % n]
         flat[l] = paper if paper_law else prev + (paper - prev) / (1.0 + K_I[l])
         F_I[l // n, l % n], e_I[l // n, l % n] = F_I_flat[l], e_l
+    if not (paper_law or uniform):
+        # per-component K_I: the step is (P (I + K_I) P)^+ (paper - prev), as
+        # controller.internal_force_solve
+        for l in range(mn):
+            flat[l] = F_Id_int[l] + K_I[l] * (F_Id_int[l] - F_I_flat[l]) \
+                - F_Ic_prev[l // n, l % n]
+        M, d = np.empty((mn, mn)), np.empty(mn)
+        _matvec(P, flat, d)
+        for a in range(mn):
+            for b in range(mn):
+                acc = 0.0
+                for c in range(mn):
+                    acc += P[a, c] * (1.0 + K_I[c]) * P[c, b]
+                M[a, b] = acc + (1.0 if a == b else 0.0) - P[a, b]
+        y = np.linalg.solve(M, d)
+        _matvec(P, y, d)
+        for l in range(mn):
+            flat[l] = F_Ic_prev[l // n, l % n] + d[l]
     F_Ic_flat, F = np.empty(mn), np.empty(mn)
     _matvec(P, flat, F_Ic_flat)
     _matvec(pinv_T, u_M, F)

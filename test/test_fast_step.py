@@ -116,6 +116,7 @@ def test_section5_controller_at_200_nodes():
 
 @pytest.mark.parametrize("overrides", [
     {"internal_force_law": "paper", "K_I": [0.5]},
+    {"K_I": [0.8, 0.8, 0.8, 5.0, 5.0, 5.0]},
     {"adapt": False},
     {"boundary_layer": 0.05, "gamma_C": 3.0},
     {"network_input": "joints"},
@@ -125,7 +126,7 @@ def test_section5_controller_at_200_nodes():
     {"adaptation_robustness": "e_modification", "e_modification_gain": 0.5},
     {"adaptation_robustness": "projection", "weight_bound": [0.01]},
     {"adaptation_robustness": "dead_zone", "dead_zone": 0.8},
-], ids=["paper-law", "no-adaptation", "boundary-layer", "joint-inputs", "zero-weights",
+], ids=["paper-law", "per-component-K_I", "no-adaptation", "boundary-layer", "joint-inputs", "zero-weights",
         "torque-limits", "sigma", "e-modification", "projection", "dead-zone"])
 def test_variants(overrides):
     ctrl, outs = run_twins({**SMALL, **overrides}, 0.15)
