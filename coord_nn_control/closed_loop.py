@@ -29,7 +29,9 @@ DIVERGENCE_FORCE = 1e6
 class RunLog:
     """Time series of one run (row k at time t[k]); ``models`` rows are
     (D_M, D^_M, C_M, C^_M, G_M, G^_M), whose Frobenius norms :meth:`arrays` gives as
-    ``norms``."""
+    ``norms``; ``safety`` holds every step's :class:`~coord_nn_control.safety.SafetyReport`
+    (the continuous loop has no guards: default reports). ``interrupted``: SIGINT or SIGTERM
+    ended the run early (the log holds the part that ran)."""
 
     t: list = field(default_factory=list)
     x_o: list = field(default_factory=list)
@@ -41,8 +43,10 @@ class RunLog:
     e_I: list = field(default_factory=list)
     models: list = field(default_factory=list)
     weight_norm: list = field(default_factory=list)
+    safety: list = field(default_factory=list)
     diverged_at: float | None = None
     error: str | None = None
+    interrupted: bool = False
     wall_time_s: float = 0.0
 
     def add(self, chain: ClosedChain, t: float, out, weight_norm: float,
@@ -58,13 +62,25 @@ class RunLog:
         self.tau.append(out.tau), self.F_I.append(out.F_I), self.e_I.append(out.e_I)
         self.models.append((model.D_M, est.D, model.C_M, est.C, model.G_M, est.G))
         self.weight_norm.append(weight_norm)
+        self.safety.append(out.safety)
+
+    def first_fault(self) -> dict | None:
+        """The first fault any step reported (kind, time, message), or None."""
+        for report in self.safety:
+            if report.faults:
+                return report.faults[0].as_dict()
+        return None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The series as arrays."""
+        """The series as arrays; the safety reports as ``holding``, ``speed``, ``clamped``
+        and ``rate_limited`` per step."""
         names = ("t", "x_o", "dx_o", "x_d", "dx_d", "tau", "F_I", "e_I", "weight_norm")
-        out = {k: np.asarray(getattr(self, k), dtype=float) for k in names}
-        k = len(self.models)
-        out["norms"] = np.stack([np.linalg.norm(np.asarray([row[c] for row in self.models],
+        # an interrupt may have come in the middle of add(): the complete rows only
+        k = min(len(self.models), len(self.safety), *(len(getattr(self, n)) for n in names))
+        out = {n: np.asarray(getattr(self, n)[:k], dtype=float) for n in names}
+        for key in ("holding", "speed", "clamped", "rate_limited"):
+            out[key] = np.array([float(getattr(r, key)) for r in self.safety[:k]])
+        out["norms"] = np.stack([np.linalg.norm(np.asarray([row[c] for row in self.models[:k]],
                                                            dtype=float).reshape(k, -1), axis=1)
                                  for c in range(6)], axis=1) if k else np.empty(0)
         return out
@@ -90,7 +106,9 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
                 label: str = "run", progress: bool = False) -> RunLog:
     """Sampled-data loop of ``duration`` seconds at the controller's period.
 
-    The first measurement carries the wrenches under zero torque (nothing applied yet)."""
+    The first measurement carries the wrenches under zero torque (nothing applied yet).
+    A KeyboardInterrupt ends the run early with ``interrupted`` set (the steps so far
+    kept)."""
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
     log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
     s = chain.state(x0, dx0)
@@ -113,6 +131,8 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
             tick(k)
     except CoordSimError as exc:
         log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
+    except KeyboardInterrupt:
+        log.interrupted = True
     log.wall_time_s = time.perf_counter() - start
     return log
 
@@ -147,7 +167,8 @@ def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np
 def run_continuous(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: float,
                    label: str = "run", progress: bool = False) -> RunLog:
     """Continuous-time loop: plant and weights integrated together by RK4 at the
-    controller's period, the law evaluated at every stage."""
+    controller's period, the law evaluated at every stage (a KeyboardInterrupt ends it
+    early, as :func:`run_sampled`)."""
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
     log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
     layout = ctrl.weights
@@ -180,6 +201,8 @@ def run_continuous(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, durati
             tick(k)
     except CoordSimError as exc:
         log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
+    except KeyboardInterrupt:
+        log.interrupted = True
     if adaptive:
         ctrl.weights = weights_of(z)
     log.wall_time_s = time.perf_counter() - start

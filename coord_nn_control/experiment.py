@@ -4,7 +4,10 @@
         [--params FILE] [--duration S] [--loop sampled|continuous]
 
 ``--case all`` runs every case. Writes ``DIR/CASE/*.png`` and ``DIR/CASE/summary.json``, and
-``DIR/summary.json`` and ``DIR/comparison.md`` over the cases run.
+``DIR/summary.json`` and ``DIR/comparison.md`` over the cases run. Bad input (the parameter
+file, ``--duration``, ``--out``) is found before any run: one line, exit status 2. SIGINT or
+SIGTERM stops the running case: the summaries and figures of what ran are written (that case
+with ``status: interrupted``) and the exit status is 130.
 """
 from __future__ import annotations
 
@@ -15,11 +18,14 @@ from typing import Any, Mapping
 
 from coord_nn_control.closed_loop import RunLog, run_continuous, run_sampled
 from coord_nn_control.controller import build_controller
+from coord_nn_control.inputs import (EXIT_INTERRUPTED, Interrupted, StopRequest, check_run, fail,
+                                     output_directory)
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
-from coord_nn_control.report import figures_of_merit, write_case, write_comparison
+from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, run_status,
+                                     safety_summary, status_line, write_case, write_comparison)
 from coord_sim.params import SIM_PARAMS, build_chain, sim_params
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
-from msg_config.schema import ParamSet, load_node_parameters
+from msg_config.parameter_file import DEFAULT_PARAMETER_FILE, load_node_parameters
+from msg_config.schema import ParameterError, ParamSet
 
 SIM_NAMES = {p.name for p in SIM_PARAMS}
 CONTROLLER_NAMES = {p.name for p in CONTROLLER_PARAMS}
@@ -65,9 +71,14 @@ def run_case(case: str, sim: ParamSet, ctrl_overrides: Mapping[str, Any], loop: 
     runner = run_sampled if loop == "sampled" else run_continuous
     T = sim.duration if duration is None else duration
     log = runner(chain, ctrl, sim.initial_pose, sim.initial_velocity, T, case, progress)
-    summary = {"case": case, "note": CASE_NOTES[case], "loop": loop,
-               **figures_of_merit(log.arrays()), "wall_time_s": log.wall_time_s,
-               "diverged_at": log.diverged_at, "error": log.error, **info,
+    arrays = log.arrays()
+    safety = safety_summary(arrays, log.first_fault())
+    status = run_status(safety, log.interrupted,
+                        log.diverged_at is not None or log.error is not None)
+    summary = {"case": case, "note": CASE_NOTES[case], "loop": loop, "status": status,
+               **safety, **figures_of_merit(arrays), "wall_time_s": log.wall_time_s,
+               "diverged_at": log.diverged_at, "error": log.error,
+               "metric_definitions": METRIC_DEFINITIONS, **info,
                "simulator_parameters": sim.as_dict(), "controller_parameters": p.as_dict()}
     return log, summary
 
@@ -85,18 +96,39 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in cases if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {unknown}; choose from {list(CASES)}")
-    sim, ctrl = load_parameters(args.params)
-    summaries = {}
-    for case in cases:
-        print(f"{case}: running {args.loop} loop", file=sys.stderr, flush=True)
-        log, summary = run_case(case, sim, ctrl, args.loop, args.duration, progress=True)
-        write_case(args.out / case, log.arrays(), summary, case)
-        summaries[case] = summary
-        print(f"{case}: rms_e_o_tail={summary['rms_e_o_tail']:.3e} m, "
-              f"rms_e_I={summary['rms_e_I']:.3e} N, wall {summary['wall_time_s']:.1f} s",
+    prog = "experiment"
+    try:
+        sim, ctrl = load_parameters(args.params)
+        duration = check_run(sim, ctrl, {c: CASES[c] for c in cases}, args.duration)
+        output_directory(args.out)
+    except ParameterError as exc:
+        return fail(prog, exc)
+    stop = StopRequest()
+    summaries: dict[str, dict] = {}
+    try:
+        for case in cases:
+            print(f"{case}: running {args.loop} loop", file=sys.stderr, flush=True)
+            log, summary = run_case(case, sim, ctrl, args.loop, duration, progress=True)
+            stop.hold()                      # the case's files are written whatever comes
+            write_case(args.out / case, log.arrays(), summary, case)
+            summaries[case] = summary
+            note = status_line(summary)
+            print(f"{case}: rms_e_xy_tail={summary.get('rms_e_xy_tail', float('nan')):.3e} m, "
+                  f"rms_e_theta_tail={summary.get('rms_e_theta_tail', float('nan')):.3e} rad, "
+                  f"rms_e_I={summary.get('rms_e_I', float('nan')):.3e} N, "
+                  f"wall {summary['wall_time_s']:.1f} s" + (f"; {note}" if note else ""),
+                  file=sys.stderr, flush=True)
+            if log.interrupted or stop.requested:
+                raise Interrupted(stop.requested or "SIGINT")
+            stop.raise_at_once = True
+    except Interrupted:
+        stop.hold()
+        print(f"{prog}: interrupted; the summaries of what ran are in {args.out}",
               file=sys.stderr, flush=True)
-    print(write_comparison(args.out, summaries))
-    return 0
+    finally:
+        print(write_comparison(args.out, summaries))
+        stop.restore()
+    return EXIT_INTERRUPTED if stop.requested else 0
 
 
 if __name__ == "__main__":

@@ -22,23 +22,91 @@ def _rms(v: np.ndarray) -> float:
     return float(np.sqrt(np.mean(v**2))) if v.size else float("nan")
 
 
+#: What the summary's tracking metrics are (written into every summary beside them).
+METRIC_DEFINITIONS = {
+    "e_xy": "position error |(x_d - x_o, y_d - y_o)|, m",
+    "e_theta": "angle error |theta_d - theta_o|, rad",
+    "de_xy": "velocity error |(x_d' - x_o', y_d' - y_o')|, m/s",
+    "de_theta": "angular velocity error |theta_d' - theta_o'|, rad/s",
+    "e_o": "norm of (x, y, theta) errors: metres and radians added (kept for comparison "
+           "with earlier results; use e_xy and e_theta)",
+    "de_o": "norm of the (x', y', theta') errors: m/s and rad/s added",
+    "e_I": "internal-force error |F_Id - F_I|, N and N m added",
+    "tail": "the second half of the run (t >= duration / 2)",
+}
+
+
 def figures_of_merit(a: dict[str, np.ndarray]) -> dict[str, float]:
-    """The summary numbers of a run: norms of the errors over the run and its second half."""
+    """The summary numbers of a run: the errors (:data:`METRIC_DEFINITIONS`) over the run
+    and its second half (rms and max), the torque and weight norms."""
     t = a["t"]
-    e = np.linalg.norm(a["x_d"] - a["x_o"], axis=1)
-    de = np.linalg.norm(a["dx_d"] - a["dx_o"], axis=1)
-    e_I = np.linalg.norm(a["e_I"].reshape(len(t), -1), axis=1)
-    tail = t >= t[-1] / 2 if t.size else t.astype(bool)
-    return {
-        "duration_s": float(t[-1]) if t.size else 0.0,
-        "rms_e_o": _rms(e), "max_e_o": float(e.max()), "rms_e_o_tail": _rms(e[tail]),
-        "rms_de_o": _rms(de), "rms_de_o_tail": _rms(de[tail]),
-        "rms_e_I": _rms(e_I), "max_e_I": float(e_I.max()), "rms_e_I_tail": _rms(e_I[tail]),
+    if not t.size:
+        return {"duration_s": 0.0}
+    err, derr = a["x_d"] - a["x_o"], a["dx_d"] - a["dx_o"]
+    series = {"e_xy": np.hypot(err[:, 0], err[:, 1]), "e_theta": np.abs(err[:, 2]),
+              "e_o": np.linalg.norm(err, axis=1),
+              "de_xy": np.hypot(derr[:, 0], derr[:, 1]), "de_theta": np.abs(derr[:, 2]),
+              "de_o": np.linalg.norm(derr, axis=1),
+              "e_I": np.linalg.norm(a["e_I"].reshape(len(t), -1), axis=1)}
+    tail = t >= t[-1] / 2
+    out: dict[str, float] = {"duration_s": float(t[-1])}
+    for name, v in series.items():
+        out[f"rms_{name}"] = _rms(v)
+        out[f"max_{name}"] = float(v.max()) if v.size else float("nan")
+        out[f"rms_{name}_tail"] = _rms(v[tail])
+    out.update({
         "max_abs_tau": float(np.abs(a["tau"]).max()),
         "weight_norm_initial": float(a["weight_norm"][0]),
         "weight_norm_final": float(a["weight_norm"][-1]),
         "weight_norm_max": float(a["weight_norm"].max()),
-    }
+    })
+    return out
+
+
+#: The values of a summary's ``status``, from the worst down.
+STATUSES = ("interrupted", "diverged", "fault", "held", "ok")
+
+
+def safety_summary(a: dict[str, np.ndarray], first_fault: dict | None = None) -> dict[str, Any]:
+    """What the guards did over a run, from the per-step ``holding``, ``speed``, ``clamped``
+    and ``rate_limited`` series: hold episodes and time, torque elements clamped, rate-limit
+    hits, slowdown time (reference clock below full speed, not holding), the first fault."""
+    t = a["t"]
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    holding = a.get("holding", np.zeros(t.size)) > 0
+    speed = a.get("speed", np.ones(t.size))
+    starts = int(np.count_nonzero(holding[1:] & ~holding[:-1]) + (holding[0] if t.size else 0))
+    return {"holds": starts, "hold_time_s": float(np.count_nonzero(holding) * dt),
+            "torque_clamps": int(a.get("clamped", np.zeros(0)).sum()),
+            "rate_limit_hits": int(a.get("rate_limited", np.zeros(0)).sum()),
+            "slowdown_time_s": float(np.count_nonzero((speed < 1.0) & ~holding) * dt),
+            "first_fault": first_fault}
+
+
+def run_status(safety: dict[str, Any], interrupted: bool = False, diverged: bool = False) -> str:
+    """``interrupted`` (stopped by a signal), ``diverged`` (the run blew up or the simulation
+    failed), ``fault`` (a guard reported a fault), ``held`` (the safe hold acted without a
+    fault of the controller's) or ``ok``."""
+    if interrupted:
+        return "interrupted"
+    if diverged:
+        return "diverged"
+    if safety.get("first_fault"):
+        return "fault"
+    return "held" if safety.get("holds") else "ok"
+
+
+def status_line(summary: dict[str, Any]) -> str:
+    """The console's words on a run that was not ``ok`` (empty for ``ok``)."""
+    status = summary.get("status", "ok")
+    if status == "ok":
+        return ""
+    fault = summary.get("first_fault")
+    why = (f"; first fault {fault['kind']} at t = {fault['t']:.3f} s: {fault['message']}"
+           if fault else "")
+    more = (f"; {summary['holds']} hold(s), {summary['torque_clamps']} torque clamps, "
+            f"{summary['rate_limit_hits']} rate-limit hits" if "holds" in summary else "")
+    return f"status {status.upper()}" + why + more
 
 
 def _save(fig, path: Path) -> None:
@@ -107,26 +175,30 @@ def write_json(path: Path, data: Any) -> None:
     path.write_text(json.dumps(data, indent=2, default=default) + "\n")
 
 
-COLUMNS = ("rms_e_o", "max_e_o", "rms_e_o_tail", "rms_de_o_tail", "rms_e_I", "max_e_I",
-           "max_abs_tau", "weight_norm_final", "wall_time_s")
+COLUMNS = ("rms_e_xy_tail", "max_e_xy", "rms_e_theta_tail", "max_e_theta", "rms_de_xy_tail",
+           "rms_e_I", "max_e_I", "max_abs_tau", "weight_norm_final", "wall_time_s")
 
 
 def comparison_table(summaries: dict[str, dict[str, Any]]) -> str:
-    """Markdown table of the cases' figures of merit."""
-    rows = ["| case | " + " | ".join(COLUMNS) + " | note |",
-            "|---|" + "---|" * (len(COLUMNS) + 1)]
+    """Markdown table of the cases' status and figures of merit (e_xy in m, e_theta in rad;
+    :data:`METRIC_DEFINITIONS`)."""
+    rows = ["| case | status | " + " | ".join(COLUMNS) + " | note |",
+            "|---|---|" + "---|" * (len(COLUMNS) + 1)]
     for name, s in summaries.items():
         cells = [f"{s[c]:.4g}" if isinstance(s.get(c), (int, float)) else "-" for c in COLUMNS]
         note = s.get("error") or (f"diverged at t={s['diverged_at']:.3f} s"
                                   if s.get("diverged_at") is not None else "")
-        rows.append(f"| {name} | " + " | ".join(cells) + f" | {note} |")
+        rows.append(f"| {name} | {s.get('status', '-')} | " + " | ".join(cells)
+                    + f" | {note or status_line(s)} |")
     return "\n".join(rows) + "\n"
 
 
 def write_case(out: Path, arrays: dict[str, np.ndarray], summary: dict[str, Any],
                title: str) -> None:
-    """A case's figures and ``summary.json`` (with the figures' names) in ``out``."""
-    summary["figures"] = plot_run(arrays, out, title)
+    """A case's figures and ``summary.json`` (with the figures' names) in ``out`` (no
+    figures for a run interrupted before its second step)."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary["figures"] = plot_run(arrays, out, title) if len(arrays["t"]) > 1 else []
     write_json(out / "summary.json", summary)
 
 

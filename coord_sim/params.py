@@ -77,8 +77,40 @@ def per_arm(p: ParamSet, name: str, width: int, m: int) -> np.ndarray:
     return values.reshape(m, width)
 
 
+#: Joint angles q2, q3 at which the arms' inertia matrices are checked (D_i depends on them
+#: only): every 10 degrees of the full turn.
+INERTIA_GRID = np.linspace(-math.pi, math.pi, 37)
+
+
+def check_inertia(arm, name: str) -> None:
+    """Raise InvalidInputError unless ``arm``'s inertia matrix D_i(q) is positive definite at
+    every (q2, q3) of :data:`INERTIA_GRID` (a planar arm's D_i does not depend on q1)."""
+    grid = [(a, b) for a in INERTIA_GRID for b in INERTIA_GRID]
+    smallest = np.linalg.eigvalsh(np.array([arm.inertia_matrix(np.array([0.0, a, b]))
+                                            for a, b in grid]))[:, 0]
+    k = int(np.argmin(smallest))
+    worst = (float(smallest[k]), *grid[k])
+    if not worst[0] > 0:
+        raise InvalidInputError(f"{name}: the arm's inertia matrix D_i is not positive definite "
+                                f"(smallest eigenvalue {worst[0]:.3g} at q2 = {worst[1]:.2f}, "
+                                f"q3 = {worst[2]:.2f} rad): masses and inertias must be positive")
+
+
+def check_paper_p(P: np.ndarray, name: str) -> None:
+    """Raise InvalidInputError unless every arm's p1..p6 (inertia terms, kg m^2) are positive
+    and D_i(q) of :class:`PaperArm` is positive definite over the joint space."""
+    for i, row in enumerate(np.atleast_2d(P)):
+        bad = [f"p{j + 1} = {v:g}" for j, v in enumerate(row[:6]) if not v > 0]
+        if bad:
+            raise InvalidInputError(f"{name} (arm {i + 1}): {', '.join(bad)}: the inertia "
+                                    f"terms p1..p6 must be positive")
+        check_inertia(PaperArm(row), f"{name} (arm {i + 1})")
+
+
 def build_chain(p: ParamSet) -> ClosedChain:
-    """The closed chain described by simulator parameters ``p``."""
+    """The closed chain described by simulator parameters ``p``, after the physical checks:
+    positive masses and inertias (every arm's D_i positive definite over the joint space),
+    grasp points away from the object's centre."""
     bases = np.asarray(p.arm_bases, dtype=float)
     if bases.size < 4 or bases.size % 2:
         raise InvalidInputError(f"arm_bases: need (x, y) for at least 2 arms, got {bases.size}")
@@ -90,16 +122,26 @@ def build_chain(p: ParamSet) -> ClosedChain:
     lengths = per_arm(p, "link_lengths", 3, m)
     points = per_arm(p, "grasp_points", 2, m)
     angles = per_arm(p, "grasp_angles", 1, m)[:, 0]
+    offsets = np.hypot(points[:, 0], points[:, 1])
+    if not np.all(offsets > 0):
+        raise InvalidInputError(f"grasp_points: arm {int(np.argmin(offsets)) + 1} grasps the "
+                                f"object at its centre; every grasp offset must be positive")
     if p.arm_model == "paper":
         P = per_arm(p, "paper_p", 9, m)
+        check_paper_p(P, "paper_p")
         arms = [PaperArm(P[i], lengths[i], bases[i], int(elbows[i]), p.gravity, p.coriolis)
                 for i in range(m)]
     else:
         masses, coms, inertias = (per_arm(p, k, 3, m)
                                   for k in ("link_masses", "link_coms", "link_inertias"))
+        if not np.all(inertias > 0):
+            raise InvalidInputError(f"link_inertias: {inertias.ravel().tolist()}: every link "
+                                    f"inertia must be positive")
         arms = [PhysicalArm([Link(masses[i, j], lengths[i, j], coms[i, j], inertias[i, j])
                              for j in range(3)], bases[i], int(elbows[i]), p.gravity)
                 for i in range(m)]
+        for i, arm in enumerate(arms):
+            check_inertia(arm, f"arm {i + 1} (physical model)")
     obj = RigidObject(p.object_mass, p.object_inertia,
                       [Grasp(tuple(points[i]), float(angles[i])) for i in range(m)], p.gravity)
     return ClosedChain(arms, obj, p.min_singular_value)

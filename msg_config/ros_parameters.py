@@ -10,7 +10,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 
-from msg_config.schema import Param, ParameterError, ParamSet
+from msg_config.schema import Param, ParameterError, ParamSet, integer_for_float
 
 _TYPES = {"bool": ParameterType.PARAMETER_BOOL, "int": ParameterType.PARAMETER_INTEGER,
           "float": ParameterType.PARAMETER_DOUBLE, "str": ParameterType.PARAMETER_STRING,
@@ -53,5 +53,7 @@ def declare_table(node: Node, table: tuple[Param, ...]) -> ParamSet:
         try:
             values[p.name] = node.declare_parameter(p.name, p.default, descriptor(p)).value
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            if p.kind.startswith("float") and "of type 'INTEGER" in str(exc):
+                raise ParameterError(integer_for_float(p.name)) from None
             raise ParameterError(f"{p.name}: {exc}") from None
     return ParamSet(table, values)

@@ -5,10 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Iterable, Mapping
-
-import yaml
 
 
 class ParameterError(ValueError):
@@ -117,19 +114,11 @@ class ParamSet(Mapping):
         return dict(self._values)
 
 
-def load_parameters(path: str | Path, node_name: str) -> dict[str, Any]:
-    """The ``ros__parameters`` of ``node_name`` in a ROS 2 parameter YAML file."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"parameter file {path} not found") from None
-    except yaml.YAMLError as exc:
-        raise ParameterError(f"parameter file {path} is not valid YAML: {exc}") from None
-    section = (data or {}).get(node_name, {})
-    if not isinstance(section, dict) or not isinstance(section.get("ros__parameters", {}), dict):
-        raise ParameterError(f"{path}: '{node_name}' has no ros__parameters mapping")
-    return dict(section.get("ros__parameters", {}))
+def integer_for_float(name: str) -> str:
+    """The one message for a YAML integer given for a float parameter (files and nodes)."""
+    return (f"{name}: an integer where a float is expected; write it with a decimal point "
+            f"(20.0, not 20; [20.0, 20.0], not [20, 20]): ROS 2 types a parameter by its YAML "
+            f"form, so the nodes refuse it")
 
 
 def namespace_prefix(namespace: str | None) -> str:
@@ -142,14 +131,6 @@ def node_section(node_name: str, namespace: str | None = None) -> str:
     """The key of node ``node_name``'s section in a parameter file: its name, or under a
     namespace its fully qualified name (a plain ``simulator:`` section is ``/simulator``'s)."""
     return f"{namespace_prefix(namespace)}/{node_name}" if namespace else node_name
-
-
-def load_node_parameters(path: str | Path, node_name: str,
-                         namespace: str | None = None) -> dict[str, Any]:
-    """What a node called ``node_name`` (under ``namespace``) reads from a ROS 2 parameter
-    file: the ``/**`` section (every node) overridden by the node's own section."""
-    return {**load_parameters(path, "/**"),
-            **load_parameters(path, node_section(node_name, namespace))}
 
 
 def markdown_table(table: tuple[Param, ...]) -> str:

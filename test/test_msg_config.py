@@ -11,7 +11,8 @@ from coord_sim.params import sim_params
 from msg_config import topics as T
 from msg_config.parameter_file import (DEFAULT_PARAMETER_FILE, default_parameters,
                                        load_node_parameters, write_default_parameter_file)
-from msg_config.schema import ParameterError, load_parameters
+from msg_config.parameter_file import read_parameter_file
+from msg_config.schema import ParameterError
 
 NAMES = T.joint_names(2, 3)
 RNG = np.random.default_rng(0)
@@ -112,7 +113,7 @@ def test_parameter_file_equals_the_tables(tmp_path):
     assert yaml.safe_load(DEFAULT_PARAMETER_FILE.read_text()) == default_parameters()
     path = write_default_parameter_file(tmp_path / "p.yaml")
     assert path.read_text() == DEFAULT_PARAMETER_FILE.read_text()
-    assert set(load_parameters(path, "/**")) == {p.name for p in SHARED_PARAMS}
+    assert set(read_parameter_file(path)["/**"]) == {p.name for p in SHARED_PARAMS}
     assert sim_params(load_node_parameters(path, "simulator")) == sim_params()
     assert controller_params(load_node_parameters(path, "controller")) == controller_params()
 
