@@ -35,17 +35,30 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
-from coord_nn_control.report import figures_of_merit, write_case, write_comparison
+from coord_nn_control.inputs import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Interrupted, StopRequest,
+                                     check_run, fail, output_directory)
+from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, run_status,
+                                     safety_summary, status_line, write_case, write_comparison)
 from coord_sim.params import build_chain
 from msg_config import topics as T
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+from msg_config.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
 from msg_config.recording import TopicRecorder, read_messages
 from msg_config.recording import summary as recording_summary
 from msg_config.schema import ParameterError, ParamSet, namespace_prefix, node_section
 
 NODES = {"simulator": "coord_sim.node", "controller": "coord_nn_control.node"}
+
+
+class NodeFailure(RuntimeError):
+    """A node ended or failed to start; ``code`` is its exit status (2: invalid
+    parameters), the message says why (from its log)."""
+
+    def __init__(self, name: str, code: int | None, message: str):
+        super().__init__(message)
+        self.name, self.code = name, code
 
 
 def graph_topics(m: int) -> list[tuple[str, type]]:
@@ -75,8 +88,8 @@ def case_parameter_file(base: Path, case: str, sim: ParamSet, out: Path,
     """The base file with the case's controller overrides, the run length and mode, and
     ``use_sim_time`` for every node; under ``namespace`` the node sections are keyed by the
     nodes' fully qualified names (a plain ``simulator:`` section is only ``/simulator``'s)."""
-    data = {node_section(key, namespace) if key in NODES else key: section
-            for key, section in yaml.safe_load(base.read_text()).items()}
+    data = {node_section(key, namespace) if key in NODES else key: {"ros__parameters": values}
+            for key, values in read_parameter_file(base).items()}
     data.setdefault("/**", {}).setdefault("ros__parameters", {})["use_sim_time"] = True
     sim_section = data.setdefault(node_section("simulator", namespace), {}).setdefault(
         "ros__parameters", {})
@@ -140,14 +153,37 @@ def stop_processes(procs: dict[str, subprocess.Popen], logs: Iterable) -> dict[s
     return codes
 
 
+def node_failure(name: str, out: Path, code: int | None) -> str:
+    """Why node ``name`` ended: its exit status and the last line of its log (the invalid
+    parameter, or the error), so the user need not open the log."""
+    try:
+        lines = [line.strip() for line in (out / f"{name}.log").read_text(
+            errors="replace").splitlines() if line.strip()]
+    except OSError:
+        lines = []
+    said = next((line for line in reversed(lines) if "invalid parameters" in line),
+                lines[-1] if lines else "")
+    status = f"exited with {code}" if code is not None else "did not come up"
+    return f"the {name} {status}" + (f": {said}" if said else "") + \
+        f" (log: {out / name}.log)"
+
+
+def _check_stop(stop: StopRequest | None) -> None:
+    """Raise Interrupted at a point where the recording is consistent, if a signal came."""
+    if stop is not None:
+        stop.check()
+
+
 def run_graph(params_file: Path, out: Path, m: int, timeout: float,
-              namespace: str | None = None) -> dict[str, Any]:
+              namespace: str | None = None, stop: StopRequest | None = None) -> dict[str, Any]:
     """Start both nodes from ``params_file`` (under ``namespace`` if given), record the graph
     to ``out/run.mcap`` until the simulator exits; returns the wall time (with start-up) and
-    the run time (from the first state), exit codes and the recording's summary."""
+    the run time (from the first state), exit codes and the recording's summary. With
+    ``stop``, a signal ends the run between two spins (Interrupted, after the nodes are
+    stopped and the recording closed)."""
     out.mkdir(parents=True, exist_ok=True)
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     recorder_node = Node("recorder", context=context,
                          cli_args=["--ros-args", *namespace_arguments(namespace)],
                          parameter_overrides=[Parameter("use_sim_time", value=True)])
@@ -173,23 +209,28 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
                                                  ros_args=ros_args[name])
             while not recorder.matched(topics):
                 executor.spin_once(timeout_sec=0.05)
+                _check_stop(stop)
                 if procs[name].poll() is not None or time.perf_counter() - start > timeout:
-                    raise RuntimeError(f"the {name} did not come up; see {out / name}.log")
+                    raise NodeFailure(name, procs[name].poll(),
+                                      node_failure(name, out, procs[name].poll()))
         first_state = None
         states = recorder_node.resolve_topic_name(T.JOINT_STATES)
         while procs["simulator"].poll() is None:
             executor.spin_once(timeout_sec=0.05)
+            _check_stop(stop)
             if first_state is None and recorder.counts.get(states):
                 first_state = time.perf_counter()
             if time.perf_counter() - start > timeout:
                 raise TimeoutError(f"the run did not finish within {timeout} s")
             if procs["controller"].poll() is not None:
-                raise RuntimeError(f"the controller exited with {procs['controller'].returncode}"
-                                   f"; see {out / 'controller.log'}")
+                raise NodeFailure("controller", procs["controller"].returncode,
+                                  node_failure("controller", out,
+                                               procs["controller"].returncode))
         end = time.perf_counter()
         settle = time.perf_counter()
         while time.perf_counter() - settle < 0.5:          # the last command in flight
             executor.spin_once(timeout_sec=0.05)
+        _check_stop(stop)          # the simulator may have ended on the same signal
     finally:
         codes = stop_processes(procs, logs.values())
         recorder.close()
@@ -197,8 +238,8 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
         recorder_node.destroy_node()
         rclpy.try_shutdown(context=context)
     if codes["simulator"] != 0:
-        raise RuntimeError(f"the simulator exited with {codes['simulator']}; see "
-                           f"{out / 'simulator.log'}")
+        raise NodeFailure("simulator", codes["simulator"],
+                          node_failure("simulator", out, codes["simulator"]))
     return {"wall_time_s": end - start, "run_time_s": end - (first_state or start),
             "exit_codes": codes, "recording": recording_summary(out / "run.mcap")}
 
@@ -206,8 +247,9 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
 def recorded_run(path: Path, sim: ParamSet,
                  namespace: str | None = None) -> dict[str, np.ndarray]:
     """The run's arrays (as :meth:`RunLog.arrays`) from a recording of the graph under
-    ``namespace``: states by stamp, the controller's diagnostics and commands in order, true
-    model norms from the simulator's parameters."""
+    ``namespace``: states by stamp, the controller's diagnostics and commands in order (with
+    the guards' ``holding``, ``speed``, ``clamped``, ``rate_limited``), true model norms from
+    the simulator's parameters."""
     chain = build_chain(sim)
     m, n = chain.m, chain.n
     poses, twists, diags, commands = {}, {}, [], [[] for _ in range(m)]
@@ -234,7 +276,12 @@ def recorded_run(path: Path, sim: ParamSet,
         norms.append([np.linalg.norm(model.D_M), d["norm_D_hat"][0],
                       np.linalg.norm(model.C_M), d["norm_C_hat"][0],
                       np.linalg.norm(model.G_M), d["norm_G_hat"][0]])
+    def series(label: str, default: float) -> np.ndarray:
+        return np.array([d[label][0] if label in d else default for d in diags])
+
     return {"t": np.array([d["t"][0] for d in diags]), "x_o": x, "dx_o": dx,
+            "holding": series("holding", 0.0), "speed": series("speed", 1.0),
+            "clamped": series("clamped", 0.0), "rate_limited": series("rate_limited", 0.0),
             "x_d": x + np.array([d["e_o"] for d in diags]),
             "dx_d": dx + np.array([d["de_o"] for d in diags]),
             "tau": np.stack([np.array(c[:steps]) for c in commands], axis=1),
@@ -242,6 +289,44 @@ def recorded_run(path: Path, sim: ParamSet,
             "e_I": np.array([d["e_I"].reshape(m, n) for d in diags]),
             "norms": np.array(norms),
             "weight_norm": np.array([d["norm_weights"][0] for d in diags])}
+
+
+def recorded_fault(path: Path, namespace: str | None = None) -> dict | None:
+    """The first latched fault the controller reported on ``controller/status`` in a
+    recording (kind, time, message), or None."""
+    status = topic_name(T.CONTROLLER_STATUS, namespace)
+    for topic, _, msg in read_messages(path, native=True):
+        if topic != status:
+            continue
+        try:
+            fields = T.status_fields(msg)
+        except T.MessageError:
+            continue
+        if isinstance(fields.get("fault"), dict):
+            return fields["fault"]
+    return None
+
+
+def graph_summary(case: str, out: Path, run_sim: ParamSet, mode: str, info: dict[str, Any],
+                  params_file: Path, namespace: str | None,
+                  interrupted: bool = False) -> dict[str, Any]:
+    """The case's summary from its recording (also of a run that a signal stopped), with
+    its figures; the simulator's failure (``info["failure"]``) counts as diverged."""
+    arrays = recorded_run(out / "run.mcap", run_sim, namespace)
+    merit = figures_of_merit(arrays)
+    safety = safety_summary(arrays, recorded_fault(out / "run.mcap", namespace))
+    run_time = info.get("run_time_s") or float("nan")
+    summary = {"case": case, "note": CASE_NOTES[case], "loop": f"ros-graph-{mode}",
+               "status": run_status(safety, interrupted, bool(info.get("failure"))),
+               **safety, **merit, "error": info.get("failure"),
+               "wall_time_s": info.get("wall_time_s"), "run_time_s": run_time,
+               "steps_per_second": (len(arrays["t"]) - 1) / run_time,
+               "real_time_factor": merit["duration_s"] / run_time,
+               "metric_definitions": METRIC_DEFINITIONS,
+               "recording": recording_summary(out / "run.mcap"),
+               "parameter_file": str(params_file)}
+    write_case(out, arrays, summary, f"{case} (ROS graph)")
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -260,37 +345,65 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in cases if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {unknown}; choose from {list(CASES)}")
+    stop = StopRequest(raise_at_once=False)
     try:
-        sim, _ = load_parameters(args.params)
-    except ParameterError as exc:
-        ap.error(str(exc))
-    summaries = {}
+        try:
+            sim, ctrl = load_parameters(args.params)
+            check_run(sim, ctrl, {c: case_overrides(c, sim) for c in cases}, args.duration)
+            output_directory(args.out)
+        except ParameterError as exc:
+            return fail("launcher", exc)
+        return _run_cases(args, cases, sim, stop)
+    finally:
+        stop.restore()
+
+
+def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
+    """Run every case through the graph; on a signal, the summary of the part that ran
+    (status interrupted) and exit status 130; a node that fails ends the launcher with its
+    reason (2 if it refused its parameters)."""
+    summaries: dict[str, dict] = {}
+    code = 0
     for case in cases:
+        if stop.requested:
+            print(f"launcher: interrupted ({stop.requested}) before {case}", file=sys.stderr,
+                  flush=True)
+            break
         out = args.out / case
         out.mkdir(parents=True, exist_ok=True)
         print(f"{case}: running through the ROS graph ({args.mode})", file=sys.stderr,
               flush=True)
-        params_file = case_parameter_file(args.params, case, sim, out, args.duration, args.mode,
-                                          args.namespace)
+        params_file = case_parameter_file(args.params, case, sim, out, args.duration,
+                                          args.mode, args.namespace)
         run_sim, _ = load_parameters(params_file, args.namespace)
-        info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout,
-                         args.namespace)
-        arrays = recorded_run(out / "run.mcap", run_sim, args.namespace)
-        merit = figures_of_merit(arrays)
-        summary = {"case": case, "note": CASE_NOTES[case], "loop": f"ros-graph-{args.mode}",
-                   **merit, "wall_time_s": info["wall_time_s"],
-                   "run_time_s": info["run_time_s"],
-                   "steps_per_second": (len(arrays["t"]) - 1) / info["run_time_s"],
-                   "real_time_factor": merit["duration_s"] / info["run_time_s"],
-                   "recording": info["recording"], "parameter_file": str(params_file)}
-        write_case(out, arrays, summary, f"{case} (ROS graph)")
-        summaries[case] = summary
-        print(f"{case}: rms_e_o_tail={merit['rms_e_o_tail']:.3e} m, {len(arrays['t'])} steps "
-              f"in {info['run_time_s']:.1f} s ({summary['steps_per_second']:.0f} steps/s, "
-              f"{info['wall_time_s']:.1f} s with start-up)",
-              file=sys.stderr, flush=True)
+        interrupted, info = False, {}
+        try:
+            info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout,
+                             args.namespace, stop)
+        except Interrupted:
+            interrupted = True
+        except NodeFailure as exc:
+            if exc.code == EXIT_BAD_INPUT or not (out / "run.mcap").exists():
+                write_comparison(args.out, summaries)
+                return fail("launcher", exc)
+            info, code = {"failure": str(exc)}, 1
+        stop.hold()
+        if (out / "run.mcap").exists():
+            summary = graph_summary(case, out, run_sim, args.mode, info, params_file,
+                                    args.namespace, interrupted or stop.requested is not None)
+            summaries[case] = summary
+            note = status_line(summary)
+            print(f"{case}: rms_e_xy_tail={summary.get('rms_e_xy_tail', float('nan')):.3e} m, "
+                  f"rms_e_theta_tail={summary.get('rms_e_theta_tail', float('nan')):.3e} rad, "
+                  f"{len(summary.get('figures', []))} figures, "
+                  f"{summary['steps_per_second']:.0f} steps/s" + (f"; {note}" if note else ""),
+                  file=sys.stderr, flush=True)
+        if stop.requested:
+            print(f"launcher: interrupted ({stop.requested}); the summaries of what ran are in "
+                  f"{args.out}", file=sys.stderr, flush=True)
+            break
     print(write_comparison(args.out, summaries))
-    return 0
+    return EXIT_INTERRUPTED if stop.requested else code
 
 
 if __name__ == "__main__":

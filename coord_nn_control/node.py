@@ -45,6 +45,8 @@ at start (a rejected checkpoint is reported and the initial weights used), check
 """
 from __future__ import annotations
 
+import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
+
 import math
 import os
 import sys
@@ -442,7 +444,8 @@ class ControllerNode(ConfiguredNode):
             "F_Ic": out.F_Ic, "norm_D_hat": np.linalg.norm(est.D),
             "norm_C_hat": np.linalg.norm(est.C), "norm_G_hat": np.linalg.norm(est.G),
             "norm_weights": weights.norm() if weights is not None else 0.0,
-            "holding": safety.holding, "latched": safety.latched, "speed": safety.speed},
+            "holding": safety.holding, "latched": safety.latched, "speed": safety.speed,
+            "clamped": safety.clamped, "rate_limited": safety.rate_limited},
             self._m, self._n))
         self.last_output = out
 

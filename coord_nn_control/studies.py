@@ -11,6 +11,10 @@ loop (the paper: the error shrinks like (I + K_I)^-1); it switches the torque gu
 (``torque_limit``, ``torque_rate_limit`` 0), which would otherwise saturate the paper law's
 divergence. ``drift``: weight drift of the adaptive laws under measurement noise and a bounded
 disturbance torque, for each ``adaptation_robustness`` option (:data:`DRIFT_OPTIONS`).
+
+Bad input is found before any run (one line, exit status 2); SIGINT or SIGTERM stops the
+study, which writes its table, JSON and figure of the runs so far (``interrupted`` in the
+JSON) and exits 130.
 """
 from __future__ import annotations
 
@@ -25,8 +29,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from coord_nn_control.controller import Measurement, build_controller  # noqa: E402
-from coord_nn_control.experiment import load_parameters, run_case  # noqa: E402
+from coord_nn_control.experiment import CASES, load_parameters, run_case  # noqa: E402
+from coord_nn_control.inputs import (EXIT_INTERRUPTED, Interrupted, StopRequest,  # noqa: E402
+                                     check_duration, check_run, fail, output_directory)
 from coord_nn_control.params import controller_params  # noqa: E402
+from msg_config.schema import ParameterError  # noqa: E402
 from coord_nn_control.report import write_json  # noqa: E402
 from coord_sim.integrate import zoh_step  # noqa: E402
 from coord_sim.params import build_chain  # noqa: E402
@@ -46,24 +53,32 @@ def _table(header: list[str], rows: list[list]) -> str:
 def nodes_study(out: Path, nodes: list[int], duration: float | None, params) -> str:
     sim, ctrl = load_parameters(params)
     rows, results, fig, ax = [], {}, *plt.subplots(figsize=(7, 3.8))
-    for n in nodes:
-        for case in ("adaptive", "non-adaptive"):
-            print(f"nodes={n} {case}", file=sys.stderr, flush=True)
-            log, s = run_case(case, sim, ctrl, duration=duration, progress=True,
-                              extra={"nodes_D": n, "nodes_C": n, "nodes_G": n})
-            fit = s.get("fit", {})
-            rows.append([n, case, s["rms_e_o"], s["rms_e_o_tail"], s["rms_de_o_tail"],
-                         s["max_e_o"], fit.get("D", {}).get("val_rel_rms", float("nan")),
-                         fit.get("C", {}).get("val_rel_rms", float("nan")),
-                         fit.get("G", {}).get("val_rel_rms", float("nan")), s["wall_time_s"]])
-            results[f"{n}/{case}"] = {k: v for k, v in s.items()
-                                      if not k.endswith("_parameters")}
-            if case == "adaptive":
-                a = log.arrays()
-                ax.semilogy(a["t"], np.linalg.norm(a["x_d"] - a["x_o"], axis=1), lw=1,
-                            label=f"{n} nodes")
+    try:
+        for n in nodes:
+            for case in ("adaptive", "non-adaptive"):
+                print(f"nodes={n} {case}", file=sys.stderr, flush=True)
+                log, s = run_case(case, sim, ctrl, duration=duration, progress=True,
+                                  extra={"nodes_D": n, "nodes_C": n, "nodes_G": n})
+                fit = s.get("fit", {})
+                rows.append([n, case, s["status"], s.get("rms_e_xy_tail", np.nan),
+                             s.get("rms_e_theta_tail", np.nan), s.get("max_e_xy", np.nan),
+                             s.get("rms_de_xy_tail", np.nan),
+                             fit.get("D", {}).get("val_rel_rms", float("nan")),
+                             fit.get("C", {}).get("val_rel_rms", float("nan")),
+                             fit.get("G", {}).get("val_rel_rms", float("nan")),
+                             s["wall_time_s"]])
+                results[f"{n}/{case}"] = {k: v for k, v in s.items()
+                                          if not k.endswith("_parameters")}
+                if case == "adaptive":
+                    a = log.arrays()
+                    err = a["x_d"] - a["x_o"]
+                    ax.semilogy(a["t"], np.hypot(err[:, 0], err[:, 1]), lw=1,
+                                label=f"{n} nodes")
+                _stop_if_interrupted(s)
+    except Interrupted:
+        results["interrupted"] = True
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("|e_o| (m)")
+    ax.set_ylabel("|e_xy| (m)")
     ax.set_title("adaptive case: position error against nodes per network")
     ax.grid(alpha=0.3)
     ax.legend()
@@ -71,31 +86,46 @@ def nodes_study(out: Path, nodes: list[int], duration: float | None, params) -> 
     fig.savefig(out / "nodes_error.png", dpi=110)
     plt.close(fig)
     write_json(out / "nodes.json", results)
-    return _table(["nodes", "case", "rms_e_o", "rms_e_o_tail", "rms_de_o_tail", "max_e_o",
-                   "fit D rel", "fit C rel", "fit G rel", "wall_s"], rows)
+    return _table(["nodes", "case", "status", "rms_e_xy_tail (m)", "rms_e_theta_tail (rad)",
+                   "max_e_xy (m)", "rms_de_xy_tail (m/s)", "fit D rel", "fit C rel",
+                   "fit G rel", "wall_s"], rows)
+
+
+def _stop_if_interrupted(summary: dict) -> None:
+    """End a study after a run that a signal stopped (its row is kept)."""
+    if summary["status"] == "interrupted":
+        raise Interrupted("SIGINT")
 
 
 def ki_study(out: Path, gains: list[float], duration: float | None, params) -> str:
     sim, ctrl = load_parameters(params)
     rows, results = [], {}
     fig, ax = plt.subplots(figsize=(7, 4))
-    for loop in ("sampled", "continuous"):
-        for law in ("paper", "filtered"):
-            tails = []
-            for K_I in gains:
-                print(f"{loop} {law} K_I={K_I}", file=sys.stderr, flush=True)
-                _, s = run_case("adaptive", sim, ctrl, loop, duration, progress=True,
-                                extra={"K_I": [K_I], "internal_force_law": law,
-                                       **NO_TORQUE_GUARDS})
-                diverged = s["diverged_at"] is not None
-                rows.append([loop, law, K_I, s["rms_e_I"], s["rms_e_I_tail"], s["max_e_I"],
-                             1.0 / (1.0 + K_I),
-                             f"diverged at {s['diverged_at']:.3f} s" if diverged else ""])
-                results[f"{loop}/{law}/{K_I}"] = {k: v for k, v in s.items()
-                                                  if not k.endswith("_parameters")}
-                tails.append(np.nan if diverged else s["rms_e_I_tail"])
-            ax.loglog(1.0 + np.asarray(gains), tails, "o-" if loop == "sampled" else "s--",
-                      label=f"{'paper law (33)' if law == 'paper' else 'filtered law'}, {loop}")
+    try:
+        for loop in ("sampled", "continuous"):
+            for law in ("paper", "filtered"):
+                tails = []
+                for K_I in gains:
+                    print(f"{loop} {law} K_I={K_I}", file=sys.stderr, flush=True)
+                    _, s = run_case("adaptive", sim, ctrl, loop, duration, progress=True,
+                                    extra={"K_I": [K_I], "internal_force_law": law,
+                                           **NO_TORQUE_GUARDS})
+                    diverged = s["diverged_at"] is not None
+                    rows.append([loop, law, K_I, s.get("rms_e_I", np.nan),
+                                 s.get("rms_e_I_tail", np.nan), s.get("max_e_I", np.nan),
+                                 1.0 / (1.0 + K_I),
+                                 f"diverged at {s['diverged_at']:.3f} s" if diverged
+                                 else s["status"]])
+                    results[f"{loop}/{law}/{K_I}"] = {k: v for k, v in s.items()
+                                                      if not k.endswith("_parameters")}
+                    tails.append(np.nan if diverged else s.get("rms_e_I_tail", np.nan))
+                    _stop_if_interrupted(s)
+                ax.loglog(1.0 + np.asarray(gains), tails,
+                          "o-" if loop == "sampled" else "s--",
+                          label=f"{'paper law (33)' if law == 'paper' else 'filtered law'}, "
+                                f"{loop}")
+    except Interrupted:
+        results["interrupted"] = True
     ref = rows[0][4] if rows else 1.0
     k = 1.0 + np.asarray(gains)
     ax.loglog(k, ref / k, "k:", label="(1 + K_I)^-1")
@@ -188,22 +218,26 @@ def drift_study(out: Path, duration: float | None, params, noise: float,
     T = 300.0 if duration is None else duration
     rows, results = [], {}
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.5), sharex=True)
-    for option in DRIFT_OPTIONS:
-        print(f"drift {option}: {T:g} s", file=sys.stderr, flush=True)
-        r = drift_run(option, T, sim, ctrl, noise, disturbance)
-        dc = np.hypot(r["dev"][:, 0], r["dev"][:, 1])
-        total = np.linalg.norm(r["dev"], axis=1)
-        rate = drift_rate(r["t"], dc)
-        rows.append([option, ", ".join(f"{k}={v}" for k, v in r["parameters"].items()) or "-",
-                     float(r["dev"][-1, 0]), float(r["dev"][-1, 1]), float(r["dev"][-1, 2]),
-                     float(total.max()), rate, float(r["norm"][-1] - r["norm"][0]),
-                     r["rms_e_o_second_half"], r["max_abs_tau"]])
-        results[option] = {"parameters": r["parameters"], "t": r["t"].tolist(),
-                           "deviation_D_C_G": r["dev"].tolist(), "weight_norm": r["norm"].tolist(),
-                           "drift_rate_DC": rate, "rms_e_o_second_half": r["rms_e_o_second_half"],
-                           "max_abs_tau": r["max_abs_tau"], "faults": r["faults"]}
-        ax1.plot(r["t"], dc, lw=1.2, label=option)
-        ax2.plot(r["t"], total, lw=1.0, label=option)
+    interrupted = False
+    try:
+        for option in DRIFT_OPTIONS:
+            print(f"drift {option}: {T:g} s", file=sys.stderr, flush=True)
+            r = drift_run(option, T, sim, ctrl, noise, disturbance)
+            dc = np.hypot(r["dev"][:, 0], r["dev"][:, 1])
+            total = np.linalg.norm(r["dev"], axis=1)
+            rate = drift_rate(r["t"], dc)
+            rows.append([option, ", ".join(f"{k}={v}" for k, v in r["parameters"].items()) or "-",
+                         float(r["dev"][-1, 0]), float(r["dev"][-1, 1]), float(r["dev"][-1, 2]),
+                         float(total.max()), rate, float(r["norm"][-1] - r["norm"][0]),
+                         r["rms_e_o_second_half"], r["max_abs_tau"]])
+            results[option] = {"parameters": r["parameters"], "t": r["t"].tolist(),
+                               "deviation_D_C_G": r["dev"].tolist(), "weight_norm": r["norm"].tolist(),
+                               "drift_rate_DC": rate, "rms_e_o_second_half": r["rms_e_o_second_half"],
+                               "max_abs_tau": r["max_abs_tau"], "faults": r["faults"]}
+            ax1.plot(r["t"], dc, lw=1.2, label=option)
+            ax2.plot(r["t"], total, lw=1.0, label=option)
+    except Interrupted:              # the options that finished are kept
+        interrupted = True
     ax1.set_ylabel("|theta - theta0|, D and C")
     ax1.set_title(f"weight drift: noise {noise} on x_o', {disturbance} N m disturbance")
     ax2.set_ylabel("|theta - theta0|, all")
@@ -215,7 +249,8 @@ def drift_study(out: Path, duration: float | None, params, noise: float,
     fig.savefig(out / "drift.png", dpi=110)
     plt.close(fig)
     write_json(out / "drift.json", {"duration": T, "noise": noise, "disturbance": disturbance,
-                                    "setup": DRIFT_SETUP, "options": results})
+                                    "setup": DRIFT_SETUP, "options": results,
+                                    "interrupted": interrupted})
     return _table(["option", "parameters", "dev D end", "dev C end", "dev G end",
                    "max dev total", "drift rate D+C (1/s)", "norm change", "rms_e_o 2nd half",
                    "max_abs_tau"], rows)
@@ -235,17 +270,47 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--disturbance", type=float, default=3.0,
                     help="drift: amplitude of the disturbance torque per joint (N m)")
     args = ap.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    if args.study == "nodes":
-        table = nodes_study(args.out, args.nodes, args.duration, args.params)
-    elif args.study == "ki":
-        table = ki_study(args.out, args.ki, args.duration, args.params)
-    else:
-        table = drift_study(args.out, args.duration, args.params, args.noise,
-                            args.disturbance)
+    try:
+        sim, ctrl = load_parameters(args.params)
+        if args.study == "nodes":
+            cases = {f"{n} nodes": {"nodes_D": n, "nodes_C": n, "nodes_G": n}
+                     for n in args.nodes}
+        elif args.study == "ki":
+            cases = {f"K_I {k}": {"K_I": [k], **NO_TORQUE_GUARDS} for k in args.ki}
+        else:
+            cases = {option: {**DRIFT_SETUP, "adaptation_robustness": option, **extra}
+                     for option, extra in DRIFT_OPTIONS.items()}
+        check_run(sim, ctrl, {k: {**CASES["adaptive"], **v} for k, v in cases.items()},
+                  args.duration)
+        if args.study == "drift":
+            check_duration(300.0 if args.duration is None else args.duration,
+                           DRIFT_SETUP["time_step"], "--duration")
+            for name in ("noise", "disturbance"):
+                value = getattr(args, name)
+                if not (np.isfinite(value) and value >= 0):
+                    raise ParameterError(f"--{name}: {value} must be a finite number >= 0")
+        output_directory(args.out)
+    except ParameterError as exc:
+        return fail("studies", exc)
+    stop = StopRequest()
+    try:
+        if args.study == "nodes":
+            table = nodes_study(args.out, args.nodes, args.duration, args.params)
+        elif args.study == "ki":
+            table = ki_study(args.out, args.ki, args.duration, args.params)
+        else:
+            table = drift_study(args.out, args.duration, args.params, args.noise,
+                                args.disturbance)
+    except Interrupted:                      # before the first run or while writing
+        table = ""
+    finally:
+        stop.hold()
+    if stop.requested:
+        table += "\n(interrupted: the runs above are those that finished or were stopped)\n"
     (args.out / f"{args.study}.md").write_text(table)
     print(table)
-    return 0
+    stop.restore()
+    return EXIT_INTERRUPTED if stop.requested else 0
 
 
 if __name__ == "__main__":

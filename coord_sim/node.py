@@ -34,6 +34,8 @@ earlier with an ``error`` event when the physics fails (unreachable or singular 
 """
 from __future__ import annotations
 
+import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
+
 import sys
 from fractions import Fraction
 

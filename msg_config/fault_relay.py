@@ -15,6 +15,8 @@ offers (:func:`msg_config.topics.state_qos`), so a controller requesting a deadl
 """
 from __future__ import annotations
 
+import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
+
 import argparse
 import heapq
 import itertools

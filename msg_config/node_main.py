@@ -13,6 +13,7 @@ EventsExecutor raises ``SystemError`` for subscription callbacks that take the m
 """
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Callable
 
@@ -20,6 +21,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from msg_config.schema import ParameterError
 
@@ -42,16 +44,32 @@ class ConfiguredNode(Node):
 
 def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """Build the node and spin it until it is ``done`` (a node may have that property) or
-    the process is interrupted (SIGINT) or shut down. Returns the exit status: the node's
+    the process gets SIGINT or SIGTERM or is shut down. Returns the exit status: the node's
     ``finish()`` if it has one, else 0; 2 for invalid parameters (the message names the
-    parameter)."""
-    rclpy.init(args=args)
-    node = None
+    parameter).
+
+    rclpy's own signal handlers are not installed: they shut the context down under the
+    callbacks, which then fail ('[FATAL] Exception in callback'). Here a signal while the
+    node spins only asks the loop to stop, between callbacks, and the node is destroyed in
+    order (its shutdown checkpoint included); a signal while the node is being built raises
+    KeyboardInterrupt (nothing runs yet), and if that is swallowed (numba compiling through
+    a ctypes callback) the request is still seen once the node is built."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    requests: list[int] = []
+    building = [True]
+
+    def request_stop(signum, frame) -> None:
+        requests.append(signum)
+        if building[0] and len(requests) == 1:
+            raise KeyboardInterrupt
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = executor = None
     try:
         node = make_node()
+        building[0] = False
         executor = EventsExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "done", False):
+        while rclpy.ok() and not requests and not getattr(node, "done", False):
             executor.spin_once(timeout_sec=0.1)
         return node.finish() if hasattr(node, "finish") else 0
     except ParameterError as exc:
@@ -61,12 +79,16 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
         return 0
     except Exception:
         if not rclpy.ok():
-            # SIGINT shut the context down inside a callback whose KeyboardInterrupt was
-            # swallowed (numba compiling through a ctypes callback): the callback then failed
-            # on the invalid context; that is the shutdown, not an error
+            # the context was shut down (rclpy.shutdown elsewhere) inside a callback, which
+            # then failed on the invalid context: that is the shutdown, not an error
             return 0
         raise
     finally:
+        building[0] = False
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -315,11 +315,13 @@ def markers_msg(arm_points: Sequence, object_points, stamp: Time,
 #: coordinates), "mn" (stacked per arm) or 1. ``norm_*`` are Frobenius norms of the
 #: estimates D^_M, C^_M, G^_M and of all network weights; ``holding`` and ``latched`` are 1
 #: while the command is the safe hold / a fault is latched, else 0; ``speed`` is the
-#: reference clock's rate (the singularity guard's s, 0 while holding).
+#: reference clock's rate (the singularity guard's s, 0 while holding); ``clamped`` and
+#: ``rate_limited`` count the torque elements the torque limit and the rate limit changed.
 DIAGNOSTICS_SEGMENTS: tuple[tuple[str, str | int], ...] = (
     ("t", 1), ("e_o", "n"), ("de_o", "n"), ("r_o", "n"), ("u_M", "n"), ("F_I", "mn"),
     ("e_I", "mn"), ("F_Ic", "mn"), ("norm_D_hat", 1), ("norm_C_hat", 1), ("norm_G_hat", 1),
-    ("norm_weights", 1), ("holding", 1), ("latched", 1), ("speed", 1))
+    ("norm_weights", 1), ("holding", 1), ("latched", 1), ("speed", 1), ("clamped", 1),
+    ("rate_limited", 1))
 
 
 def _segment_sizes(m: int, n: int) -> list[tuple[str, int]]:

@@ -1,0 +1,27 @@
+"""Imported first by the node modules: a SIGINT or SIGTERM that comes while a node process is
+still loading its imports (seconds on a loaded machine) ends it quietly with status 0, not
+with a KeyboardInterrupt traceback in its log. Only in a node process (the node module run
+as ``__main__``, or an installed node script); :func:`msg_config.node_main.run_node` then
+installs the handlers of the running node."""
+import os
+import signal
+import sys
+
+NODE_MODULES = ("coord_sim.node", "coord_nn_control.node", "msg_config.fault_relay")
+NODE_SCRIPTS = ("simulator", "controller", "fault_relay")
+
+
+def _quit(signum, frame) -> None:
+    sys.exit(0)
+
+
+def _node_process() -> bool:
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    return getattr(spec, "name", None) in NODE_MODULES or \
+        os.path.basename(sys.argv[0] if sys.argv else "") in NODE_SCRIPTS
+
+
+if _node_process():
+    for _signal in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_signal, _quit)
