@@ -13,9 +13,11 @@ A checkpoint is a numpy ``.npz`` (uncompressed) with the arrays ``D``, ``C``, ``
 target (``os.replace``, atomic on POSIX) and fsyncs the directory, so after a crash at any
 point the target is the old checkpoint or the new one, never a mix; a failed save removes its
 temporary file. :func:`load` checks the container, the format and version, the layout against
-the estimator's, the shapes, the checksum and finiteness, and raises :class:`CheckpointError`
-with the reason otherwise; the caller then starts from its configured initial weights
-(:func:`load_or_initial`).
+the estimator's, the shapes, the checksum, finiteness and plausibility (each family's
+deviation from the estimator's initial weights within ``bound`` times ``1 + |initial|``,
+:data:`DEFAULT_BOUND`), and raises :class:`CheckpointError` with the reason otherwise; the
+caller then starts from its configured initial weights (:func:`load_or_initial`). A rejected
+file is kept: :func:`move_aside` renames it before anything else is written there.
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ import io
 import json
 import os
 import tempfile
+import time
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -32,12 +35,16 @@ import numpy as np
 
 from coord_nn_control.estimators import Weights
 
-__all__ = ["CheckpointError", "FORMAT", "FORMAT_VERSION", "layout", "load", "load_or_initial",
-           "save", "weights_sha256"]
+__all__ = ["CheckpointError", "DEFAULT_BOUND", "FORMAT", "FORMAT_VERSION", "check_writable",
+           "layout", "load", "load_or_initial", "move_aside", "save", "weights_sha256"]
 
 FORMAT = "coord_nn_control.weights"
 FORMAT_VERSION = 1
 _NAMES = ("D", "C", "G")
+#: Plausibility of loaded weights: each family's |theta - theta0| (Frobenius) at most this
+#: times 1 + |theta0|. Generous: adaptation moves the Section 5 weights by a few units on
+#: norms of 10-2500, so only a damaged or foreign file comes near it.
+DEFAULT_BOUND = 1e4
 
 
 class CheckpointError(ValueError):
@@ -157,11 +164,12 @@ def _read(path: Path) -> tuple[dict, list[np.ndarray]]:
     return meta, arrays
 
 
-def load(path: str | Path, estimator) -> tuple[Weights, dict]:
+def load(path: str | Path, estimator, bound: float = DEFAULT_BOUND) -> tuple[Weights, dict]:
     """The weights in ``path`` and the checkpoint's ``extra``, after checking format and
     version, that the layout (node counts, shapes, centres, variance, convention) equals
-    ``estimator``'s, the shapes, the checksum and finiteness. Raises CheckpointError naming
-    the first check that fails."""
+    ``estimator``'s, the shapes, the checksum, finiteness and plausibility (``bound``, see
+    :data:`DEFAULT_BOUND`; 0: unchecked). Raises CheckpointError naming the first check that
+    fails."""
     path = Path(path)
     meta, arrays = _read(path)
     if meta.get("format") != FORMAT:
@@ -188,14 +196,58 @@ def load(path: str | Path, estimator) -> tuple[Weights, dict]:
     for name, a in zip(_NAMES, arrays):
         if not np.isfinite(a).all():
             raise CheckpointError(f"{path}: weights {name} contain non-finite values")
+    initial = getattr(estimator, "initial", None)
+    if bound > 0 and initial is not None:
+        for name, a in zip(_NAMES, arrays):
+            w0 = np.asarray(getattr(initial, name), dtype=float)
+            deviation, allowed = float(np.linalg.norm(a - w0)), bound * (1.0 + np.linalg.norm(w0))
+            if deviation > allowed:
+                raise CheckpointError(
+                    f"{path}: weights {name} are implausible: |theta - theta0| = "
+                    f"{deviation:.4g}, more than {bound:g} (1 + |theta0|) = {allowed:.4g} "
+                    f"from the initial weights")
     extra = meta.get("extra", {})
     return Weights(*(a.astype(float) for a in arrays)), extra if isinstance(extra, dict) else {}
 
 
-def load_or_initial(path: str | Path, estimator) -> tuple[Weights, str | None]:
+def load_or_initial(path: str | Path, estimator,
+                    bound: float = DEFAULT_BOUND) -> tuple[Weights, str | None]:
     """``load``'s weights, or the estimator's initial weights and the reason when the
     checkpoint is missing or rejected."""
     try:
-        return load(path, estimator)[0], None
+        return load(path, estimator, bound)[0], None
     except CheckpointError as exc:
         return estimator.initial, str(exc)
+
+
+def check_writable(path: str | Path) -> None:
+    """Raise CheckpointError unless a checkpoint can be saved at ``path``: its directory
+    exists and is writable (:func:`save` writes a temporary file there and renames it), and
+    ``path`` is not a directory."""
+    path = Path(path)
+    directory = path.resolve().parent
+    if path.is_dir():
+        raise CheckpointError(f"{path} is a directory, not a checkpoint file")
+    if not directory.is_dir():
+        raise CheckpointError(f"cannot save checkpoints to {path}: directory {directory} does "
+                              "not exist")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise CheckpointError(f"cannot save checkpoints to {path}: directory {directory} is "
+                              "not writable")
+
+
+def move_aside(path: str | Path) -> Path:
+    """Rename a rejected checkpoint to ``NAME.rejected-YYYYmmddTHHMMSSZ`` (a suffix added if
+    that exists) so that no later save overwrites it; returns the new path. Raises
+    CheckpointError if it cannot be moved."""
+    path = Path(path)
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    target, k = path.with_name(f"{path.name}.rejected-{stamp}"), 1
+    while target.exists():
+        target, k = path.with_name(f"{path.name}.rejected-{stamp}-{k}"), k + 1
+    try:
+        os.rename(path, target)
+    except OSError as exc:
+        raise CheckpointError(f"cannot move the rejected checkpoint {path} aside: "
+                              f"{exc.strerror}") from None
+    return target

@@ -40,8 +40,10 @@ as a whole (a rejected change keeps the old values and says why); the rest is re
 Services (std_srvs/Trigger): ``~/reset_weights``, ``~/save_weights`` (a checkpoint to
 ``weights_file``, see :mod:`coord_nn_control.checkpoint`), ``~/rearm`` (clears latched faults
 once fresh measurements arrive). With ``weights_file`` set, the weights are restored from it
-at start (a rejected checkpoint is reported and the initial weights used), checkpointed every
-``checkpoint_period`` of measurement time in a background thread, and at shutdown.
+at start (a rejected checkpoint is renamed ``NAME.rejected-TIME``, so that no save overwrites
+it, reported, and the initial weights used), checkpointed every ``checkpoint_period`` of
+measurement time in a background thread, and at shutdown; a ``weights_file`` that cannot be
+written is refused at start.
 """
 from __future__ import annotations
 
@@ -131,6 +133,11 @@ class ControllerNode(ConfiguredNode):
         self._writer = ThreadPoolExecutor(1, thread_name_prefix="checkpoint")
         self._write: Future | None = None
         self._checkpoint_t: float | None = None
+        if s.weights_file:
+            try:
+                checkpoint.check_writable(s.weights_file)
+            except checkpoint.CheckpointError as exc:
+                raise ParameterError(f"weights_file: {exc}") from None
         if s.weights_file and s.restore_weights:
             self._restore(s.weights_file)
 
@@ -456,12 +463,19 @@ class ControllerNode(ConfiguredNode):
                                 "initial weights", "info", throttle=False)
             return
         try:
-            weights, extra = checkpoint.load(path, self.controller.estimator)
+            weights, extra = checkpoint.load(path, self.controller.estimator,
+                                             self.settings.checkpoint_weight_bound)
             self.controller.set_weights(weights)
         except (checkpoint.CheckpointError, ValueError) as exc:
             self.checkpoints["rejected"] += 1
-            self._status.report("checkpoint_rejected", f"checkpoint rejected, starting from "
-                                f"the initial weights: {exc}", "error", throttle=False)
+            try:
+                kept = checkpoint.move_aside(path)
+            except checkpoint.CheckpointError as move:
+                raise ParameterError(f"weights_file: checkpoint rejected ({exc}) and {move}; "
+                                     f"not starting, the saves would overwrite it") from None
+            self._status.report("checkpoint_rejected", f"checkpoint rejected, kept as {kept}, "
+                                f"starting from the initial weights: {exc}", "error",
+                                throttle=False, kept=str(kept))
             return
         self.checkpoints["restored"] += 1
         self._status.report("checkpoint_restored", f"weights restored from {path} (saved at "

@@ -50,8 +50,11 @@ CONTROLLER_NODE_PARAMS: tuple[Param, ...] = (
           "~/save_weights, every checkpoint_period and at shutdown, restored at start "
           "('': no checkpoints)", read_only=True),
     Param("restore_weights", True, "start from weights_file if it holds a valid checkpoint "
-          "(a rejected one is reported and the configured initial weights are used)",
-          read_only=True),
+          "(a rejected one is renamed to NAME.rejected-TIME, reported, and the configured "
+          "initial weights are used)", read_only=True),
+    Param("checkpoint_weight_bound", 1e4, "a checkpoint's weights are rejected when a "
+          "family's deviation from the initial weights exceeds this times 1 + the initial "
+          "norm (Frobenius; 0: no check)", low=0.0, read_only=True),
     Param("checkpoint_period", 1.0, "seconds of measurement time between periodic "
           "checkpoints (0: only on request and at shutdown)", low=0.0, read_only=True),
     Param("status_period", 1.0, "wall-clock seconds between two 'status' events on "

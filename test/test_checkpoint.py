@@ -205,3 +205,36 @@ def test_killed_writer_leaves_a_whole_checkpoint(ctrl, tmp_path):
             np.testing.assert_array_equal(a, k * b)
         versions.append(k)
     assert max(versions) > 1                 # the kills did land while it kept saving
+
+
+def test_implausible_weights_are_rejected_with_the_reason(ctrl, tmp_path):
+    """Weights 1e12 times too large, with a recomputed checksum, pass every other check."""
+    w = ctrl.estimator.initial
+    huge = Weights(*(a + 1e12 * np.ones_like(a) for a in (w.D, w.C, w.G)))
+    path = ck.save(tmp_path / "w.npz", ctrl.estimator, huge)
+    with pytest.raises(ck.CheckpointError, match=r"weights D are implausible: \|theta - "
+                                                 r"theta0\| = 1.559e\+13, more than 10000 \(1 \+ \|theta0\|\)"):
+        ck.load(path, ctrl.estimator)
+    assert ck.load(path, ctrl.estimator, bound=0.0)[0].D[0, 0] == 1e12 + w.D[0, 0]
+    ck.load(ck.save(tmp_path / "ok.npz", ctrl.estimator, weights_like(ctrl, 3)), ctrl.estimator)
+
+
+def test_move_aside_keeps_the_file_under_a_dated_name(tmp_path):
+    path = tmp_path / "w.npz"
+    path.write_bytes(b"trained")
+    first = ck.move_aside(path)
+    path.write_bytes(b"again")
+    second = ck.move_aside(path)
+    assert first.name.startswith("w.npz.rejected-") and first != second
+    assert (first.read_bytes(), second.read_bytes()) == (b"trained", b"again")
+    assert not path.exists()
+    with pytest.raises(ck.CheckpointError, match="cannot move"):
+        ck.move_aside(tmp_path / "missing.npz")
+
+
+def test_check_writable_refuses_what_save_would_fail(tmp_path):
+    ck.check_writable(tmp_path / "w.npz")
+    with pytest.raises(ck.CheckpointError, match="does not exist"):
+        ck.check_writable(tmp_path / "no" / "w.npz")
+    with pytest.raises(ck.CheckpointError, match="is a directory"):
+        ck.check_writable(tmp_path)

@@ -344,10 +344,11 @@ def test_reset_and_save_weights(graph, cached_controller_build, tmp_path):
     path = tmp_path / "weights.npz"
     node, sensors = controller_with_sensors(graph, weights_file=str(path))
     (tmp_path / "a_directory").mkdir()
-    broken = {"missing directory": graph.controller(
-                  "missing_directory", weights_file=str(tmp_path / "no" / "w.npz")),
-              "path is a directory": graph.controller(
-                  "path_is_a_directory", weights_file=str(tmp_path / "a_directory"))}
+    (tmp_path / "removed").mkdir()
+    # writable at start (else refused: test_node_safety), then the directory goes
+    saver = graph.controller("removed_directory",
+                             weights_file=str(tmp_path / "removed" / "w.npz"))
+    (tmp_path / "removed").rmdir()
     initial = node.controller.estimator.initial
     for k in range(1, 6):
         sensors.send(k * MS)
@@ -377,13 +378,11 @@ def test_reset_and_save_weights(graph, cached_controller_build, tmp_path):
     graph.spin_until(lambda: node.steps == 6, TIMEOUT, "step 6")
     assert not np.array_equal(node.controller.weights.G, initial.G)
 
-    # failures say why and leave nothing behind
-    for what, saver in broken.items():
-        client = sensors.create_client(Trigger, f"/{saver.get_name()}/save_weights")
-        response = call(graph, client, f"save_weights, {what}")
-        assert not response.success and "cannot write" in response.message, what
-        assert sorted(os.listdir(tmp_path)) == ["a_directory", "weights.npz"], what
-        assert os.listdir(tmp_path / "a_directory") == []
+    # a failure says why and leaves nothing behind
+    client = sensors.create_client(Trigger, f"/{saver.get_name()}/save_weights")
+    response = call(graph, client, "save_weights, directory removed")
+    assert not response.success and "cannot write" in response.message
+    assert sorted(os.listdir(tmp_path)) == ["a_directory", "weights.npz"]
 
 
 # --- throughput and latency (printed, not asserted) -------------------------------------

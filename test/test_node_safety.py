@@ -271,6 +271,61 @@ def test_checkpoints_periodic_restored_and_rejected(graph, cached_controller_bui
     rejecting = graph.controller("rejecting", weights_file=str(path))
     assert rejecting.checkpoints == {"rejected": 1}
     assert rejecting.controller.weights is rejecting.controller.estimator.initial
+    (kept,) = tmp_path.glob("weights.npz.rejected-*")          # moved aside, untouched
+    assert kept.read_bytes() == bytes(data) and not path.exists()
+
+
+def test_a_rejected_checkpoint_survives_the_saves(graph, cached_controller_build, tmp_path):
+    """A valid checkpoint of another network layout is moved aside at start, so neither the
+    periodic nor the shutdown save destroys the trained weights in it."""
+    from coord_nn_control.controller import build_controller
+    from coord_nn_control.params import controller_params
+    from coord_sim.params import sim_params
+    other, _ = build_controller(controller_params({"nodes_D": 8, "nodes_C": 8, "nodes_G": 8}),
+                                sim_params())
+    path = tmp_path / "weights.npz"
+    checkpoint.save(path, other.estimator, other.estimator.initial)
+    original = path.read_bytes()
+    node, sensors, log = setup(graph, mode="lockstep", weights_file=str(path),
+                               checkpoint_period=0.004)
+    assert node.checkpoints == {"rejected": 1}
+    (kept,) = tmp_path.glob("weights.npz.rejected-*")
+    feed(graph, node, sensors, range(1, 11))
+    graph.spin_until(lambda: node.checkpoints["written"] >= 1, TIMEOUT, "a periodic checkpoint")
+    graph.executor.remove_node(node)
+    node.destroy_node()                                        # the shutdown save
+    assert kept.read_bytes() == original
+    assert checkpoint.load(kept, other.estimator)[0].G.shape == other.estimator.initial.G.shape
+    assert checkpoint.load(path, node.controller.estimator)[1]["steps"] == 10
+
+
+def test_an_unwritable_weights_file_is_refused_at_start(graph, cached_controller_build,
+                                                        tmp_path):
+    (tmp_path / "a_directory").mkdir()
+    with pytest.raises(ParameterError, match="weights_file: cannot save checkpoints to .*"
+                                             "does not exist"):
+        graph.controller("missing_directory", weights_file=str(tmp_path / "no" / "w.npz"))
+    with pytest.raises(ParameterError, match="weights_file: .* is a directory"):
+        graph.controller("a_directory", weights_file=str(tmp_path / "a_directory"))
+
+
+def test_implausible_checkpoint_weights_are_rejected(graph, cached_controller_build, tmp_path):
+    import json
+    path = tmp_path / "weights.npz"
+    node = graph.controller("source", weights_file=str(path))
+    est = node.controller.estimator
+    w = est.initial
+    huge = checkpoint.Weights(w.D * 1e12, w.C * 1e12, w.G * 1e12)
+    checkpoint.save(path, est, huge)                    # a valid file, checksum and all
+    with np.load(path) as z:
+        assert json.loads(str(z["meta"][()]))["sha256"] == checkpoint.weights_sha256(
+            [huge.D, huge.C, huge.G])
+    rejecting = graph.controller("rejecting", weights_file=str(path))
+    assert rejecting.checkpoints == {"rejected": 1}
+    assert rejecting.controller.weights is rejecting.controller.estimator.initial
+    loose = graph.controller("loose", weights_file=str(next(tmp_path.glob("*.rejected-*"))),
+                             checkpoint_weight_bound=0.0)
+    assert loose.checkpoints == {"restored": 1}
 
 
 def test_inconsistent_watchdog_parameters_are_refused(graph, cached_controller_build):
