@@ -75,7 +75,7 @@ def check_duration(duration: Any, time_step: float, what: str = "duration") -> f
     return value
 
 
-def check_controller(p: ParamSet, sim: ParamSet) -> None:
+def check_controller(p: ParamSet, sim: ParamSet, label: str = "controller") -> None:
     """What :func:`~coord_nn_control.controller.build_controller` would refuse, found without
     fitting: shapes per arm, the guards, the nominal model's inertias, the fit's budget."""
     from coord_nn_control.controller import Gains, SafetyConfig
@@ -86,13 +86,13 @@ def check_controller(p: ParamSet, sim: ParamSet) -> None:
         if p.estimator != "gravity" or p.initial_weights == "nominal":
             check_paper_p(per_arm(p, "nominal_p", 9, m), "nominal_p")
     except (ValueError, CoordSimError) as exc:
-        raise ParameterError(f"controller: {exc}") from None
+        raise ParameterError(f"{label}: {exc}") from None
     if p.estimator == "network" and p.initial_weights == "nominal" \
             and p.fit_samples > MAX_FIT_SAMPLES:
         nodes = max(p.nodes_D, p.nodes_C, p.nodes_G)
         per_sample = 1.5 * (16 * nodes + 4000)     # design matrix and models
         raise ParameterError(
-            f"controller: fit_samples {p.fit_samples} needs about "
+            f"{label}: fit_samples {p.fit_samples} needs about "
             f"{_size(p.fit_samples * per_sample)} and {_hours(p.fit_samples * FIT_SAMPLE_SECONDS)}"
             f" for the weight fit; at most {MAX_FIT_SAMPLES} are accepted "
             f"({_size(MAX_FIT_SAMPLES * per_sample)}, "
@@ -113,7 +113,7 @@ def check_run(sim: ParamSet, ctrl_overrides: Mapping[str, Any],
             p = controller_params({**ctrl_overrides, **overrides})
         except ParameterError as exc:
             raise ParameterError(f"controller ({case}): {exc}") from None
-        check_controller(p, sim)
+        check_controller(p, sim, f"controller ({case})")
     if duration is None:
         return check_duration(sim.duration, sim.time_step, "duration")
     return check_duration(duration, sim.time_step, "--duration")
