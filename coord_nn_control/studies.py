@@ -164,7 +164,8 @@ def drift_run(option: str, duration: float, sim, ctrl_overrides, noise: float = 
     sees x_o' plus Gaussian noise (standard deviation ``noise`` per component) and the plant
     gets ``disturbance * sin(2 pi f t + 1)`` N m on every joint on top of the command
     (f from :data:`DRIFT_FREQUENCIES`). Returns time series every ``sample`` s: the weight
-    deviations ``|theta_F - theta0_F|`` per family, the total weight norm, |e_o|.
+    deviations ``|theta_F - theta0_F|`` per family, the total weight norm, the position error
+    |e_xy| (m).
 
     The deviation, not the norm ``|theta|``, shows the drift: the initial fit dominates the
     norm and the drift is nearly orthogonal to it (``|theta|`` changes by 0.03 of 2534 while
@@ -187,22 +188,22 @@ def drift_run(option: str, duration: float, sim, ctrl_overrides, noise: float = 
                                     s.dx_o + noise * rng.standard_normal(chain.n)))
         max_tau = max(max_tau, float(np.abs(out.tau).max()))
         if k >= steps // 2:
-            sq, n_sq = sq + float(out.e_o @ out.e_o), n_sq + 1
+            sq, n_sq = sq + float(out.e_o[:2] @ out.e_o[:2]), n_sq + 1
         if k % every == 0:
             w = ctrl.weights
             out_t.append(t)
             dev.append([float(np.linalg.norm(a - b)) for a, b in
                         zip((w.D, w.C, w.G), (w0.D, w0.C, w0.G))])
             norm.append(w.norm())
-            err.append(float(np.linalg.norm(out.e_o)))
+            err.append(float(np.linalg.norm(out.e_o[:2])))
         if k == steps:
             break
         step = zoh_step(chain, s.x_o, s.dx_o, out.tau + disturbance * np.sin(omega * t + 1.0),
                         dt)
         s, F_e = step.state, step.dynamics.F_e
     return {"t": np.array(out_t), "dev": np.array(dev), "norm": np.array(norm),
-            "e_o": np.array(err), "max_abs_tau": max_tau,
-            "rms_e_o_second_half": float(np.sqrt(sq / max(n_sq, 1))),
+            "e_xy": np.array(err), "max_abs_tau": max_tau,
+            "rms_e_xy_second_half": float(np.sqrt(sq / max(n_sq, 1))),
             "faults": dict(ctrl.fault_status.counts), "parameters": DRIFT_OPTIONS[option]}
 
 
@@ -229,10 +230,10 @@ def drift_study(out: Path, duration: float | None, params, noise: float,
             rows.append([option, ", ".join(f"{k}={v}" for k, v in r["parameters"].items()) or "-",
                          float(r["dev"][-1, 0]), float(r["dev"][-1, 1]), float(r["dev"][-1, 2]),
                          float(total.max()), rate, float(r["norm"][-1] - r["norm"][0]),
-                         r["rms_e_o_second_half"], r["max_abs_tau"]])
+                         r["rms_e_xy_second_half"], r["max_abs_tau"]])
             results[option] = {"parameters": r["parameters"], "t": r["t"].tolist(),
                                "deviation_D_C_G": r["dev"].tolist(), "weight_norm": r["norm"].tolist(),
-                               "drift_rate_DC": rate, "rms_e_o_second_half": r["rms_e_o_second_half"],
+                               "drift_rate_DC": rate, "rms_e_xy_second_half": r["rms_e_xy_second_half"],
                                "max_abs_tau": r["max_abs_tau"], "faults": r["faults"]}
             ax1.plot(r["t"], dc, lw=1.2, label=option)
             ax2.plot(r["t"], total, lw=1.0, label=option)
@@ -252,7 +253,7 @@ def drift_study(out: Path, duration: float | None, params, noise: float,
                                     "setup": DRIFT_SETUP, "options": results,
                                     "interrupted": interrupted})
     return _table(["option", "parameters", "dev D end", "dev C end", "dev G end",
-                   "max dev total", "drift rate D+C (1/s)", "norm change", "rms_e_o 2nd half",
+                   "max dev total", "drift rate D+C (1/s)", "norm change", "rms_e_xy 2nd half (m)",
                    "max_abs_tau"], rows)
 
 

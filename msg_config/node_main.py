@@ -62,7 +62,8 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
         requests.append(signum)
         if building[0] and len(requests) == 1:
             raise KeyboardInterrupt
-    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in (signal.SIGINT, signal.SIGTERM):    # kept to the exit: a late signal is ignored
+        signal.signal(s, request_stop)
     node = executor = None
     try:
         node = make_node()
@@ -90,5 +91,3 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)

@@ -12,6 +12,8 @@ NODE_SCRIPTS = ("simulator", "controller", "fault_relay")
 
 
 def _quit(signum, frame) -> None:
+    for s in (signal.SIGINT, signal.SIGTERM):        # a second signal must not interrupt the
+        signal.signal(s, signal.SIG_IGN)             # exit (the launcher repeats SIGINT)
     sys.exit(0)
 
 

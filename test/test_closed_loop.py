@@ -34,9 +34,9 @@ def non_adaptive():
 
 def test_adaptation_cuts_the_tracking_error_by_more_than_ten(adaptive, non_adaptive):
     (_, a), (_, n) = adaptive, non_adaptive
-    assert n["rms_e_o_tail"] > 0.02          # the nominal model's gravity error: ~5 cm
-    assert a["rms_e_o_tail"] * 10 < n["rms_e_o_tail"]
-    assert a["rms_de_o_tail"] * 5 < n["rms_de_o_tail"]
+    assert n["rms_e_xy_tail"] > 0.02         # the nominal model's gravity error: ~5 cm
+    assert a["rms_e_xy_tail"] * 10 < n["rms_e_xy_tail"]
+    assert a["rms_de_xy_tail"] * 5 < n["rms_de_xy_tail"]
 
 
 def test_weights_move_and_stay_bounded(adaptive, non_adaptive):
@@ -78,4 +78,4 @@ def test_continuous_loop_gives_the_papers_bound_for_law_33():
              for K_I in (0.0, 5.0)}
     ratio = tails[5.0]["rms_e_I"] / tails[0.0]["rms_e_I"]
     assert ratio == pytest.approx(1.0 / 6.0, rel=1e-3)
-    assert tails[5.0]["rms_e_o_tail"] == pytest.approx(tails[0.0]["rms_e_o_tail"], rel=1e-6)
+    assert tails[5.0]["rms_e_xy_tail"] == pytest.approx(tails[0.0]["rms_e_xy_tail"], rel=1e-6)
