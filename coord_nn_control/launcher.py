@@ -126,10 +126,18 @@ def start_node(name: str, params_file: Path, out: Path, namespace: str | None = 
     Returns the process and the open log file."""
     log = open(out / f"{name}.log", "w")
     module = {**NODES, "fault_relay": "msg_config.fault_relay"}[name]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", module, *args, "--ros-args", "--params-file", str(params_file),
-         *ros_args, *namespace_arguments(namespace)],
-        stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+    # SIGINT blocked in the child until the node module installs its handler
+    # (msg_config.quiet_start unblocks it): one while the interpreter starts (Ctrl-C reaches
+    # the launcher's whole process group) would end it with 'Fatal Python error:
+    # init_import_site'. The mask is this thread's only, and restored at once.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args, "--ros-args", "--params-file",
+             str(params_file), *ros_args, *namespace_arguments(namespace)],
+            stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     return proc, log
 
 

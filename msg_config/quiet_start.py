@@ -1,5 +1,5 @@
 """Imported first by the node modules: a SIGINT or SIGTERM that comes while a node process is
-still loading its imports (seconds on a loaded machine) ends it quietly with status 0, not
+starting (the launcher blocks SIGINT until here) or still loading its imports (seconds on a loaded machine) ends it quietly with status 0, not
 with a KeyboardInterrupt traceback in its log. Only in a node process (the node module run
 as ``__main__``, or an installed node script); :func:`msg_config.node_main.run_node` then
 installs the handlers of the running node."""
@@ -27,3 +27,6 @@ def _node_process() -> bool:
 if _node_process():
     for _signal in (signal.SIGINT, signal.SIGTERM):
         signal.signal(_signal, _quit)
+    # the launcher starts nodes with SIGINT blocked (a signal in the interpreter's start-up
+    # cannot be handled); one that came meanwhile is delivered here
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
