@@ -16,6 +16,12 @@ graph's relative topics, and ``-r /clock:=/pair1/clock``, since ``/clock`` is gl
 ``use_sim_time`` every node (and rclpy's time source) would otherwise hear every simulator's
 clock. The case file keys the node sections by the nodes' qualified names (``/pair1/simulator``)
 and the recorder node gets the same arguments; the recording holds the qualified topic names.
+
+Bad input (the parameter file, ``--duration``, ``--out``) is found before any node starts:
+one line, exit status 2; a node that refuses its parameters is reported with the line of its
+log that says why. SIGINT or SIGTERM (Ctrl-C reaches the nodes too) ends the run: the nodes
+are stopped, the recording closed, the summary and figures of the part that ran written with
+``status: interrupted``, exit status 130.
 """
 from __future__ import annotations
 
