@@ -2,7 +2,8 @@
 of a case, and SIGINT to the launcher's process group (as Ctrl-C sends it) at random moments
 of a run: exit status 130 without a traceback, ``summary.json`` with ``status:
 interrupted``, node logs without ``[FATAL]`` callbacks or aborts, a valid MCAP. The suite
-signals the launcher at 3 moments; docs/strict_inputs.md gives the 20-moment run."""
+signals the launcher at 3 moments (``SIGINT_RUNS=20`` for the 20 of docs/strict_inputs.md:
+the same seed, so the first 3 are the suite's)."""
 import json
 import os
 import signal
@@ -111,6 +112,10 @@ def check_interrupted_launch(r: dict) -> None:
         assert s["status"] == ("interrupted" if r["code"] == 130 else "ok")
 
 
-@pytest.mark.parametrize("delay", np.random.default_rng(11).uniform(0.0, 6.0, 3).round(2))
+#: Moments (s after the launcher starts the graph) of the SIGINTs.
+DELAYS = np.random.default_rng(2026).uniform(0.0, 8.0, int(os.environ.get("SIGINT_RUNS", "3")))
+
+
+@pytest.mark.parametrize("delay", DELAYS.round(2))
 def test_sigint_to_the_launcher_at_a_random_moment(tmp_path, delay):
     check_interrupted_launch(interrupt_launcher(tmp_path, float(delay), next_domain_id()))
