@@ -215,7 +215,7 @@ def test_implausible_weights_are_rejected_with_the_reason(ctrl, tmp_path):
     with pytest.raises(ck.CheckpointError, match=r"weights D are implausible: \|theta - "
                                                  r"theta0\| = 1.559e\+13, more than 10000 \(1 \+ \|theta0\|\)"):
         ck.load(path, ctrl.estimator)
-    assert ck.load(path, ctrl.estimator, bound=0.0)[0].D[0, 0] == 1e12 + w.D[0, 0]
+    assert ck.load(path, ctrl.estimator, bound=0.0)[0].D.flat[0] == 1e12 + w.D.flat[0]
     ck.load(ck.save(tmp_path / "ok.npz", ctrl.estimator, weights_like(ctrl, 3)), ctrl.estimator)
 
 
