@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coord_nn_control.controller import AdaptiveController, ControlOutput, Measurement
+from coord_nn_control.controller import (AdaptiveController, ControlOutput, Measurement,
+                                         internal_force_solve)
 from coord_sim.closed_chain import ClosedChain, ObjectSpaceModel, grasp_maps
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
@@ -28,7 +29,9 @@ DIVERGENCE_FORCE = 1e6
 class RunLog:
     """Time series of one run (row k at time t[k]); ``models`` rows are
     (D_M, D^_M, C_M, C^_M, G_M, G^_M), whose Frobenius norms :meth:`arrays` gives as
-    ``norms``."""
+    ``norms``; ``safety`` holds every step's :class:`~coord_nn_control.safety.SafetyReport`
+    (the continuous loop has no guards: default reports). ``interrupted``: SIGINT or SIGTERM
+    ended the run early (the log holds the part that ran)."""
 
     t: list = field(default_factory=list)
     x_o: list = field(default_factory=list)
@@ -40,8 +43,10 @@ class RunLog:
     e_I: list = field(default_factory=list)
     models: list = field(default_factory=list)
     weight_norm: list = field(default_factory=list)
+    safety: list = field(default_factory=list)
     diverged_at: float | None = None
     error: str | None = None
+    interrupted: bool = False
     wall_time_s: float = 0.0
 
     def add(self, chain: ClosedChain, t: float, out, weight_norm: float,
@@ -57,13 +62,25 @@ class RunLog:
         self.tau.append(out.tau), self.F_I.append(out.F_I), self.e_I.append(out.e_I)
         self.models.append((model.D_M, est.D, model.C_M, est.C, model.G_M, est.G))
         self.weight_norm.append(weight_norm)
+        self.safety.append(out.safety)
+
+    def first_fault(self) -> dict | None:
+        """The first fault any step reported (kind, time, message), or None."""
+        for report in self.safety:
+            if report.faults:
+                return report.faults[0].as_dict()
+        return None
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The series as arrays."""
+        """The series as arrays; the safety reports as ``holding``, ``speed``, ``clamped``
+        and ``rate_limited`` per step."""
         names = ("t", "x_o", "dx_o", "x_d", "dx_d", "tau", "F_I", "e_I", "weight_norm")
-        out = {k: np.asarray(getattr(self, k), dtype=float) for k in names}
-        k = len(self.models)
-        out["norms"] = np.stack([np.linalg.norm(np.asarray([row[c] for row in self.models],
+        # an interrupt may have come in the middle of add(): the complete rows only
+        k = min(len(self.models), len(self.safety), *(len(getattr(self, n)) for n in names))
+        out = {n: np.asarray(getattr(self, n)[:k], dtype=float) for n in names}
+        for key in ("holding", "speed", "clamped", "rate_limited"):
+            out[key] = np.array([float(getattr(r, key)) for r in self.safety[:k]])
+        out["norms"] = np.stack([np.linalg.norm(np.asarray([row[c] for row in self.models[:k]],
                                                            dtype=float).reshape(k, -1), axis=1)
                                  for c in range(6)], axis=1) if k else np.empty(0)
         return out
@@ -89,7 +106,9 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
                 label: str = "run", progress: bool = False) -> RunLog:
     """Sampled-data loop of ``duration`` seconds at the controller's period.
 
-    The first measurement carries the wrenches under zero torque (nothing applied yet)."""
+    The first measurement carries the wrenches under zero torque (nothing applied yet).
+    A KeyboardInterrupt ends the run early with ``interrupted`` set (the steps so far
+    kept)."""
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
     log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
     s = chain.state(x0, dx0)
@@ -112,6 +131,8 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
             tick(k)
     except CoordSimError as exc:
         log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
+    except KeyboardInterrupt:
+        log.interrupted = True
     log.wall_time_s = time.perf_counter() - start
     return log
 
@@ -119,8 +140,10 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
 def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np.ndarray,
                    weights):
     """Control law in continuous time at plant state ``y = [x_o, x_o']``: returns the torque,
-    the monitored output and the weight rates. ``F_Ic`` solves ``F_Ic = F_Id + K_I (F_Id - F_I)``
-    with ``F_I = F_I0 + F_Ic`` exactly (the relation behind the paper's (I + K_I)^-1 bound)."""
+    the monitored output and the weight rates. ``F_Ic`` solves (33), ``F_Ic = P (F_Id + K_I
+    (F_Id - F_I))`` with ``F_I = F_I0 + F_Ic``, exactly: ``P (I + K_I) F_Ic = P ((I + K_I)
+    F_Id - K_I F_I0)`` on the internal forces (:func:`internal_force_solve`; the relation behind
+    the paper's (I + K_I)^-1 bound, ``e_I = -(I + K_I)_P^-1 F_I0``)."""
     s = chain.state(y[:3], y[3:])
     ref, e, de, r, u_M, est, rates = ctrl.motion(t, s.x_o, s.dx_o, s.q, s.dq, weights)
     zero = np.zeros((chain.m, chain.n))
@@ -129,7 +152,11 @@ def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np
     F_I0 = chain.forward_dynamics(s, tau_u).F_I.ravel()
     g = ctrl.gains
     F_Id = P @ g.F_Id.ravel()
-    F_Ic = (P @ (F_Id - g.K_I / (1.0 + g.K_I) * F_I0)).reshape(zero.shape)
+    if g.uniform_K_I:
+        F_Ic = (P @ (F_Id - g.K_I / (1.0 + g.K_I) * F_I0)).reshape(zero.shape)
+    else:
+        F_Ic = internal_force_solve(P, g.K_I, (1.0 + g.K_I) * F_Id
+                                    - g.K_I * F_I0).reshape(zero.shape)
     tau = tau_u + (s.J_e.transpose(0, 2, 1) @ F_Ic[..., None])[..., 0]
     F_I = F_I0.reshape(zero.shape) + F_Ic
     out = ControlOutput(tau, u_M, F_Ic, s.x_o, s.dx_o, ref, e, de, r, F_I,
@@ -140,7 +167,8 @@ def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np
 def run_continuous(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: float,
                    label: str = "run", progress: bool = False) -> RunLog:
     """Continuous-time loop: plant and weights integrated together by RK4 at the
-    controller's period, the law evaluated at every stage."""
+    controller's period, the law evaluated at every stage (a KeyboardInterrupt ends it
+    early, as :func:`run_sampled`)."""
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
     log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
     layout = ctrl.weights
@@ -173,6 +201,8 @@ def run_continuous(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, durati
             tick(k)
     except CoordSimError as exc:
         log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
+    except KeyboardInterrupt:
+        log.interrupted = True
     if adaptive:
         ctrl.weights = weights_of(z)
     log.wall_time_s = time.perf_counter() - start

@@ -11,7 +11,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from msg_config.schema import Param, ParameterError, ParamSet
+from msg_config.schema import Param, ParameterError, ParamSet, integer_for_float
 
 _TYPES = {"bool": ParameterType.PARAMETER_BOOL, "int": ParameterType.PARAMETER_INTEGER,
           "float": ParameterType.PARAMETER_DOUBLE, "str": ParameterType.PARAMETER_STRING,
@@ -59,6 +59,8 @@ def declare_table(node: Node, table: tuple[Param, ...]) -> ParamSet:
         try:
             value = node.declare_parameter(p.name, default, descriptor(p)).value
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            if p.kind.startswith("float") and "of type 'INTEGER" in str(exc):
+                raise ParameterError(integer_for_float(p.name)) from None
             raise ParameterError(f"{p.name}: {exc}") from None
         values[p.name] = p.default if value is None else value
     return ParamSet(table, values)
