@@ -3,6 +3,11 @@
 * :func:`run_sampled`, the default and what the ROS graph does: at step k the controller sees
   the state and the wrist wrenches measured under the torque it sent at step k-1; its new
   torque is held for one step (zero-order hold, RK4).
+* both check the whole desired path up front (:meth:`AdaptiveController.check_run`, the
+  feasibility checker of :mod:`coord_nn_control.reference_generator`): a path that an arm
+  cannot follow refuses the run with ReferenceRejected; the sampled loop also runs a reference
+  sequence (``schedule``: :class:`~coord_nn_control.reference_generator.ReferenceItem` s, each
+  applied before the first step at or after its time);
 * :func:`run_continuous`, the paper's analysis: the control law is evaluated inside every RK4
   stage, the internal-force relation is solved exactly (``F_I = F_I0 + F_Ic``, with ``F_I0``
   the internal force of the motion torque alone) and the weights are integrated with the plant.
@@ -43,6 +48,7 @@ class RunLog:
     diverged_at: float | None = None
     error: str | None = None
     wall_time_s: float = 0.0
+    warnings: tuple = ()                   # the feasibility checker's warnings
 
     def add(self, chain: ClosedChain, t: float, out, weight_norm: float,
             model: ObjectSpaceModel | None = None) -> None:
@@ -86,16 +92,26 @@ def _weight_norm(weights) -> float:
 
 
 def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: float,
-                label: str = "run", progress: bool = False) -> RunLog:
+                label: str = "run", progress: bool = False, schedule=(),
+                check: bool = True) -> RunLog:
     """Sampled-data loop of ``duration`` seconds at the controller's period.
 
-    The first measurement carries the wrenches under zero torque (nothing applied yet)."""
+    The first measurement carries the wrenches under zero torque (nothing applied yet).
+    ``schedule``: reference items applied before the first step at or after their time;
+    ``check``: the whole desired path is checked first (ReferenceRejected refuses the run)."""
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
-    log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
+    pending = sorted(schedule, key=lambda i: i.at)
+    log = RunLog()
+    if check:
+        report = ctrl.check_run(x0, dx0, steps * dt, pending)
+        log.warnings = report.warnings if report is not None else ()
+    tick, start = _Progress(label, steps, progress), time.perf_counter()
     s = chain.state(x0, dx0)
     F_e, model = chain.forward_dynamics(s, np.zeros((chain.m, chain.n))).F_e, None
     try:
         for k in range(steps + 1):
+            while pending and pending[0].at <= k * dt + 1e-9:
+                pending.pop(0).apply(ctrl)
             used = ctrl.weights                      # the weights behind this step's torque
             out = ctrl.step(Measurement(k * dt, s.q, s.dq, F_e, s.x_o, s.dx_o))
             # the plant step's model is the model at out's state when the controller used the
@@ -140,9 +156,15 @@ def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np
 def run_continuous(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: float,
                    label: str = "run", progress: bool = False) -> RunLog:
     """Continuous-time loop: plant and weights integrated together by RK4 at the
-    controller's period, the law evaluated at every stage."""
+    controller's period, the law evaluated at every stage at the reference clock t (the paper
+    source; the desired path checked first)."""
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
-    log, tick, start = RunLog(), _Progress(label, steps, progress), time.perf_counter()
+    log = RunLog()
+    report = ctrl.check_run(x0, dx0, steps * dt) if ctrl.reference.source == "paper" and \
+        not ctrl._measured_start(0.0, np.asarray(x0, dtype=float)) else None
+    if report is not None:
+        log.warnings = report.warnings
+    tick, start = _Progress(label, steps, progress), time.perf_counter()
     layout = ctrl.weights
     adaptive = layout is not None and ctrl.gains.adapt and ctrl.estimator.adaptive
     n_y = 2 * chain.n

@@ -24,8 +24,9 @@ errors and still raise ControllerInputError.
 """
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,6 +37,9 @@ from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstima
 from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus, SafetyReport,
                                      TorqueLimiter, condition_numbers, hold_force, per_joint,
                                      time_scale)
+from coord_nn_control.reference_generator import (FeasibilityChecker, FeasibilityReport, Limits,
+                                                   ReferenceGenerator, ReferenceRejected,
+                                                   ReferenceStatus, sample_times)
 from coord_nn_control.trajectory import Reference, SinusoidTrajectory
 from coord_sim.arm import tip_jacobians
 from coord_sim.closed_chain import ClosedChain, grasp_maps
@@ -48,7 +52,8 @@ RUNTIME_GAINS = ("K_D", "Lambda", "k_s", "boundary_layer", "K_I", "internal_forc
                  "adapt", "gamma_D", "gamma_C", "gamma_G", "desired_internal_force",
                  "trajectory_offset", "trajectory_amplitude", "trajectory_omega",
                  "trajectory_phase", "object_state_source", "hold_K_p", "hold_K_d",
-                 "hold_gravity", "hold_joint_damping",
+                 "hold_gravity", "hold_joint_damping", "reference_source",
+                 "reference_velocity_limit", "reference_acceleration_limit", "target_tolerance",
                  "adaptation_robustness", "sigma", "e_modification_gain", "weight_bound",
                  "dead_zone")
 
@@ -117,7 +122,6 @@ class Gains:
     gammas: tuple[float, float, float]
     adapt: bool
     F_Id: np.ndarray
-    trajectory: SinusoidTrajectory
     measured_object: bool
     hold_K_p: np.ndarray = field(default_factory=lambda: np.zeros(3))
     hold_K_d: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -127,10 +131,9 @@ class Gains:
 
     def finite(self) -> bool:
         """Every number of the law is finite (set_params guarantees it; a corrupted array
-        in memory does not)."""
-        tr = self.trajectory
+        in memory does not); the trajectory's are the reference generator's
+        (:meth:`ReferenceGenerator.finite`)."""
         arrays = (self.K_D, self.Lambda, self.K_I, self.F_Id, self.hold_K_p, self.hold_K_d,
-                  tr.offset, tr.amplitude, tr.omega, tr.phase,
                   np.asarray([self.k_s, self.boundary_layer, self.hold_K_q, *self.gammas],
                              dtype=float))
         return _finite(*arrays) and self.robustness.finite()
@@ -146,9 +149,6 @@ class Gains:
         return cls(np.asarray(p.K_D), np.asarray(p.Lambda), p.k_s, p.boundary_layer,
                    np.broadcast_to(K_I, (m * n,)).copy(), p.internal_force_law,
                    (p.gamma_D, p.gamma_C, p.gamma_G), p.adapt, F_Id.reshape(m, n),
-                   SinusoidTrajectory(*(np.asarray(v, dtype=float) for v in (
-                       p.trajectory_offset, p.trajectory_amplitude, p.trajectory_omega,
-                       p.trajectory_phase))),
                    p.object_state_source == "measured",
                    np.asarray(p.hold_K_p, dtype=float), np.asarray(p.hold_K_d, dtype=float),
                    p.hold_joint_damping, p.hold_gravity == "initial",
@@ -204,6 +204,25 @@ def _finite(*arrays) -> bool:
     return bool(np.isfinite(np.concatenate([a.ravel() for a in arrays])).all())
 
 
+def paper_trajectory(p: ParamSet) -> SinusoidTrajectory:
+    """The sinusoid of the ``trajectory_*`` parameters."""
+    return SinusoidTrajectory(*(np.asarray(v, dtype=float) for v in (
+        p.trajectory_offset, p.trajectory_amplitude, p.trajectory_omega, p.trajectory_phase)))
+
+
+def reference_limits(p: ParamSet) -> Limits:
+    """The reference's speed and acceleration limits of ``p``."""
+    return Limits(tuple(p.reference_velocity_limit), tuple(p.reference_acceleration_limit))
+
+
+def build_reference(p: ParamSet, kinematics: ClosedChain) -> ReferenceGenerator:
+    """The reference generator of parameters ``p`` with its feasibility checker."""
+    limits = reference_limits(p)
+    checker = FeasibilityChecker.of_chain(kinematics, p.reach_margin, p.singular_slowdown,
+                                          limits, (p.box_lower, p.box_upper), p.velocity_box)
+    return ReferenceGenerator(paper_trajectory(p), limits, checker, p.reference_source)
+
+
 class AdaptiveController:
     """The controller of Section 4 around an estimator of D_M, C_M, G_M.
 
@@ -235,6 +254,12 @@ class AdaptiveController:
         self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
         self._kernel_args = self._kernel_constants()
         self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
+        self.reference = build_reference(p, kinematics)
+        self._clock_pending = True               # the first usable measurement sets the clock
+        self._start_pending = False              # the next tracking step starts from measured
+        self._restart_clock: float | None = None  # the clock before a restarted source
+        self._tracked = False                    # a tracking step since the clock began
+        self._x_tracked: np.ndarray | None = None  # pose of the last tracking step
 
     def _kernel_constants(self) -> tuple | None:
         """What :func:`kernels.control_step` needs that never changes (None: the compiled
@@ -267,8 +292,36 @@ class AdaptiveController:
         if bad:
             raise ValueError(f"{bad} cannot change while the controller runs")
         p = self.params.replace(**changes)
-        self.gains = Gains.from_params(p, self.kin.m, self.kin.n)
-        self.params = p
+        gains = Gains.from_params(p, self.kin.m, self.kin.n)
+        reference = self._changed_reference(p, changes)
+        self.gains, self.params, self.reference = gains, p, reference
+
+    def _changed_reference(self, p: ParamSet, changes: dict) -> ReferenceGenerator:
+        """The reference generator after ``changes`` (a copy; the current one untouched if
+        the change is rejected): new limits, a new paper sinusoid (bumpless: blended from the
+        reference's state when paper is active, checked), a new source."""
+        gen = self.reference
+        if not any(k.startswith(("trajectory_", "reference_")) for k in changes):
+            return gen
+        gen = copy.copy(gen)
+        tau = self.clock
+        if "reference_velocity_limit" in changes or "reference_acceleration_limit" in changes:
+            gen.limits = reference_limits(p)
+            if gen.checker is not None:
+                gen.checker = copy.copy(gen.checker)
+                gen.checker.limits = gen.limits
+        if any(k.startswith("trajectory_") for k in changes):
+            if self._clock_pending and self._restart_clock is None:     # not started yet
+                gen.replace_paper(paper_trajectory(p))
+            else:
+                gen.use_paper(tau, paper_trajectory(p))
+        if "reference_source" in changes:
+            gen._initial = (gen._initial[0], p.reference_source)
+        if changes.get("reference_source") == "hold":
+            gen.hold(tau)
+        elif changes.get("reference_source") == "paper" and gen.source != "paper":
+            gen.use_paper(tau)
+        return gen
 
     def reset(self) -> None:
         """Weights back to their initial values; the internal-force filter, the torque-rate
@@ -278,10 +331,15 @@ class AdaptiveController:
         self._F_Ic_prev = np.zeros_like(self._F_Ic_prev)
         self.limiter.reset()
         self._t_last, self._lag, self._speed_prev = None, 0.0, 1.0
+        self.reference.reset()
+        self._clock_pending, self._start_pending, self._restart_clock = True, False, None
+        self._tracked, self._x_tracked = False, None
 
     def clear_faults(self) -> None:
-        """Acknowledge the faults: the latch opens and the next clean step tracks again (the
-        reference resumes where its clock stopped)."""
+        """Acknowledge the faults: the latch opens and the next clean step tracks again. The
+        reference clock resumes where it stopped and the reference re-enters from the measured
+        state (:meth:`ReferenceGenerator.start`: the measured pose and velocity, blended into
+        the source within the limits), as after every hold."""
         self.faults.clear()
         self._hold_target = None
 
@@ -289,10 +347,102 @@ class AdaptiveController:
         """The measurements come from a new source (the old one was lost, e.g. a restarted
         plant): the hold re-captures at the next measured pose instead of pulling towards a
         pose of the old source; with ``restarted`` (its time began again) the reference
-        clock starts again, as after :meth:`reset`. Latched faults stay."""
+        clock starts again, as after :meth:`reset`: the first usable measurement sets it by
+        ``reference_start`` and a trajectory, target or hold carries on in the new clock;
+        the reference re-enters from the measured state unless the paper starts by its stamp.
+        Latched faults stay."""
         self._last_state = self._last_good = self._hold_target = None
         if restarted:
+            if not self._clock_pending:
+                self._restart_clock = self.clock
             self._t_last, self._lag, self._speed_prev = None, 0.0, 1.0
+            self._clock_pending, self._tracked = True, False
+
+    # --- the reference (coord_nn_control.reference_generator, docs/reference.md) -----------
+    @property
+    def clock(self) -> float:
+        """The reference clock at the last measurement (0 before the clock began)."""
+        if self._clock_pending or self._t_last is None:
+            return 0.0 if self._restart_clock is None else self._restart_clock
+        return self._t_last - self._lag
+
+    def set_trajectory(self, times, poses, vels=None, accs=None) -> FeasibilityReport | None:
+        """Follow waypoints: ``times`` in s from now (increasing, > 0), ``poses`` (k, 3), optional
+        ``vels`` / ``accs`` (k entries, each None or 3 numbers), from the reference's current
+        state, C2. Checked first: ReferenceRejected (with the first time, pose and arm that
+        fail) leaves the reference untouched. Returns the checker's report (warnings)."""
+        self.reference.set_trajectory(self.clock, times, poses, vels, accs)
+        return self.reference.last_report
+
+    def set_target(self, pose) -> FeasibilityReport | None:
+        """Reach ``pose`` (3,) from the reference's current state within the limits; checked
+        first (ReferenceRejected); re-plans from the current state while moving."""
+        self.reference.set_target(self.clock, pose)
+        return self.reference.last_report
+
+    def hold_reference(self) -> None:
+        """Stop the reference where it is, within the limits (never refused)."""
+        self.reference.hold(self.clock)
+
+    def use_paper(self) -> FeasibilityReport | None:
+        """Back to the paper sinusoid, blended from the reference's state; checked first."""
+        self.reference.use_paper(self.clock)
+        return self.reference.last_report
+
+    def reference_status(self) -> ReferenceStatus:
+        """The active source and its state at the current clock: ``started`` (a tracking step
+        since the clock began), ``done`` (trajectory ended / target or hold reached by the
+        reference) and ``target_reached`` (the target source done and the measured object
+        within ``target_tolerance`` of it at the last tracking step)."""
+        st = self.reference.status(self.clock)
+        reached = False
+        if st.source == "target" and st.done and st.target is not None \
+                and self._x_tracked is not None:
+            err = self._x_tracked - np.asarray(st.target)
+            tol_t, tol_r = self.params.target_tolerance
+            reached = bool(math.hypot(err[0], err[1]) <= tol_t and abs(err[2]) <= tol_r)
+        return replace(st, started=self._tracked, target_reached=reached)
+
+    def _measured_start(self, t: float, x: np.ndarray) -> bool:
+        """Whether the reference starts from the measured state at a first measurement at
+        ``t`` with the object at ``x`` (``reference_start``; a non-paper source always does)."""
+        mode = self.params.reference_start
+        if self.reference.source != "paper" or mode == "measured":
+            return True
+        if mode == "stamp":
+            return False
+        x0 = self.reference.paper(0.0).x
+        tol_t, tol_r = self.params.reference_start_tolerance
+        return not (t == 0.0 and math.hypot(x[0] - x0[0], x[1] - x0[1]) <= tol_t
+                    and abs(x[2] - x0[2]) <= tol_r)
+
+    def _begin_clock(self, t: float, x: np.ndarray) -> None:
+        """At the first usable measurement (finite ``t``, object pose ``x``): the reference
+        clock starts by ``reference_start`` (measured: 0 now, and the reference starts from
+        the measured state at the next tracking step)."""
+        self._clock_pending = False
+        measured = self._measured_start(t, x)
+        if self._restart_clock is not None:          # a restarted source: carry on in the new clock
+            self.reference.shift((0.0 if measured else t) - self._restart_clock)
+            self._restart_clock = None
+        if measured:
+            self._lag = t
+            self._start_pending = True
+
+    def check_run(self, x0, dx0, duration: float, schedule=()) -> FeasibilityReport:
+        """Check the whole desired path of a run from ``x0, dx0`` at t = 0 over ``duration``
+        (the start as ``reference_start`` decides, then the ``schedule``'s items, see
+        :class:`~coord_nn_control.reference_generator.ReferenceItem`, applied when the offline
+        loop applies them) on a copy of the reference: ReferenceRejected with the first time,
+        pose and arm that fail, else the report (warnings). The controller is unchanged."""
+        gen = copy.copy(self.reference)
+        x0, dx0 = np.asarray(x0, dtype=float), np.asarray(dx0, dtype=float)
+        if self._measured_start(0.0, x0):
+            gen.start(0.0, x0, dx0)
+        for item in sorted(schedule, key=lambda i: i.at):
+            item.apply(gen, max(math.ceil(item.at / self.dt - 1e-9) - 1, 0) * self.dt)
+        taus = sample_times(0.0, duration)
+        return gen.checker.check(taus, gen.sample(taus), "reference") if gen.checker else None
 
     @property
     def fault_status(self) -> FaultStatus:
@@ -350,7 +500,15 @@ class AdaptiveController:
         scalars = self._kernel_gains[1]
         if scalars is None:
             return None
-        t, w, tr, prev = float(f["t"]), self.weights, g.trajectory, self.limiter.previous
+        t, w, prev = float(f["t"]), self.weights, self.limiter.previous
+        if self._clock_pending or self._start_pending:
+            if not (math.isfinite(t) and _finite(f["q"], f["dq"], f["x_o"], f["dx_o"])):
+                return None
+            if self._clock_pending:
+                self._begin_clock(t, f["x_o"])
+            if self._start_pending:
+                self.reference.start(t - self._lag - self._elapsed(t), f["x_o"], f["dx_o"])
+        ref = self.reference.at(t - self._lag)
         update = g.adapt and g.robustness.kind == "none"
         m, n, (N_D, N_C, N_G) = self.kin.m, self.kin.n, self._kernel_nodes
         outs = (np.empty((10, n)), np.empty((4, m, n)), np.empty((2, n, n)), np.empty(N_D),
@@ -358,8 +516,7 @@ class AdaptiveController:
                 np.empty(w.G.shape))
         status, kappa, kappa_ref, rate_limited, clamped = kernels.control_step(
             *self._kernel_args, g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
-            tr.offset, tr.amplitude, tr.omega, tr.phase, scalars,
-            g.law == "paper", update, self.dt, t - self._lag, f["q"], f["dq"], f["F_e"],
+            ref, scalars, g.law == "paper", update, self.dt, t - self._lag, f["q"], f["dq"], f["F_e"],
             f["x_o"], f["dx_o"], self._F_Ic_prev, self._F_Ic_prev if prev is None else prev,
             prev is not None, w.D, w.C, w.G, *outs)
         if status != kernels.OK:
@@ -392,7 +549,7 @@ class AdaptiveController:
         zone). ``t`` is the reference's clock; ``speed`` its rate s (the singularity guard),
         which scales x_od' by s and x_od'' by s^2."""
         g = self.gains
-        ref = g.trajectory(t)
+        ref = self.reference(t)
         if speed != 1.0 or dspeed != 0.0:
             ref = Reference(ref.x, speed * ref.dx, speed * speed * ref.ddx + dspeed * ref.dx)
         e, de = ref.x - x, ref.dx - dx
@@ -438,6 +595,7 @@ class AdaptiveController:
         self._F_Ic_prev = F_Ic
         self._last_good = _HoldTarget(state.q.copy(), state.x.copy(), G.copy())
         self._hold_target = None
+        self._start_pending, self._tracked, self._x_tracked = False, True, state.x
 
     def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:func:`grasp_maps` at object pose ``x``."""
@@ -550,7 +708,9 @@ class AdaptiveController:
                     faults.append(Fault(FaultKind.INVALID_STATE, t_f, str(exc)))
         if state is not None:
             self._last_state = state
-        if not g.finite():
+            if self._clock_pending and math.isfinite(t):
+                self._begin_clock(t, state.x)
+        if not (g.finite() and self.reference.finite()):
             faults.append(Fault(FaultKind.NON_FINITE_PARAMETER, t_f,
                                 "a gain or trajectory parameter is non-finite"))
         # singularity guard
@@ -566,6 +726,10 @@ class AdaptiveController:
                                     f"arm {worst + 1}: condition number of J_e {kappa:.4g}, "
                                     f"smallest singular value {smallest[worst]:.3g}"))
             speed = time_scale(kappa, cfg.singular_slowdown, cfg.singular_hold)
+        if self._start_pending and state is not None and math.isfinite(t) and not faults \
+                and not (cfg.latch and self.faults.latched):
+            # the reference re-enters from the measured state where its clock stood
+            self.reference.start(t - self._lag - elapsed, state.x, state.dx)
         kappa_ref = math.nan
         if cfg.singular_hold > 0 and not faults and kappa >= LOOKAHEAD * cfg.singular_slowdown:
             kappa_ref = self._reference_condition(t - self._lag)
@@ -603,7 +767,7 @@ class AdaptiveController:
         """Largest condition number of J_e at the reference pose the clock would reach at full
         speed (inf if out of reach): the slowdown looks ahead, so the reference stops short
         of a singularity the object, lagging behind, has not reached yet."""
-        x = self.gains.trajectory(t_ref).x
+        x = self.reference.at(t_ref)[0]
         if not _finite(x):
             return math.nan                       # _step reports a reference fault
         try:
@@ -680,6 +844,7 @@ class AdaptiveController:
         grows with it (q' = J_e^-1 J_o x_o')."""
         g, n, m = self.gains, self.kin.n, self.kin.m
         zero = np.zeros((m, n))
+        self._start_pending = True      # tracking resumes with the reference from the measured state
         current = state or (None if self._last_state is None else _Pose(
             self._last_state.q, np.zeros((m, n)), self._last_state.x, np.zeros(n)))
         if self._hold_target is None:

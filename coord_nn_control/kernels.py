@@ -219,12 +219,14 @@ def guard_thresholds(min_singular_value: float, slowdown: float, hold: float,
 def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C, s_C, b_G,
                  a_G, s_G, shared_xi, joint_inputs, ref_arm, sv_min, thresholds, torque_step,
                  torque_limit,
-                 K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, offset, amplitude, omega, phase,
-                 scalars, paper_law, update, dt, t_ref, q, dq, F_e, x, dx, F_Ic_prev,
+                 K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, ref, scalars, paper_law, update,
+                 dt, t_ref, q, dq, F_e, x, dx, F_Ic_prev,
                  tau_prev, has_prev, W_D, W_C, W_G, vectors, arms, DC, xi_D, xi_C, xi_G,
                  new_D, new_C, new_G):
-    """One tracking step. ``scalars`` = (k_s, boundary_layer, hold_K_q, gamma_D, gamma_C,
-    gamma_G), checked finite like the arrays; ``update``: take the paper's Euler step of the
+    """One tracking step. ``ref`` (3, n) is the reference (x_od, x_od', x_od'') at the
+    reference clock ``t_ref`` (:class:`coord_nn_control.reference_generator.ReferenceGenerator`
+    computes it; the kernel only uses it). ``scalars`` = (k_s, boundary_layer, hold_K_q,
+    gamma_D, gamma_C, gamma_G), checked finite like the arrays; ``update``: take the paper's Euler step of the
     weights. The singularity guard's thresholds (see :func:`guard_thresholds`): every arm's
     smallest singular value of J_e above ``sv_min``; ``thresholds`` = (look_lo, look_hi,
     slow): the condition number kappa outside [look_lo, look_hi) and below ``slow``, and from
@@ -247,8 +249,7 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
             and _all_finite(dq) and _all_finite(F_e) and _all_finite(x) and _all_finite(dx)
             and _all_finite(F_Ic_prev) and _all_finite(K_D) and _all_finite(Lambda)
             and _all_finite(K_I) and _all_finite(F_Id) and _all_finite(hold_K_p)
-            and _all_finite(hold_K_d) and _all_finite(offset) and _all_finite(amplitude)
-            and _all_finite(omega) and _all_finite(phase)):
+            and _all_finite(hold_K_d) and _all_finite(ref)):
         return fallback
     # singularity guard: every arm's J_e and its singular values
     J_e = np.empty((m, 3, 3))
@@ -265,17 +266,11 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
         return fallback
     # reference signals (25)-(28)
     for k in range(n):
-        arg = omega[k] * t_ref + phase[k]
-        c, s = math.cos(arg), math.sin(arg)
-        rx[k] = offset[k] + amplitude[k] * c
-        rdx[k] = -amplitude[k] * omega[k] * s
-        rddx[k] = -amplitude[k] * (omega[k] * omega[k]) * c
+        rx[k], rdx[k], rddx[k] = ref[0, k], ref[1, k], ref[2, k]
         e[k], de[k] = rx[k] - x[k], rdx[k] - dx[k]
         xr1[k] = rdx[k] + Lambda[k] * e[k]
         xr2[k] = rddx[k] + Lambda[k] * de[k]
         r[k] = xr1[k] - dx[k]
-    if not (_all_finite(rx) and _all_finite(rdx) and _all_finite(rddx)):
-        return fallback
     # the look-ahead: condition number at the reference pose
     kappa_ref = math.nan
     if kappa >= look_hi:

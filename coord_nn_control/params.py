@@ -28,6 +28,36 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
           lengths=(3,)),
     Param("trajectory_phase", [0.0, 0.0, -math.pi / 2], "x_od phase per axis, rad",
           lengths=(3,)),
+    # the reference generator (coord_nn_control.reference_generator, docs/reference.md)
+    Param("reference_source", "paper", "active reference source: 'paper' (the sinusoid "
+          "above) or 'hold' (stop where the reference is, within the limits); setting it "
+          "switches bumplessly; 'trajectory' and 'target' come through the controller's API "
+          "(messages)", choices=("paper", "hold")),
+    Param("reference_start", "auto", "how the reference begins at the first tracking step: "
+          "'stamp' (the paper's start: reference clock = measurement time, x_od(t) from "
+          "t = 0); 'measured' (the clock starts at 0 then and the reference starts at the "
+          "measured pose and velocity, blending into the source within the limits); 'auto': "
+          "'stamp' when the first measurement is stamped 0 s and the object is within "
+          "reference_start_tolerance of x_od(0), else 'measured'",
+          choices=("auto", "stamp", "measured"), read_only=True),
+    Param("reference_start_tolerance", [0.1, 0.1], "'auto' start: largest distance of the "
+          "object from x_od(0) that still counts as the paper's start: translation m, rotation "
+          "rad (Section 5 starts 0.071 m and 0.06 rad away)", low=0.0, lengths=(2,),
+          read_only=True),
+    Param("reference_velocity_limit", [1.2, 0.5], "speed limits of the reference: "
+          "translation norm(x', y') m/s, rotation abs(theta') rad/s; planned motions (target, "
+          "hold, blends, the measured start) stay within them and every trajectory, target "
+          "and paper path is checked against them (Section 5 peaks: 1.11 m/s, 0.31 rad/s)",
+          low=1e-9, lengths=(2,)),
+    Param("reference_acceleration_limit", [4.0, 2.0], "acceleration limits of the reference: "
+          "translation m/s^2, rotation rad/s^2 (Section 5 peaks: 3.49 m/s^2, 0.99 rad/s^2)",
+          low=1e-9, lengths=(2,)),
+    Param("reach_margin", 0.05, "feasibility check: every arm's wrist stays this far inside "
+          "its reach (between abs(l1 - l2) and l1 + l2) along a reference path, m (Section 5: "
+          "at least 0.475 m)", low=0.0, read_only=True),
+    Param("target_tolerance", [0.002, 0.01], "a target counts as reached when the reference "
+          "is there and the measured object within this: translation m, rotation rad",
+          low=0.0, lengths=(2,)),
     Param("desired_internal_force", [0.0] * 6, "F_Id, stacked per arm (projected onto the "
           "null space of J_o^T)"),
     # motion control (34)

@@ -116,7 +116,7 @@ class ReferenceController:
         self.gammas = tuple(float(v) for v in g.gammas)
         self.adapt = bool(g.adapt) and est.adaptive
         self.F_Id = [v for row in g.F_Id.tolist() for v in row]       # stacked, mn
-        tr = g.trajectory
+        tr = ctrl.reference.paper            # the paper source's sinusoid (stamp start)
         self._traj = [[float(v) for v in a]
                       for a in (tr.offset, tr.amplitude, tr.omega, tr.phase)]
         self.measured_object = g.measured_object

@@ -136,3 +136,40 @@ def write_comparison(out: Path, summaries: dict[str, dict[str, Any]]) -> str:
     table = comparison_table(summaries)
     (out / "comparison.md").write_text(table)
     return table
+
+
+def plot_path(a: dict[str, np.ndarray], chain, path: Path, title: str, instants=None,
+              marks=None) -> None:
+    """The run in the plane: desired and actual object path, ``marks`` (k, 2) (waypoints,
+    targets) and the arms and object drawn at ``instants`` (s; default five over the run)."""
+    t, x, xd = a["t"], a["x_o"], a["x_d"]
+    if instants is None:
+        instants = np.linspace(t[0], t[-1], 5)
+    fig, ax = plt.subplots(figsize=(7.5, 5.2))
+    ax.plot(xd[:, 0], xd[:, 1], "k--", lw=1.2, label="desired")
+    ax.plot(x[:, 0], x[:, 1], lw=1.4, label="actual")
+    if marks is not None and len(marks):
+        m = np.asarray(marks, dtype=float)
+        ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="C3", ms=8, label="waypoints / targets")
+    colours = plt.cm.viridis(np.linspace(0.0, 0.85, len(instants)))
+    lengths, bases = chain._lengths, chain._bases
+    for ti, colour in zip(instants, colours):
+        k = int(np.argmin(np.abs(t - ti)))
+        q = chain.joint_positions(x[k])
+        for i in range(chain.m):
+            phi, pts = np.cumsum(q[i]), [bases[i]]
+            for j in range(q.shape[1]):
+                pts.append(pts[-1] + lengths[i, j] * np.array([np.cos(phi[j]), np.sin(phi[j])]))
+            pts = np.array(pts)
+            ax.plot(pts[:, 0], pts[:, 1], "-o", color=colour, lw=1.0, ms=2.5, alpha=0.8)
+        grasps = chain.obj.grasp_poses(x[k])[:, :2]
+        ax.plot(grasps[:, 0], grasps[:, 1], "-", color=colour, lw=4, solid_capstyle="butt",
+                label=f"t = {t[k]:.2f} s")
+    ax.plot(bases[:, 0], bases[:, 1], "ks", ms=7)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="lower center", ncol=4)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _save(fig, path)

@@ -101,7 +101,7 @@ def test_lyapunov_identity_fails_with_a_wrong_adaptive_law():
     D = fam_D.evaluate_at(true.D, x)
     Ct = fam_C.evaluate_at(true.C, np.r_[x, dx])
     G = fam_G.evaluate_at(true.G, x)
-    ref = ctrl.gains.trajectory(0.3)
+    ref = ctrl.reference(0.3)
     xr2 = ref.ddx + ctrl.gains.Lambda * (ref.dx - dx)
     ddx = np.linalg.solve(D, u_M - Ct @ dx - G)
     dr = xr2 - ddx
@@ -115,7 +115,9 @@ def test_lyapunov_identity_fails_with_a_wrong_adaptive_law():
 def section5():
     sim = sim_params()
     chain = build_chain(sim)
-    ctrl, info = build_controller(controller_params(), sim)
+    # the law is evaluated against x_od(t) at chosen instants (t = 0.25 s first): the
+    # paper's stamp start, not 'auto' (which starts a first measurement at t != 0 from it)
+    ctrl, info = build_controller(controller_params({"reference_start": "stamp"}), sim)
     return sim, chain, ctrl, info
 
 
@@ -136,7 +138,7 @@ def test_motion_law_and_torque_distribution(section5):
     s = chain.state(x, dx)
     F_e = np.array([[3.0, -1.0, 0.2], [1.0, 2.0, -0.3]])
     out = ctrl.step(Measurement(0.25, s.q, s.dq, F_e, x, dx))
-    ref = ctrl.gains.trajectory(0.25)
+    ref = ctrl.reference(0.25)
     Lam, K_D = np.asarray(ctrl.params.Lambda), np.asarray(ctrl.params.K_D)
     e, de = ref.x - x, ref.dx - dx
     r = de + Lam * e                                            # (28)

@@ -330,8 +330,8 @@ def test_injected_non_finite_gain_gives_the_hold(running, gain, bad):
                            if isinstance(current, list) else bad})
     assert ctrl.gains is before
     g = ctrl.gains
-    if gain.startswith("trajectory."):
-        getattr(g.trajectory, gain.split(".")[1])[1] = bad
+    if gain.startswith("trajectory."):                # the reference generator's sinusoid
+        getattr(ctrl.reference.paper, gain.split(".")[1])[1] = bad
     elif gain == "gammas":
         ctrl.gains = dataclasses.replace(g, gammas=(g.gammas[0], bad, g.gammas[2]))
     elif gain == "robustness":
@@ -390,9 +390,13 @@ def test_faults_latch_until_cleared_and_the_reference_clock_stops_while_holding(
     ctrl.clear_faults()
     out = at(0.050)
     assert not out.safety.holding and not ctrl.fault_status.latched
-    # the clock ran 0 -> 0.001, stood still from 0.001 to 0.049, then ran 0.001
-    ref = ctrl.gains.trajectory(0.002)
+    # the clock ran 0 -> 0.001, stood still from 0.001 to 0.049, then ran 0.001; the
+    # reference re-entered from the measured state (at rest here) at 0.001
+    assert ctrl.clock == pytest.approx(0.002, abs=1e-12)
+    ref = ctrl.reference(0.002)
     np.testing.assert_allclose(out.ref.x, ref.x, atol=1e-12)
+    np.testing.assert_allclose(out.ref.x, good.x_o, atol=1e-6)
+    assert ctrl.reference.status(0.002).blending
     # without latching, tracking resumes with the first clean step (the fault stays reported)
     ctrl = controller(latch_faults=False)
     closed_loop(ctrl, 0.002)

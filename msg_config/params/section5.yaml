@@ -32,6 +32,13 @@ controller:
     trajectory_amplitude: [-0.25, -0.25, 0.1]
     trajectory_omega: [3.141592653589793, 3.141592653589793, 3.141592653589793]
     trajectory_phase: [0.0, 0.0, -1.5707963267948966]
+    reference_source: paper
+    reference_start: auto
+    reference_start_tolerance: [0.1, 0.1]
+    reference_velocity_limit: [1.2, 0.5]
+    reference_acceleration_limit: [4.0, 2.0]
+    reach_margin: 0.05
+    target_tolerance: [0.002, 0.01]
     desired_internal_force: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     K_D: [20.0, 20.0, 20.0]
     Lambda: [10.0, 10.0, 10.0]
