@@ -284,7 +284,13 @@ class AdaptiveController:
         state (at t = nan the kernel returns at once)."""
         if self._kernel_args is not None:
             zeros, zero = np.zeros((self.kin.m, self.kin.n)), np.zeros(self.kin.n)
-            self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero, zero)))
+            pending = self._clock_pending, self._start_pending
+            self._clock_pending = self._start_pending = False     # (they wait for real input)
+            try:
+                self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero,
+                                                        zero)))
+            finally:
+                self._clock_pending, self._start_pending = pending
 
     def set_params(self, **changes) -> None:
         """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes."""

@@ -350,3 +350,16 @@ def control_step(lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C
         return fallback
     nrate, nclamp = limit_torque(raw, tau_prev, has_prev, torque_step, torque_limit, tau)
     return (OK, kappa, kappa_ref, nrate, nclamp)
+
+
+@njit(cache=True)
+def paper_reference(offset, amplitude, omega, phase, tau, out):
+    """``out`` (3, n) = x_od, x_od', x_od'' of the Section 5 sinusoids at ``tau``
+    (:class:`coord_nn_control.trajectory.SinusoidTrajectory`'s expressions in its order; the
+    reference generator's per-step evaluation of the paper source)."""
+    for k in range(offset.shape[0]):
+        arg = omega[k] * tau + phase[k]
+        c = math.cos(arg)
+        out[0, k] = offset[k] + amplitude[k] * c
+        out[1, k] = -amplitude[k] * omega[k] * math.sin(arg)
+        out[2, k] = -amplitude[k] * (omega[k] * omega[k]) * c

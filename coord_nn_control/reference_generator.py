@@ -42,6 +42,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.interpolate import BPoly, BSpline, CubicSpline, PPoly, make_interp_spline
 
+from coord_nn_control.kernels import paper_reference
 from coord_nn_control.safety import condition_numbers
 from coord_nn_control.trajectory import Reference, SinusoidTrajectory
 from coord_sim.arm import inverse_kinematics_3r, tip_jacobians
@@ -55,10 +56,12 @@ SOURCES = ("paper", "trajectory", "target", "hold")
 #: Durations scanned for a planned motion (s): geometric from SCAN_MIN to SCAN_MAX. SCAN_MIN is
 #: also the shortest motion planned: a start far beyond the limits (say, a large acceleration)
 #: is not undone in less (no jerk limit otherwise).
-SCAN_MIN, SCAN_MAX, SCAN_POINTS = 0.1, 300.0, 60
+SCAN_MIN, SCAN_MAX, SCAN_POINTS = 0.1, 300.0, 40
 #: Samples per planned motion when its duration is chosen, and the margin under the limits
 #: that covers the peaks between samples.
 PLAN_SAMPLES, PLAN_MARGIN = 121, 0.995
+#: Durations of each of the two refining scans between the bracketing scanned durations.
+REFINE_POINTS = 33
 #: The checker's sample spacing (s) and its bounds on the number of samples.
 CHECK_STEP, CHECK_MIN_SAMPLES, CHECK_MAX_SAMPLES = 0.005, 200, 200_000
 #: Relative tolerance of the checker's limit test (a planned path sits just below a limit).
@@ -182,24 +185,34 @@ class _Poly:
         return out
 
 
-def _quintic(T: float, x0, v0, a0, x1, v1, a1) -> np.ndarray:
-    """Coefficients (6, 1, n), highest power first, of the quintic with the given boundary
-    states at local times 0 and T (the minimum-jerk boundary-value polynomial)."""
+def _durations(T) -> np.ndarray:
+    """T (a number or m of them) as an (m, 1) column."""
+    return np.asarray(T, dtype=float).reshape(-1, 1)
+
+
+def _quintic(T, x0, v0, a0, x1, v1, a1) -> np.ndarray:
+    """Coefficients (6, m, n), highest power first, of the quintic with the given boundary
+    states at local times 0 and T (the minimum-jerk boundary-value polynomial), for m
+    durations T (m = 1 for a number)."""
     x0, v0, a0, x1, v1, a1 = (np.asarray(v, dtype=float) for v in (x0, v0, a0, x1, v1, a1))
+    T = _durations(T)
+    x0, v0, a0 = (np.broadcast_to(v, (T.shape[0], v.size)) for v in (x0, v0, a0))
     h = x1 - x0
     c3 = (20 * h - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
     c4 = (-30 * h + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
     c5 = (12 * h - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5)
-    return np.stack([c5, c4, c3, a0 / 2, v0, x0])[:, None, :]
+    return np.stack([c5, c4, c3, a0 / 2, v0, x0])
 
 
-def _stop(T: float, x0, v0, a0) -> np.ndarray:
-    """Coefficients (6, 1, n) of the stop from (x0, v0, a0) in T: the velocity is the cubic
+def _stop(T, x0, v0, a0) -> np.ndarray:
+    """Coefficients (6, m, n) of the stop from (x0, v0, a0) in T: the velocity is the cubic
     from (v0, a0) to (0, 0), the position its integral (a quartic, at rest at T)."""
     x0, v0, a0 = (np.asarray(v, dtype=float) for v in (x0, v0, a0))
+    T = _durations(T)
+    x0, v0, a0 = (np.broadcast_to(v, (T.shape[0], v.size)) for v in (x0, v0, a0))
     c2 = (-3 * v0 - 2 * a0 * T) / T**2
     c3 = (2 * v0 + a0 * T) / T**3
-    return np.stack([np.zeros_like(x0), c3 / 4, c2 / 3, a0 / 2, v0, x0])[:, None, :]
+    return np.stack([np.zeros_like(x0), c3 / 4, c2 / 3, a0 / 2, v0, x0])
 
 
 def _shifted(c: np.ndarray, s1: float) -> np.ndarray:
@@ -267,21 +280,12 @@ def _rest(tau: float, x) -> _Poly:
 
 
 def _paper_at(p: SinusoidTrajectory, tau: float) -> np.ndarray:
-    """(3, n): the sinusoid at tau, SinusoidTrajectory's expressions in the same order on
-    floats (a per-step cost: a few microseconds instead of some twenty for the arrays)."""
-    x, v, a = [], [], []
-    cos, sin = math.cos, math.sin
-    try:
-        for off, amp, w, ph in zip(p.offset.tolist(), p.amplitude.tolist(), p.omega.tolist(),
-                                   p.phase.tolist()):
-            arg = w * tau + ph
-            c = cos(arg)
-            x.append(off + amp * c)
-            v.append(-amp * w * sin(arg))
-            a.append(-amp * (w * w) * c)
-    except ValueError:                  # cos(inf): NaN, as numpy gives (a fault, not an error)
-        return np.full((3, p.offset.size), math.nan)
-    return np.array((x, v, a))
+    """(3, n): the sinusoid at tau, SinusoidTrajectory's expressions in the same order, compiled
+    (a per-step cost: about 2 us instead of some 20 for the numpy arrays; NaN for a
+    non-finite argument, as numpy gives)."""
+    out = np.empty((3, p.offset.size))
+    paper_reference(p.offset, p.amplitude, p.omega, p.phase, float(tau), out)
+    return out
 
 
 @dataclass
@@ -339,13 +343,16 @@ class _Entry:
 
 
 def _shortest(make, limits: Limits, base=None) -> tuple[float, bool]:
-    """The shortest duration T for which ``make(T)`` (coefficients (6, 1, n) on [0, T]), plus
-    the base motion ``base(s) -> (k, 3, n)`` at local times s if given, stays within the
-    limits (sampled; relaxed by :meth:`Limits.relaxed` for a start beyond them).
-    Returns (T, limited): ``limited`` when no duration up to SCAN_MAX is within the limits (T
-    is then the best one found)."""
+    """The shortest duration T for which ``make(T)`` (coefficients (6, m, n) on [0, T] for m
+    durations), plus the base motion ``base(s) -> (k, 3, n)`` at local times s if given, stays
+    within the limits (sampled; relaxed by :meth:`Limits.relaxed` for a start beyond them):
+    a geometric scan of durations, then two finer linear scans between the last one too short
+    and the first long enough (each scan one vectorised evaluation: a few milliseconds, since
+    :meth:`ReferenceGenerator.start` plans inside a control step). Returns (T, limited):
+    ``limited`` when no duration up to SCAN_MAX is within the limits (T is then the best one
+    found)."""
     # uniform, and dense near the start, where a start far beyond the limits changes fast
-    frac = np.union1d(np.linspace(0.0, 1.0, PLAN_SAMPLES), np.geomspace(1e-4, 0.1, 60))
+    frac = np.union1d(np.linspace(0.0, 1.0, PLAN_SAMPLES), np.geomspace(1e-4, 0.1, 30))
     powers = frac[:, None] ** np.arange(5, -1, -1, dtype=float)        # (k, 6)
     d1 = np.arange(5, 0, -1, dtype=float)[:, None]
     d2 = (np.arange(5, 1, -1) * np.arange(4, 0, -1)).astype(float)[:, None]
@@ -356,42 +363,39 @@ def _shortest(make, limits: Limits, base=None) -> tuple[float, bool]:
         b0 = base(np.zeros(1))[0]
         v0, a0 = v0 + b0[1], a0 + b0[2]
     limits = limits.relaxed(v0, a0)
+    exps = np.arange(5, -1, -1, dtype=float)
 
-    def peak(T):
-        s = frac * T
-        c = make(T)[:, 0, :]                                # (6, n), in local time
-        scale = T ** np.arange(5, -1, -1, dtype=float)[:, None]
-        cs = c * scale                                      # in the fraction s / T
-        ref = np.stack([powers @ cs, powers[:, 1:] @ (cs[:-1] * d1) / T,
-                        powers[:, 2:] @ (cs[:-2] * d2) / (T * T)], axis=1)
+    def peaks(Ts):
+        """Peak ratio to the limits for each duration of Ts (m,)."""
+        T = Ts[:, None]                                      # (m, 1)
+        c = make(Ts).transpose(1, 0, 2)                      # (m, 6, n), in local time
+        cs = c * (T ** exps)[:, :, None]                     # in the fraction s / T
+        x = powers @ cs                                      # (m, k, n)
+        v = (powers[:, 1:] @ (cs[:, :-1] * d1)) / T[:, :, None]
+        a = (powers[:, 2:] @ (cs[:, :-2] * d2)) / (T * T)[:, :, None]
+        ref = np.stack([x, v, a], axis=2)                    # (m, k, 3, n)
         if base is not None:
-            ref = ref + base(s)
-        return float(limits.ratios(ref[:, 1], ref[:, 2]).max())
+            s = (frac[None, :] * T).ravel()
+            ref = ref + base(s).reshape(ref.shape)
+        m, k = ref.shape[:2]
+        r = limits.ratios(ref[:, :, 1].reshape(m * k, -1), ref[:, :, 2].reshape(m * k, -1))
+        return r.reshape(m, k).max(axis=1)
 
     grid = np.geomspace(SCAN_MIN, SCAN_MAX, SCAN_POINTS)
-    best, best_T, prev = math.inf, grid[-1], 0.0
-    allowed = PLAN_MARGIN
-    for T in grid:
-        p = peak(T)
-        if p <= allowed:
-            if T == grid[0]:
-                return float(T), False
-            lo, hi = prev, T
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                if mid <= 0.0:
-                    break
-                if peak(mid) <= allowed:
-                    hi = mid
-                else:
-                    lo = mid
-                if hi - lo <= 1e-4 * hi:
-                    break
-            return float(hi), False
-        if p < best:
-            best, best_T = p, T
-        prev = T
-    return float(best_T), True
+    p = peaks(grid)
+    ok = np.flatnonzero(p <= PLAN_MARGIN)
+    if ok.size == 0:
+        return float(grid[int(np.argmin(p))]), True
+    i = int(ok[0])
+    if i == 0:
+        return float(grid[0]), False
+    lo, hi = grid[i - 1], grid[i]
+    for _ in range(2):
+        fine = np.linspace(lo, hi, REFINE_POINTS)[1:]
+        ok = np.flatnonzero(peaks(fine) <= PLAN_MARGIN)
+        j = int(ok[0]) if ok.size else fine.size - 1
+        lo, hi = (fine[j - 1] if j > 0 else lo), fine[j]
+    return float(hi), False
 
 
 # --- feasibility ------------------------------------------------------------------------------

@@ -276,7 +276,9 @@ def set_parameters(graph, client, **values):
 
 
 def test_runtime_parameters_over_services(graph, cached_controller_build):
-    node, sensors = controller_with_sensors(graph)
+    # the paper's stamp start (x_od(t) from the first stamp, 1 ms): a tracking error for the
+    # gains to act on ('auto' would start from the measured pose at rest: no error yet)
+    node, sensors = controller_with_sensors(graph, reference_start="stamp")
     client = AsyncParameterClient(sensors, "/controller")
     graph.spin_until(client.services_are_ready, TIMEOUT, "parameter services")
     sensors.send(1 * MS)
@@ -342,7 +344,10 @@ def test_runtime_parameters_over_services(graph, cached_controller_build):
 # --- services ---------------------------------------------------------------------------
 def test_reset_and_save_weights(graph, cached_controller_build, tmp_path):
     path = tmp_path / "weights.npz"
-    node, sensors = controller_with_sensors(graph, weights_file=str(path))
+    # the stamp start: a tracking error, so adaptation moves the weights from the first step
+    # after the reset too ('auto' restarts from the measured pose at rest, error 0)
+    node, sensors = controller_with_sensors(graph, weights_file=str(path),
+                                            reference_start="stamp")
     (tmp_path / "a_directory").mkdir()
     broken = {"missing directory": graph.controller(
                   "missing_directory", weights_file=str(tmp_path / "no" / "w.npz")),

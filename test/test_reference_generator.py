@@ -55,10 +55,11 @@ def switch(gen, kind, tau):
 # --- the sources ----------------------------------------------------------------------------
 def test_paper_source_is_the_section5_sinusoid_exactly():
     gen, tr = generator(), SinusoidTrajectory.section5()
-    for tau in np.linspace(-1.0, 12.0, 301):
-        ref, got = tr(tau), gen(tau)
+    for tau in np.linspace(-1.0, 12.0, 301):       # (bit for bit here; libm's cos may differ
+        ref, got = tr(tau), gen(tau)                # from numpy's vectorised one by an ulp)
         for name in ("x", "dx", "ddx"):
-            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name))
+            np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=0,
+                                       atol=1e-15)
     path = gen.sample(np.linspace(0.0, 2.0, 11))
     np.testing.assert_allclose(path[:, 0], [tr(t).x for t in np.linspace(0.0, 2.0, 11)],
                                atol=1e-15)
@@ -324,7 +325,7 @@ def test_auto_start_is_the_papers_stamp_start_for_section5():
     first stamp, or a pose further away, starts from the measured state."""
     ctrl = controller()
     out = ctrl.step(Measurement(0.0, *initial_state(X0)))
-    np.testing.assert_array_equal(out.ref.x, SinusoidTrajectory.section5()(0.0).x)
+    np.testing.assert_allclose(out.ref.x, SinusoidTrajectory.section5()(0.0).x, atol=1e-15)
     assert ctrl._lag == 0.0 and not ctrl.reference.status(0.0).blending
     for t, x in ((0.5, X0), (0.0, X0 + [0.2, 0.0, 0.0])):
         ctrl = controller()
@@ -333,7 +334,7 @@ def test_auto_start_is_the_papers_stamp_start_for_section5():
         assert ctrl.clock == 0.0 and ctrl.reference_status().blending
     ctrl = controller(reference_start="stamp")
     out = ctrl.step(Measurement(0.5, *initial_state(X0 + [0.2, 0.0, 0.0])))
-    np.testing.assert_array_equal(out.ref.x, SinusoidTrajectory.section5()(0.5).x)
+    np.testing.assert_allclose(out.ref.x, SinusoidTrajectory.section5()(0.5).x, atol=1e-15)
 
 
 def initial_state(x, dx=np.zeros(3)):
@@ -464,7 +465,7 @@ def test_offline_sequences_run_and_infeasible_ones_are_refused(tmp_path, capsys)
                             "--path-figure", str(tmp_path / "path.png")]) == 0
     assert (out / "pd-gravity" / "path.png").exists() and (tmp_path / "path.png").exists()
     bad = tmp_path / "bad.yaml"
-    bad.write_text("- {at: 0.5, trajectory: {times: [1.0, 2.0], poses: [[0.0, 0.7, 0.0], "
+    bad.write_text("- {at: 0.5, trajectory: {times: [2.0, 4.0], poses: [[0.0, 0.7, 0.0], "
                    "[0.95, 0.75, 0.0]]}}\n")
     capsys.readouterr()
     assert experiment.main(["--case", "pd-gravity", "--out", str(out), "--reference",
