@@ -2,12 +2,16 @@
 
     python -m coord_nn_control.experiment --case CASE [--case CASE ...] --out DIR
         [--params FILE] [--duration S] [--loop sampled|continuous]
+        [--reference SEQUENCE.yaml [--path-figure FILE.png]]
 
 ``--case all`` runs every case. Writes ``DIR/CASE/*.png`` and ``DIR/CASE/summary.json``, and
-``DIR/summary.json`` and ``DIR/comparison.md`` over the cases run. Bad input (the parameter
-file, ``--duration``, ``--out``) is found before any run: one line, exit status 2. SIGINT or
-SIGTERM stops the running case: the summaries and figures of what ran are written (that case
-with ``status: interrupted``) and the exit status is 130.
+``DIR/summary.json`` and ``DIR/comparison.md`` over the cases run. ``--reference`` runs a
+sequence of trajectories, targets, holds and paper switches (docs/reference.md) in the sampled
+loop and adds ``DIR/CASE/path.png`` (the path in the plane with the arms); ``--path-figure``
+also saves the first case's path figure there. Bad input (the parameter file, the sequence,
+``--duration``, ``--out``) and a desired path an arm cannot follow are found before any run:
+one line, exit status 2. SIGINT or SIGTERM stops the running case: the summaries and figures
+of what ran are written (that case with ``status: interrupted``) and the exit status is 130.
 """
 from __future__ import annotations
 
@@ -21,8 +25,10 @@ from coord_nn_control.controller import build_controller
 from coord_nn_control.inputs import (EXIT_INTERRUPTED, Interrupted, StopRequest, check_run, fail,
                                      output_directory)
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
-from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, run_status,
-                                     safety_summary, status_line, write_case, write_comparison)
+from coord_nn_control.reference_generator import ReferenceRejected, load_sequence
+from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, plot_path,
+                                     run_status, safety_summary, status_line, write_case,
+                                     write_comparison, write_json)
 from coord_sim.params import SIM_PARAMS, build_chain, sim_params
 from msg_config.parameter_file import DEFAULT_PARAMETER_FILE, load_node_parameters
 from msg_config.schema import ParameterError, ParamSet
@@ -63,14 +69,22 @@ def load_parameters(path: str | Path | None = None,
 
 def run_case(case: str, sim: ParamSet, ctrl_overrides: Mapping[str, Any], loop: str = "sampled",
              duration: float | None = None, extra: Mapping[str, Any] | None = None,
-             progress: bool = False) -> tuple[RunLog, dict[str, Any]]:
-    """Run one case; returns its log and its summary (figures of merit and parameters)."""
+             progress: bool = False, schedule=()) -> tuple[RunLog, dict[str, Any]]:
+    """Run one case; returns its log and its summary (figures of merit and parameters).
+    ``schedule``: reference items (sampled loop only). Raises ReferenceRejected when the
+    desired path cannot be followed (checked before the loop)."""
     chain = build_chain(sim)
     p = controller_params({**ctrl_overrides, **CASES[case], **(extra or {})})
     ctrl, info = build_controller(p, sim, true_chain=chain if case == "exact-model" else None)
-    runner = run_sampled if loop == "sampled" else run_continuous
     T = sim.duration if duration is None else duration
-    log = runner(chain, ctrl, sim.initial_pose, sim.initial_velocity, T, case, progress)
+    if loop == "sampled":
+        log = run_sampled(chain, ctrl, sim.initial_pose, sim.initial_velocity, T, case,
+                          progress, schedule)
+    elif schedule:
+        raise ValueError("a reference sequence needs the sampled loop")
+    else:
+        log = run_continuous(chain, ctrl, sim.initial_pose, sim.initial_velocity, T, case,
+                             progress)
     arrays = log.arrays()
     safety = safety_summary(arrays, log.first_fault())
     status = run_status(safety, log.interrupted,
@@ -78,9 +92,25 @@ def run_case(case: str, sim: ParamSet, ctrl_overrides: Mapping[str, Any], loop: 
     summary = {"case": case, "note": CASE_NOTES[case], "loop": loop, "status": status,
                **safety, **figures_of_merit(arrays), "wall_time_s": log.wall_time_s,
                "diverged_at": log.diverged_at, "error": log.error,
+               "reference_warnings": list(log.warnings),
                "metric_definitions": METRIC_DEFINITIONS, **info,
                "simulator_parameters": sim.as_dict(), "controller_parameters": p.as_dict()}
     return log, summary
+
+
+def _path_figures(args, sim: ParamSet, schedule, arrays, summary: dict, first: bool) -> None:
+    """The path in the plane with the arms (``path.png``, and ``--path-figure`` for the
+    first case), marking the targets and waypoints of the sequence."""
+    marks = [it.args[0] for it in schedule if it.kind == "target"] + \
+        [p for it in schedule if it.kind == "trajectory" for p in it.args[1]]
+    chain = build_chain(sim)
+    title = f"{summary['case']}: reference {args.reference.name}"
+    plot_path(arrays, chain, args.out / summary["case"] / "path.png", title,
+              marks=[m[:2] for m in marks])
+    summary["figures"].append("path.png")
+    write_json(args.out / summary["case"] / "summary.json", summary)
+    if args.path_figure is not None and first:
+        plot_path(arrays, chain, args.path_figure, title, marks=[m[:2] for m in marks])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,15 +121,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--params", help="ROS parameter YAML (default: the Section 5 file)")
     ap.add_argument("--duration", type=float, help="override the run length (s)")
     ap.add_argument("--loop", choices=("sampled", "continuous"), default="sampled")
+    ap.add_argument("--reference", type=Path, help="reference sequence YAML (docs/reference.md)")
+    ap.add_argument("--path-figure", type=Path, help="with --reference: also save the first "
+                    "case's path figure here")
     args = ap.parse_args(argv)
     cases = list(CASES) if "all" in args.case else args.case
     unknown = [c for c in cases if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {unknown}; choose from {list(CASES)}")
     prog = "experiment"
+    schedule = ()
     try:
         sim, ctrl = load_parameters(args.params)
-        duration = check_run(sim, ctrl, {c: CASES[c] for c in cases}, args.duration)
+        duration = args.duration
+        if args.reference is not None:
+            if args.loop != "sampled":
+                raise ParameterError("--reference runs in the sampled loop")
+            try:
+                schedule, seq_duration = load_sequence(args.reference)
+            except (OSError, ValueError) as exc:
+                raise ParameterError(f"{args.reference}: {exc}") from None
+            duration = duration if duration is not None else seq_duration
+        duration = check_run(sim, ctrl, {c: CASES[c] for c in cases}, duration)
         output_directory(args.out)
     except ParameterError as exc:
         return fail(prog, exc)
@@ -108,9 +151,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for case in cases:
             print(f"{case}: running {args.loop} loop", file=sys.stderr, flush=True)
-            log, summary = run_case(case, sim, ctrl, args.loop, duration, progress=True)
+            try:
+                log, summary = run_case(case, sim, ctrl, args.loop, duration, progress=True,
+                                        schedule=schedule)
+            except ReferenceRejected as exc:
+                return fail(prog, f"{case}: the desired path cannot be followed: {exc}")
             stop.hold()                      # the case's files are written whatever comes
-            write_case(args.out / case, log.arrays(), summary, case)
+            for warning in log.warnings:
+                print(f"{case}: warning: {warning}", file=sys.stderr)
+            arrays = log.arrays()
+            write_case(args.out / case, arrays, summary, case)
+            if schedule:
+                _path_figures(args, sim, schedule, arrays, summary, case == cases[0])
             summaries[case] = summary
             note = status_line(summary)
             print(f"{case}: rms_e_xy_tail={summary.get('rms_e_xy_tail', float('nan')):.3e} m, "
