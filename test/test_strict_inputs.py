@@ -15,6 +15,7 @@ from coord_nn_control.closed_loop import run_sampled
 from coord_nn_control.controller import build_controller
 from coord_nn_control.inputs import MAX_FIT_SAMPLES, MAX_RUN_STEPS, check_run, output_directory
 from coord_nn_control.params import controller_params
+from coord_nn_control.reference_generator import ReferenceRejected
 from coord_nn_control.report import figures_of_merit, run_status, safety_summary
 from coord_sim.errors import InvalidInputError
 from coord_sim.params import build_chain, sim_params
@@ -198,16 +199,25 @@ def test_a_node_refusing_its_parameters_is_shown_by_the_launcher(tmp_path):
 
 
 def test_summaries_record_the_guards_and_split_the_error(tmp_path):
-    """An infeasible trajectory (amplitude 2 m in x) says so: the torques clamp, the hold
-    latches on a singular arm; a feasible one is ok, its position and angle errors apart."""
+    """An infeasible trajectory (amplitude 2 m in x) is refused before the run; run anyway
+    (``check=False``) its summary says so: the torques clamp, the hold latches on a singular
+    arm; a feasible one is ok, its position and angle errors apart."""
     sim = sim_params()
     chain = build_chain(sim)
     small = {"nodes_D": 27, "nodes_C": 20, "nodes_G": 27}
     results = {}
     for name, amplitude in (("feasible", [-0.25, -0.25, 0.1]), ("infeasible", [2.0, -0.25, 0.1])):
+        # the paper's start (x_od(0) far from the object): the measured start would blend
+        # into the sinusoid within the reference's limits and hide the guards
         ctrl, _ = build_controller(controller_params({**small, "trajectory_amplitude":
-                                                      amplitude}), sim)
-        log = run_sampled(chain, ctrl, sim.initial_pose, sim.initial_velocity, 0.4)
+                                                      amplitude, "reference_start": "stamp"}),
+                                   sim)
+        if name == "infeasible":
+            with pytest.raises(ReferenceRejected,
+                               match=r"t = 0 s, pose .*arm 1: .*out of reach"):
+                run_sampled(chain, ctrl, sim.initial_pose, sim.initial_velocity, 0.4)
+        log = run_sampled(chain, ctrl, sim.initial_pose, sim.initial_velocity, 0.4,
+                          check=name == "feasible")
         a = log.arrays()
         safety = safety_summary(a, log.first_fault())
         results[name] = (a, safety, figures_of_merit(a), run_status(
