@@ -8,7 +8,7 @@ the usual case: every number finite and every arm far from a singularity. Anythi
 (a non-finite input, gain, reference, result or weight, an arm near the slowdown or the
 singular-value threshold) returns a status other than OK and the caller runs its checked
 numpy path, which finds and reports the fault exactly as before. The numpy path stays the
-reference; ``test/test_fast_step.py`` checks that both agree.
+reference; ``test/unit/test_fast_step.py`` checks that both agree.
 """
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ import pytest
 
 from msg_config.docs import TABLES, blocks, render
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 

@@ -19,7 +19,7 @@ from msg_config.recording import summary as recording_summary
 
 from conftest import next_domain_id
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: Small networks: the controller comes up in a few seconds.
 SMALL_FILE = """\
 controller:

@@ -18,7 +18,7 @@ from msg_config import topics as T
 
 from conftest import Graph
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: Holds the lock of argv[1] as a launcher does, says so, and waits to be killed.
 HOLDER = ("import sys, time; from pathlib import Path; "
           "from coord_nn_control.launcher import lock_output; "

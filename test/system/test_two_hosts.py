@@ -35,7 +35,7 @@ from msg_config.recording import read_messages
 from conftest import next_domain_id, offline_parity
 from test_process_faults import CONTROLLER, gentle_trajectory
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 LOOPBACK_PROFILE = ROOT / "msg_config" / "params" / "fastdds_loopback.xml"
 ADDRESSES = ("10.231.0.1", "10.231.0.2")
 PREFIX = 24

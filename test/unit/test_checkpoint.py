@@ -33,7 +33,7 @@ from coord_nn_control.params import controller_params
 from coord_sim.params import sim_params
 
 SMALL = {"nodes_D": 27, "nodes_C": 20, "nodes_G": 27, "initial_weights": "zero"}
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ from msg_config.parameter_file import (DEFAULT_PARAMETER_FILE, load_node_paramet
                                        read_parameter_file)
 from msg_config.schema import ParameterError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 INTEGER = "an integer where a float is expected; write it with a decimal point"
 
 #: (file content, the message it must give)
