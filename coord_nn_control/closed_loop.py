@@ -160,8 +160,7 @@ def run_continuous(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, durati
     source; the desired path checked first)."""
     dt, steps = ctrl.dt, int(round(duration / ctrl.dt))
     log = RunLog()
-    report = ctrl.check_run(x0, dx0, steps * dt) if ctrl.reference.source == "paper" and \
-        not ctrl._measured_start(0.0, np.asarray(x0, dtype=float)) else None
+    report = ctrl.check_run(x0, dx0, steps * dt, start=False)
     if report is not None:
         log.warnings = report.warnings
     tick, start = _Progress(label, steps, progress), time.perf_counter()

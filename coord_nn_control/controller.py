@@ -12,6 +12,11 @@ Per control step (period dt, torque held over the step):
 6. adaptation (35)-(37), one Euler step of length dt (optionally with a remedy against drift,
    ``adaptation_robustness``, see :mod:`coord_nn_control.estimators`).
 
+The desired motion x_od, x_od', x_od'' comes from the reference generator
+(:mod:`coord_nn_control.reference_generator`, docs/reference.md) at the reference clock; the
+controller's ``set_trajectory``, ``set_target``, ``hold_reference``, ``use_paper`` and
+``reference_status`` are its API for a node.
+
 Safety guards (:mod:`coord_nn_control.safety`, README "Safety guards (core)"): ``step`` never
 raises for bad numbers. A non-finite measurement field, gain, trajectory parameter, reference
 or weight, a non-finite result, a singular arm (condition number of J_e past
@@ -38,7 +43,8 @@ from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus
                                      TorqueLimiter, condition_numbers, hold_force, per_joint,
                                      time_scale)
 from coord_nn_control.reference_generator import (FeasibilityChecker, FeasibilityReport, Limits,
-                                                   ReferenceGenerator, ReferenceRejected,
+                                                   ReferenceGenerator,
+                                                   ReferenceRejected,  # noqa: F401 (for callers)
                                                    ReferenceStatus, sample_times)
 from coord_nn_control.trajectory import Reference, SinusoidTrajectory
 from coord_sim.arm import tip_jacobians
@@ -435,15 +441,18 @@ class AdaptiveController:
             self._lag = t
             self._start_pending = True
 
-    def check_run(self, x0, dx0, duration: float, schedule=()) -> FeasibilityReport:
+    def check_run(self, x0, dx0, duration: float, schedule=(),
+                  start: bool = True) -> FeasibilityReport | None:
         """Check the whole desired path of a run from ``x0, dx0`` at t = 0 over ``duration``
         (the start as ``reference_start`` decides, then the ``schedule``'s items, see
         :class:`~coord_nn_control.reference_generator.ReferenceItem`, applied when the offline
         loop applies them) on a copy of the reference: ReferenceRejected with the first time,
-        pose and arm that fail, else the report (warnings). The controller is unchanged."""
+        pose and arm that fail, else the report (warnings). The controller is unchanged.
+        ``start`` False: the source as it is, without the start (the continuous loop, which
+        evaluates the law at the clock t directly)."""
         gen = copy.copy(self.reference)
         x0, dx0 = np.asarray(x0, dtype=float), np.asarray(dx0, dtype=float)
-        if self._measured_start(0.0, x0):
+        if start and self._measured_start(0.0, x0):
             gen.start(0.0, x0, dx0)
         for item in sorted(schedule, key=lambda i: i.at):
             item.apply(gen, max(math.ceil(item.at / self.dt - 1e-9) - 1, 0) * self.dt)

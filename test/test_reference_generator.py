@@ -4,7 +4,6 @@ the limits, the feasibility checker's refusals with the first time, pose and arm
 controller on top: the paper unchanged, the measured start and the re-entry after a re-arm
 without a reference step, waypoints tracked in closed loop, offline sequences."""
 import copy
-import dataclasses
 import math
 
 import numpy as np
@@ -17,7 +16,6 @@ from coord_nn_control.params import controller_params
 from coord_nn_control.reference_generator import (SOURCES, FeasibilityChecker, Limits,
                                                    ReferenceItem, ReferenceRejected,
                                                    parse_sequence, sample_times)
-from coord_nn_control.report import figures_of_merit
 from coord_nn_control.trajectory import SinusoidTrajectory
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
@@ -361,8 +359,7 @@ def test_measured_start_from_a_displaced_pose_tracks_the_paper_without_a_referen
 def test_rearm_re_enters_from_the_measured_state():
     ctrl = controller()
     outs, s, F_e = loop(ctrl, 0.3)
-    bad = dataclasses.replace(Measurement(0.3, s.q, s.dq, np.full((2, 3), np.nan), s.x_o,
-                                          s.dx_o))
+    bad = Measurement(0.3, s.q, s.dq, np.full((2, 3), np.nan), s.x_o, s.dx_o)
     assert ctrl.step(bad).safety.holding
     held, s, F_e = loop(ctrl, 0.2, t0=0.301, s=s, F_e=F_e)  # latched: holds, the object sags
     assert all(o.safety.holding for o in held)
