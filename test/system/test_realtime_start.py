@@ -1,0 +1,123 @@
+"""The real-time start as a user does it by hand: the simulator and the controller started as
+processes in either order, at once or 5 s apart.
+
+Before any command the simulator holds the object (``holding`` on ``simulator/status``); the
+controller takes control from the measured state: its reference begins at the measured pose
+and moves into the Section 5 sinusoid within the reference's limits, its clock starting
+then. Each run checks: no physics error, the object within 1 cm of its start pose until
+control starts, a continuous reference (no step at the start: it begins at the measured
+pose; consecutive references within the velocity limit), and tracking afterwards as good as
+the offline sampled loop from the same start state with the same reference.
+"""
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from coord_nn_control.closed_loop import run_sampled
+from coord_nn_control.controller import build_controller
+from coord_nn_control.experiment import load_parameters
+from coord_nn_control.launcher import case_parameter_file
+from coord_nn_control.params import controller_params
+from coord_sim.params import build_chain
+from msg_config import topics as T
+from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+
+from probes import Recorder, StatusLog
+from test_process_faults import CONTROLLER, START, Processes
+
+RATE = 200.0
+SIMULATOR = dict(mode="realtime", rate=RATE, duration=600.0, state_deadline=0.1,
+                 command_timeout=0.2, publish_markers=False)
+#: Reference time (s) tracked after control starts, and the part compared with offline.
+TRACKED, SETTLED = 1.5, 0.5
+
+
+def parameter_file(tmp_path):
+    sim, _ = load_parameters(DEFAULT_PARAMETER_FILE)
+    path = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, tmp_path, None,
+                               "realtime")
+    data = yaml.safe_load(path.read_text())
+    data["simulator"]["ros__parameters"].update(SIMULATOR)
+    data["controller"]["ros__parameters"].update(CONTROLLER)
+    path.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100))
+    return path
+
+
+@pytest.fixture
+def processes(graph, tmp_path, monkeypatch):
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(graph.domain_id))
+    procs = Processes(parameter_file(tmp_path), tmp_path)
+    yield procs
+    procs.close()
+
+
+def by_stamp(msgs, convert) -> dict[int, np.ndarray]:
+    return {T.time_nanoseconds(m.header.stamp): convert(m) for m in msgs}
+
+
+@pytest.mark.parametrize("first, delay", [("simulator", 0.0), ("simulator", 5.0),
+                                          ("controller", 0.0), ("controller", 5.0)])
+def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes, first, delay):
+    status = graph.add(StatusLog(graph.context, (T.SIMULATOR_STATUS, T.CONTROLLER_STATUS)))
+    topics = graph.add(Recorder(graph.context, "monitor", [
+        (T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS), (T.POSE_TYPE, T.OBJECT_POSE),
+        (T.TWIST_TYPE, T.OBJECT_TWIST)]))
+    second = "controller" if first == "simulator" else "simulator"
+    procs = {first: processes.start(first)}
+    graph.spin_for(delay)
+    procs[second] = processes.start(second)
+
+    def tracked() -> bool:
+        diags = topics.diagnostics()
+        return len(diags) > 1 and diags[-1]["t"][0] - diags[0]["t"][0] >= TRACKED
+    graph.spin_until(tracked, START + 60, f"{TRACKED} s of control")
+    graph.spin_for(0.2)
+    assert all(p.poll() is None for p in procs.values()), "a node ended"
+    assert not [e for e in status.events if e["event"] == "error"]
+
+    poses = by_stamp(topics.msgs[T.OBJECT_POSE], T.pose_array)
+    twists = by_stamp(topics.msgs[T.OBJECT_TWIST], T.twist_array)
+    diags = topics.diagnostics()
+    t0 = T.to_nanoseconds(float(diags[0]["t"][0]))
+    stamps = sorted(poses)
+    before = np.array([poses[s] for s in stamps if s <= t0])
+    moved = np.abs(before[:, :2] - before[0, :2]).max()
+    if first == "simulator":
+        assert [e for e in status.events if e["event"] == "holding"]
+
+    # the reference: x_od = x_o + e_o at each answered stamp
+    t = np.array([d["t"][0] for d in diags])
+    answered = [T.to_nanoseconds(float(s)) for s in t]
+    keep = [k for k, s in enumerate(answered) if s in poses]
+    t, x = t[keep], np.array([poses[answered[k]] for k in keep])
+    x_od = x + np.array([diags[k]["e_o"] for k in keep])
+    p = controller_params()
+    v_lim, _ = p.reference_velocity_limit, p.reference_acceleration_limit
+    steps = np.linalg.norm(np.diff(x_od[:, :2], axis=0), axis=1) / np.diff(t)
+    start_gap = np.abs(x_od[0] - x[0])
+    print(f"\n{first} first, {delay} s apart: object moved {moved * 1e3:.2f} mm before "
+          f"control (held {len(before)} states); reference starts {start_gap[:2].max() * 1e3:.3f}"
+          f" mm / {start_gap[2]:.2e} rad from the object, moves at most {steps.max():.3f} m/s")
+    assert moved < 0.01
+    assert start_gap.max() < 1e-6                          # begins at the measured pose
+    assert steps.max() <= 1.01 * v_lim                     # no step anywhere after
+
+    # offline: the sampled loop from the same state with the same (measured) start
+    sim, ctrl_overrides = load_parameters(processes.params)
+    chain = build_chain(sim)
+    ctrl, _ = build_controller(controller_params({**ctrl_overrides, "reference_start":
+                                                  "measured"}), sim)
+    offline = run_sampled(chain, ctrl, poses[answered[0]], twists[answered[0]],
+                          t[-1] - t[0]).arrays()
+    tau = t - t[0]
+    real_err = np.linalg.norm(x_od[:, :2] - x[:, :2], axis=1)
+    off_err = np.linalg.norm(offline["x_d"][:, :2] - offline["x_o"][:, :2], axis=1)
+    off_tau = offline["t"] - offline["t"][0]
+    late, off_late = tau >= SETTLED, off_tau >= SETTLED
+    real_max, off_max = real_err[late].max(), off_err[off_late].max()
+    print(f"tracking from {SETTLED} s to {tau[-1]:.2f} s: max |e_xy| {real_max * 1e3:.2f} mm in "
+          f"real time, {off_max * 1e3:.2f} mm offline; {len(t)} of "
+          f"{round(tau[-1] * 1e3) + 1} steps answered")
+    assert real_max < 2.0 * off_max + 2e-3
