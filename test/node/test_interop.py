@@ -182,7 +182,7 @@ def test_the_simulator_uses_the_names(graph):
     joints = probe.msgs["/joint_states"][-1]
     assert list(joints.name) == LEFT + RIGHT
     assert probe.msgs[CELL["wrench_topics"][1]][-1].header.frame_id == T.WORLD_FRAME
-    assert [s.topic_name for s in sim._command_subs] == ["/" + t for t in CELL["command_topics"]]
+    assert [s.topic_name for s in sim.command_subscriptions] == ["/" + t for t in CELL["command_topics"]]
 
 
 @pytest.mark.parametrize("use_sim_time", [False, True])
