@@ -1,15 +1,18 @@
 """The simulator node's other ROS-free decisions (coord_sim.run): the lock-step start and its
-``waiting`` reports, the step after a foreign publisher, the real-time tick, the counters and
-the marker geometry, with a fake graph and a fake clock (integer ns)."""
+``waiting`` reports, the step after a foreign publisher, the real-time tick, the physics step,
+the counters and the marker geometry, with a fake graph and a fake clock (integer ns)."""
 import numpy as np
 import pytest
 
 from coord_sim.authority import CommandGate, Verdict
 from coord_sim.commands import LockstepAnswers
+from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
 from coord_sim.run import (WAITING_PERIOD_NS, Counters, Event, LockstepStart, RealtimeTick,
-                           StartGraph, ignored, lockstep_torque, marker_points, rejected,
-                           verdict_event)
+                           StartGraph, ignored, lockstep_torque, marker_points, physics_step,
+                           rejected, setup_run, state_events, verdict_event)
+from msg_config.node_params import SIMULATOR_NODE_PARAMS
+from msg_config.schema import ParameterError, ParamSet
 
 AUTH = "/controller"
 CTRL, ROGUE = ("/", "controller"), ("/", "rogue")
@@ -214,3 +217,58 @@ def test_marker_points_run_through_base_joints_and_grasp():
                            rtol=0, atol=1e-12)
         assert np.allclose(points[-1], arm.forward_kinematics(q)[:2], rtol=0, atol=1e-12)
         assert np.allclose(points[-1], grasp, rtol=0, atol=1e-12)
+
+
+def settings(**overrides):
+    return ParamSet(SIMULATOR_NODE_PARAMS, overrides)
+
+
+def test_setup_run_gives_state_0_and_names_a_bad_parameter():
+    p = sim_params({"duration": 0.0125})
+    run = setup_run(p, settings(), "/pair")
+    s0 = run.chain.state(p.initial_pose, p.initial_velocity)
+    assert run.authority == "/pair/controller" and run.steps == 12
+    assert np.array_equal(run.state.q, s0.q)
+    assert np.array_equal(run.wrenches, run.chain.forward_dynamics(s0, np.zeros((2, 3))).F_e)
+    assert np.array_equal(run.limits.torque_limit, np.full((2, 3), 600.0))
+    with pytest.raises(ParameterError, match="no valid initial state.*out of reach"):
+        setup_run(sim_params({"initial_pose": [3.0, 3.0, 0.0]}), settings(), "/")
+    with pytest.raises(ParameterError, match="command_authority"):
+        setup_run(p, settings(command_authority="a b"), "/")
+    with pytest.raises(ParameterError, match="actuator_rate_limit: 2 values"):
+        setup_run(p, settings(actuator_rate_limit=[1.0, 2.0]), "/")
+
+
+def test_physics_step_limits_the_torque_and_ends_the_run_when_the_physics_fails():
+    p = sim_params()
+    run = setup_run(p, settings(actuator_torque_limit=[100.0]), "/")
+    tau = np.full((2, 3), 50.0)
+    out, applied, events = physics_step(run, run.state, tau, 0, 1e-3)
+    assert applied is not tau and np.array_equal(applied, tau) and events == []
+    assert np.array_equal(out.state.x_o, zoh_step(run.chain, run.state.x_o, run.state.dx_o,
+                                                  tau, 1e-3).state.x_o)
+    out, applied, (event,) = physics_step(run, out.state, np.full((2, 3), 105.0), 1, 1e-3)
+    assert event.name == "torque_limited" and event.throttle and not event.ends
+    assert event.text == "6 torque elements limited to the actuator limits in the step from state 1"
+    assert np.array_equal(applied, np.full((2, 3), 100.0))
+    applied = physics_step(run, out.state, np.full((2, 3), -100.0), 2, 1e-3)[1]
+    assert np.array_equal(applied, np.full((2, 3), 40.0))        # 60000 N m/s over 1 ms
+    state, k = out.state, 3
+    unlimited = setup_run(p, settings(actuator_torque_limit=[0.0], actuator_rate_limit=[0.0]), "/")
+    while (result := physics_step(unlimited, state, np.full((2, 3), 2e3), k, 1e-3))[0]:
+        state, k = result[0].state, k + 1
+    out, _, (event,) = result
+    assert out is None and event.ends and event.name == "error" and event.level == "error"
+    assert event.text.startswith(f"physics failed in the step from t = {k * 1e-3:.6g} s: ")
+
+
+def test_state_events_start_and_end_the_run():
+    run = setup_run(sim_params({"duration": 0.003}), settings(), "/")
+    assert [e.name for e in state_events(0, run, "lockstep", 1e-3)] == ["started"]
+    assert state_events(0, run, "lockstep", 1e-3)[0].text == \
+        "lockstep run of 3 steps of 0.001 s with 2 arms"
+    assert state_events(2, run, "lockstep", 1e-3) == []
+    (done,) = state_events(3, run, "lockstep", 1e-3)
+    assert done.ends and done.text == "run complete at t = 0.003 s"
+    empty = setup_run(sim_params({"duration": 0.0}), settings(), "/")
+    assert [e.name for e in state_events(0, empty, "realtime", 1e-3)] == ["started", "done"]
