@@ -39,9 +39,9 @@ from coord_sim.authority import CommandGate, qualified_name
 from coord_sim.commands import LockstepAnswers
 from coord_sim.hold import hold_torque
 from coord_sim.params import SIM_PARAMS
-from coord_sim.run import (Counters, Event, LockstepStart, RealtimeTick, StartGraph, ignored,
-                           lockstep_torque, marker_points, physics_step, rejected, setup_run,
-                           state_events, verdict_event)
+from coord_sim.run import (Counters, Event, LockstepStart, RealtimeTick, StartGraph,
+                           lockstep_offer, lockstep_torque, marker_points, physics_step, rejected,
+                           setup_run, state_events, verdict_event)
 from msg_config import topics as T
 from msg_config.node_params import INTERFACE_PARAMS, SIMULATOR_NODE_PARAMS
 from msg_config.node_main import ConfiguredNode, run_node
@@ -202,8 +202,8 @@ class SimulatorNode(ConfiguredNode):
             return
         if self._realtime is not None and not self.done:
             self._realtime.latest.receive(i, tau_i, self._now())
-        elif self.done or self.step < 0 or not self._answers.offer(i, tau_i):
-            self._emit(ignored(i))
+        elif (event := lockstep_offer(self._answers, i, tau_i, self.step, self.done)) is not None:
+            self._emit(event)
         else:
             self._try_advance()
 

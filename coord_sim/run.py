@@ -218,6 +218,14 @@ class LockstepStart:
                             fields=dict(waiting_for=tuple(blockers)))
 
 
+def lockstep_offer(answers: LockstepAnswers, i: int, tau_i: np.ndarray, step: int,
+                   done: bool) -> Event | None:
+    """Arm ``i``'s command as its answer to state ``step``: None if taken, else the
+    ``command_ignored`` event (no state awaits it: before state 0, after the end, or a second
+    answer to the state)."""
+    return ignored(i) if done or step < 0 or not answers.offer(i, tau_i) else None
+
+
 def lockstep_torque(answers: LockstepAnswers, gate: CommandGate, now: int, step: int,
                     hold: Callable[[], np.ndarray]) -> tuple[np.ndarray | None, list[Event]]:
     """The torque of the lock-step step from state ``step`` (None: not yet, while the gate

@@ -9,8 +9,8 @@ from coord_sim.commands import LockstepAnswers
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
 from coord_sim.run import (WAITING_PERIOD_NS, Counters, Event, LockstepStart, RealtimeTick,
-                           StartGraph, ignored, lockstep_torque, marker_points, physics_step,
-                           rejected, setup_run, state_events, verdict_event)
+                           StartGraph, ignored, lockstep_offer, lockstep_torque, marker_points,
+                           physics_step, rejected, setup_run, state_events, verdict_event)
 from msg_config.node_params import SIMULATOR_NODE_PARAMS
 from msg_config.schema import ParameterError, ParamSet
 
@@ -94,6 +94,15 @@ def test_waiting_is_reported_every_period_and_says_what_is_missing():
     go, second = start.poll(graph(), gate, t0 + WAITING_PERIOD_NS)
     assert not go and second == first
     assert start.poll(graph(), gate, t0 + WAITING_PERIOD_NS + 1) == (False, None)
+
+
+def test_a_lockstep_command_answers_the_state_or_is_ignored():
+    answers, a = LockstepAnswers(2), np.full(3, 1.0)
+    assert lockstep_offer(answers, 0, a, -1, False) == ignored(0)     # before state 0
+    assert lockstep_offer(answers, 0, a, 0, False) is None
+    assert lockstep_offer(answers, 0, a, 0, False) == ignored(0)      # a second answer
+    assert lockstep_offer(answers, 1, a, 0, True) == ignored(1)       # after the end
+    assert lockstep_offer(answers, 1, a, 0, False) is None
 
 
 def test_lockstep_step_waits_for_the_gate_and_reports_how_it_resumes():
