@@ -156,7 +156,7 @@ def test_realtime_holds_until_commanded_then_times_out_per_arm():
 
 
 def test_realtime_rogue_mid_run_holds_forgets_and_resumes_after_the_quiet_time():
-    gate, tick = clean_gate(restart=False), RealtimeTick(2, AUTH, 0.1)
+    gate, tick = clean_gate(restart=False), RealtimeTick(2, AUTH, 1.0)   # nothing goes stale
     c = np.ones((2, 3))
     for i in (0, 1):
         tick.latest.receive(i, c[i], 0)
@@ -167,7 +167,6 @@ def test_realtime_rogue_mid_run_holds_forgets_and_resumes_after_the_quiet_time()
     tick.latest.receive(1, c[1], 4 * MS)                  # a clean arm's command: not applied
     assert np.array_equal(torques(tick, gate, 5 * MS)[0], HOLD)
     gate.update(0, [CTRL], 1, 10 * MS)
-    tick.latest.receive(1, c[1], 209 * MS)
     assert torques(tick, gate, 209 * MS) == (pytest.approx(HOLD), [])
     tau, names = torques(tick, gate, 210 * MS)
     assert names == ["resumed"] and np.array_equal(tau, [HOLD[0], c[1]])   # arm 1 forgotten
