@@ -90,7 +90,7 @@ class SimulatorNode(ConfiguredNode):
         self.step = -1
         self.counters = Counters()
         self.error: str | None = None
-        self._done = False
+        self._done, self._timer = False, None
         self.interface = names = T.interface(interface, m, n)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._status = StatusReporter(self, T.SIMULATOR_STATUS, lambda: self.counters.fields(
@@ -124,7 +124,6 @@ class SimulatorNode(ConfiguredNode):
         self._start = LockstepStart(authority, s.start_subscribers, s.resume_quiet)
         self._realtime = RealtimeTick(m, authority, s.command_timeout) if realtime else None
 
-        self._timer = None
         if realtime:
             self._emit(self._realtime.holding())
         if realtime or self.steps == 0:
