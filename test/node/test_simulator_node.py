@@ -199,7 +199,7 @@ def test_physics_error_stops_cleanly(graph):
 @pytest.mark.parametrize("overrides, match", [
     ({"mode": "bogus"}, "mode: 'bogus' is not one of"),
     ({"time_step": -1.0}, "time_step.*out of range"),
-    ({"duration": 1}, "duration.*INTEGER.*DOUBLE"),
+    ({"duration": 1}, "duration: an integer where a float is expected"),
     ({"marker_period": 0}, "marker_period.*out of range"),
     ({"arm_bases": [-1.3, 0.0, 1.3]}, "arm_bases"),
     ({"elbows": [0.5, 1.0]}, "elbows must be -1 or \\+1"),
