@@ -103,6 +103,12 @@ CONTROLLER_NODE_PARAMS: tuple[Param, ...] = (
           "norm (Frobenius; 0: no check)", low=0.0, read_only=True),
     Param("checkpoint_period", 1.0, "seconds of measurement time between periodic "
           "checkpoints (0: only on request and at shutdown)", low=0.0, read_only=True),
+    Param("trajectory_topic", "object/trajectory", "trajectory_msgs/MultiDOFJointTrajectory "
+          "of the object (one joint; x, y and yaw of each point's transform in world_frame): "
+          "the controller follows it", read_only=True),
+    Param("target_topic", "object/target", "geometry_msgs/PoseStamped in world_frame: the "
+          "controller's reference goes to this pose within the reference limits",
+          read_only=True),
     Param("status_period", 1.0, "wall-clock seconds between two 'status' events on "
           "controller/status (counters, cycles served)", low=0.01, read_only=True),
 )

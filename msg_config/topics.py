@@ -492,7 +492,7 @@ DIAGNOSTICS_SEGMENTS: tuple[tuple[str, str | int], ...] = (
     ("t", 1), ("e_o", "n"), ("de_o", "n"), ("r_o", "n"), ("u_M", "n"), ("F_I", "mn"),
     ("e_I", "mn"), ("F_Ic", "mn"), ("norm_D_hat", 1), ("norm_C_hat", 1), ("norm_G_hat", 1),
     ("norm_weights", 1), ("holding", 1), ("latched", 1), ("speed", 1), ("clamped", 1),
-    ("rate_limited", 1))
+    ("rate_limited", 1), ("x_od", "n"))
 
 
 def _segment_sizes(m: int, n: int) -> list[tuple[str, int]]:

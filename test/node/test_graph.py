@@ -254,7 +254,7 @@ def test_an_instant_waits_until_the_commands_are_heard(graph, cached_controller_
     sensors = graph.add(Sensors(graph.context, Recorder.CONTROLLER_TOPICS[2:]))
     graph.spin_until(sensors.matched, TIMEOUT, "sensors and controller matched")
     sensors.send(1 * MS)
-    graph.spin_until(lambda: node._waiting is not None, TIMEOUT, "instant 1 complete")
+    graph.spin_until(lambda: node.gate.waiting is not None, TIMEOUT, "instant 1 complete")
     sensors.send(2 * MS)
     graph.spin_until(lambda: node.dropped["unmatched"] == 1, TIMEOUT, "instant 1 superseded")
     graph.spin_for(0.1)

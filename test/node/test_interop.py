@@ -230,7 +230,7 @@ def test_no_deadline_or_stale_reports_after_the_plant_is_done(graph, cached_cont
     assert node.qos_events == deadlines and node.holds == holds
     assert node.controller.fault_status.latched == latched
     sensors.status.publish(T.status_msg("configured", mode=mode))   # a new run: watched again
-    graph.spin_until(lambda: not node._plant_done, TIMEOUT, "the new run")
+    graph.spin_until(lambda: not node.watch.plant_done, TIMEOUT, "the new run")
     graph.spin_until(lambda: node.qos_events["deadline_missed"] > deadlines.get(
         "deadline_missed", 0), TIMEOUT, "a deadline missed again")
 
@@ -278,4 +278,4 @@ def test_incompatible_qos_names_the_parameter_and_the_offer(graph, cached_contro
     assert strict.qos_events["incompatible_qos"] >= 1 and "incompatible_qos" not in \
         plain.qos_events
     graph.spin_until(lambda: pub.get_subscription_count() == 1, TIMEOUT, "plain matched")
-    assert plain._subs[0].get_publisher_count() == 1 and strict._subs[0].get_publisher_count() == 0
+    assert plain.state_subscriptions[0].get_publisher_count() == 1 and strict.state_subscriptions[0].get_publisher_count() == 0

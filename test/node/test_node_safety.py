@@ -119,7 +119,7 @@ def test_a_long_gap_is_seen_on_arrival_when_the_watchdog_did_not_run(
     # the watchdog has not seen the gap; here it is cancelled to make that order certain
     node, sensors, log = setup(graph, **WATCHDOG)
     feed(graph, node, sensors, range(1, 6))
-    node._watchdog_timer.cancel()
+    node.watchdog_timer.cancel()
     graph.spin_for(2 * WATCHDOG["fault_timeout"])
     assert not node.controller.fault_status.latched
     seen = len(sensors.diagnostics())
@@ -167,7 +167,7 @@ def test_liveliness_lost_before_the_first_measurement_does_not_latch(
     # lose its liveliness before its first state: nothing to hold, so no fault
     node, sensors, log = setup(graph, **LIVELINESS)
     sensors.publish({"joints": sensors.measurement_set(1 * MS)["joints"]})   # alive, no set
-    graph.spin_until(lambda: node._alive, TIMEOUT, "alive")
+    graph.spin_until(lambda: node.watch.alive, TIMEOUT, "alive")
     qos = sensors.pubs["joints"].qos_profile
     sensors.destroy_publisher(sensors.pubs["joints"])
     graph.spin_until(lambda: node.qos_events["liveliness_lost"] == 1, TIMEOUT, "liveliness lost")
