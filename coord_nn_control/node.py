@@ -10,7 +10,6 @@ from __future__ import annotations
 import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
 
 import math
-import os
 import sys
 from collections import Counter
 
@@ -26,7 +25,8 @@ from coord_nn_control.controller import (RUNTIME_GAINS, ControllerInputError, Co
                                          Measurement, build_controller)
 from coord_nn_control.estimators import Weights
 from coord_nn_control.node_logic import (CheckpointWriter, Dropped, MeasurementPairing,
-                                         ReferenceSwitch, SourceWatch, StartGate)
+                                         ReferenceSwitch, SourceWatch, StartGate, qos_advice,
+                                         restore)
 from coord_nn_control.params import CONTROLLER_PARAMS
 from coord_nn_control.safety import Fault, FaultKind
 from coord_sim.errors import CoordSimError
@@ -39,11 +39,6 @@ from msg_config.status import StatusReporter
 
 #: Seconds between checks whether the command publishers are matched while an instant waits.
 MATCH_POLL = 0.005
-#: What to change when a publisher's QoS policy is incompatible with the request.
-_QOS_FIX = {"DEADLINE": "set state_deadline to 0 (none) or at least the publisher's deadline",
-            "LIVELINESS": "set liveliness_lease to 0 (infinite) or at least the publisher's "
-                          "lease",
-            "RELIABILITY": "the publisher is best effort: this node needs a reliable publisher"}
 
 
 class ControllerNode(ConfiguredNode):
@@ -94,7 +89,12 @@ class ControllerNode(ConfiguredNode):
             except checkpoint.CheckpointError as exc:
                 raise ParameterError(f"weights_file: {exc}") from None
             if s.restore_weights:
-                self._restore(s.weights_file)
+                weights, (event, text, level, fields) = restore(
+                    s.weights_file, self.controller.estimator, s.checkpoint_weight_bound,
+                    self.checkpoints)
+                if weights is not None:
+                    self.controller.set_weights(weights)
+                self._report(event, text, level, **fields)
         qos = T.state_qos(s.state_deadline, s.liveliness_lease)
 
         def state_sub(msg_type, topic: str, key):
@@ -355,13 +355,8 @@ class ControllerNode(ConfiguredNode):
         self.qos_events["incompatible_qos"] += info.total_count_change
         policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
         policy = policy.removeprefix("RMW_QOS_POLICY_")
-        s = self.settings
-        asked = {"DEADLINE": f"the requested state_deadline ({s.state_deadline} s) is shorter "
-                             f"than the offer: ",
-                 "LIVELINESS": f"the requested liveliness_lease ({s.liveliness_lease} s) is "
-                               f"shorter than the offer: "}.get(policy, "")
-        change = asked + _QOS_FIX.get(policy, f"the publisher's {policy} offer is weaker than "
-                                              f"this node's request")
+        change = qos_advice(policy, self.settings.state_deadline,
+                            self.settings.liveliness_lease)
         offers = "; ".join(f"{i.node_namespace.rstrip('/')}/{i.node_name} offers "
                            f"{T.describe_qos(i.qos_profile)}" for i in
                            self.get_publishers_info_by_topic(self.resolve_topic_name(topic)))
@@ -396,29 +391,6 @@ class ControllerNode(ConfiguredNode):
                          else "info", **ev.fields)
 
     # --- checkpoints (node_logic.CheckpointWriter) ------------------------------------------
-    def _restore(self, path: str) -> None:
-        if not os.path.exists(path):
-            self._report("checkpoint", f"no checkpoint at {path}: starting from the initial "
-                         "weights")
-            return
-        try:
-            weights, extra = checkpoint.load(path, self.controller.estimator,
-                                             self.settings.checkpoint_weight_bound)
-            self.controller.set_weights(weights)
-        except (checkpoint.CheckpointError, ValueError) as exc:
-            self.checkpoints["rejected"] += 1
-            try:
-                kept = checkpoint.move_aside(path)
-            except checkpoint.CheckpointError as move:
-                raise ParameterError(f"weights_file: checkpoint rejected ({exc}) and {move}; "
-                                     f"not starting, the saves would overwrite it") from None
-            self._report("checkpoint_rejected", f"checkpoint rejected, kept as {kept}, "
-                         f"starting from the initial weights: {exc}", "error", kept=str(kept))
-            return
-        self.checkpoints["restored"] += 1
-        self._report("checkpoint_restored", f"weights restored from {path} (saved at t = "
-                     f"{extra.get('t')} s)")
-
     def _checkpoint_args(self) -> tuple:
         w, t = self.controller.weights, self.watch.t_last
         return (self.settings.weights_file, self.controller.estimator,

@@ -3,13 +3,16 @@ controller's state as arguments and returns decisions; the node
 (:mod:`coord_nn_control.node`) only moves messages to and from them."""
 from __future__ import annotations
 
+import os
 import threading
 from collections import Counter
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable, Hashable
 
+from coord_nn_control import checkpoint
 from coord_nn_control.reference_generator import ReferenceRejected, ReferenceStatus
+from msg_config.schema import ParameterError
 
 #: Incomplete instants kept while waiting for their other messages.
 PENDING_STAMPS = 50
@@ -316,6 +319,43 @@ class SourceWatch:
 
     def rearm(self) -> None:
         self.source_lost = self.stale = False
+
+
+def qos_advice(policy: str, state_deadline: float, liveliness_lease: float) -> str:
+    """What to change when a publisher's QoS ``policy`` is incompatible with the request."""
+    return {"DEADLINE": f"the requested state_deadline ({state_deadline} s) is shorter than the "
+                        f"offer: set state_deadline to 0 (none) or at least the publisher's "
+                        f"deadline",
+            "LIVELINESS": f"the requested liveliness_lease ({liveliness_lease} s) is shorter "
+                          f"than the offer: set liveliness_lease to 0 (infinite) or at least "
+                          f"the publisher's lease",
+            "RELIABILITY": "the publisher is best effort: this node needs a reliable "
+                           "publisher"}.get(policy, f"the publisher's {policy} offer is weaker "
+                                                    f"than this node's request")
+
+
+def restore(path: str, estimator, bound: float, counts: Counter
+            ) -> tuple[Any, tuple[str, str, str, dict]]:
+    """The weights of the checkpoint at ``path`` (None: use the initial ones) and the status
+    event to report (event, text, level, fields). A rejected checkpoint is moved aside (so
+    that no save overwrites it); ParameterError if that fails. Counts restored / rejected."""
+    if not os.path.exists(path):
+        return None, ("checkpoint", f"no checkpoint at {path}: starting from the initial "
+                      "weights", "info", {})
+    try:
+        weights, extra = checkpoint.load(path, estimator, bound)
+    except (checkpoint.CheckpointError, ValueError) as exc:
+        counts["rejected"] += 1
+        try:
+            kept = checkpoint.move_aside(path)
+        except checkpoint.CheckpointError as move:
+            raise ParameterError(f"weights_file: checkpoint rejected ({exc}) and {move}; not "
+                                 f"starting, the saves would overwrite it") from None
+        return None, ("checkpoint_rejected", f"checkpoint rejected, kept as {kept}, starting "
+                      f"from the initial weights: {exc}", "error", {"kept": str(kept)})
+    counts["restored"] += 1
+    return weights, ("checkpoint_restored", f"weights restored from {path} (saved at t = "
+                     f"{extra.get('t')} s)", "info", {})
 
 
 class CheckpointWriter:

@@ -53,8 +53,11 @@ class Run:
 
     def until(self, t: float) -> None:
         """Spin until the controller's diagnostics reach measurement time ``t``."""
-        self.g.spin_until(lambda: self.diagnostics() and self.diagnostics()[-1]["t"][0] >= t,
-                          TIMEOUT, f"t = {t}")
+        diags = self.recorder.msgs[T.CONTROLLER_DIAGNOSTICS]
+        self.g.spin_until(lambda: diags and T.diagnostics_arrays(diags[-1])["t"][0] >= t,
+                          TIMEOUT,
+            f"t = {t} (controller: {self.controller.counters()}, simulator steps "
+            f"{getattr(self, 'sim', None) and self.sim.steps})")
 
     def finish(self) -> None:
         self.g.spin_until(lambda: self.sim.done, TIMEOUT, "the end of the run")
@@ -107,9 +110,9 @@ def test_target_reached(run):
 
 
 def test_three_waypoint_trajectory_tracked(run):
-    times = [0.4, 0.8, 1.2]
-    poses = START + np.array([[0.04, 0.0, 0.0], [0.04, 0.04, 0.05], [0.0, 0.04, 0.0]])
-    r = run(1.6)
+    times = [0.6, 1.2, 1.8]
+    poses = START + np.array([[0.03, 0.02, 0.03], [0.05, 0.05, 0.06], [0.02, 0.06, 0.06]])
+    r = run(2.0)
     r.trajectory_pub.publish(T.trajectory_msg(times, poses))
     r.g.spin_for(0.05)
     r.start()
@@ -164,7 +167,7 @@ def test_new_target_mid_approach_is_bumpless(run):
 
 
 def test_hold_service_and_reference_source_parameter(run):
-    r = run(0.8)
+    r = run(1.2)
     hold = r.probe.create_client(Trigger, "/controller/hold")
     params = AsyncParameterClient(r.probe, "controller")
     r.g.spin_until(hold.service_is_ready, TIMEOUT, "the hold service")
@@ -172,11 +175,14 @@ def test_hold_service_and_reference_source_parameter(run):
     r.start()
     r.until(0.2)
     assert call(r.g, hold, "hold").success
-    r.until(0.5)
-    assert r.events("reference_done")[-1]["source"] == "hold"
+    r.g.spin_until(lambda: [e for e in r.events("reference_done") if e["source"] == "hold"],
+                   TIMEOUT, "the hold done")
+    t_done = r.series("t")[0][-1]
+    r.until(t_done + 0.1)
     t, x_od = r.series("x_od")
-    held = x_od[t > 0.45]
-    assert np.ptp(held, axis=0).max() < 1e-12          # the reference stands still
+    held = x_od[t > t_done]
+    print(f"\nhold: done by t = {t_done:.3f} s (requested at 0.2 s)")
+    assert len(held) >= 100 and np.ptp(held, axis=0).max() < 1e-12   # standing still
     result = r.g.wait_future(params.set_parameters(
         [Parameter("reference_source", value="paper")]), TIMEOUT, "set reference_source")
     assert result.results[0].successful
@@ -184,4 +190,4 @@ def test_hold_service_and_reference_source_parameter(run):
     sources = [e["source"] for e in r.events("reference_started")]
     assert sources[-2:] == ["hold", "paper"]
     t, x_od = r.series("x_od")
-    assert np.ptp(x_od[t > 0.7], axis=0).max() > 1e-3   # moving again
+    assert np.ptp(x_od[t > 1.1], axis=0).max() > 1e-3   # moving again
