@@ -367,18 +367,17 @@ class ControllerNode(ConfiguredNode):
     # --- the reference (node_logic.ReferenceSwitch) -----------------------------------------
     def _on_reference(self, source: str, msg) -> None:
         """A trajectory or target message: queued for the next step, or rejected now."""
+        frame = self.interface.world_frame
         try:
             if source == "trajectory":
-                times, poses, vels, accs = T.trajectory_arrays(msg, self.interface.world_frame)
-                change = lambda: self.controller.set_trajectory(times, poses, vels, accs)  # noqa: E731
+                args = T.trajectory_arrays(msg, frame)
+                self.reference.request(source, lambda: self.controller.set_trajectory(*args))
             else:
-                pose = T.target_array(msg, self.interface.world_frame)
-                change = lambda: self.controller.set_target(pose)  # noqa: E731
+                pose = T.target_array(msg, frame)
+                self.reference.request(source, lambda: self.controller.set_target(pose))
         except T.MessageError as exc:
             self.reference.reject(source, str(exc))
             self._report_reference()
-            return
-        self.reference.request(source, change)
 
     def _hold(self, request, response):
         self.reference.request("hold", self.controller.hold_reference)

@@ -1,16 +1,18 @@
 """The controller node's input guards over real topics (issue 6, items 3, 6 and 9), in process:
 a probe plays the simulator and stops, resumes, restarts its time or loses its liveliness.
 
-What each test trips (remove the guard and it fails):
+What each test trips (remove the guard and it fails; the decisions are in
+``coord_nn_control.node_logic``, unit-tested on a fake clock in test/unit/test_node_logic.py):
 
-* stale state: ``_watchdog`` -> no hold published during a gap;
-* long gap: ``_lose_source`` -> no latch, no refusal of ``~/rearm`` while stale;
-* long gap the watchdog missed: the check in ``_fresh`` -> tracking resumes unlatched;
-* QoS deadline: ``_on_deadline`` -> no hold before the (slow) watchdog;
-* liveliness: ``_on_liveliness`` -> no latched fault when the publisher goes; a latch
+* stale state: ``SourceWatch.tick`` -> no hold published during a gap;
+* long gap: ``SourceWatch.lose`` -> no latch, no refusal of ``~/rearm`` while stale;
+* long gap the watchdog missed: the check in ``SourceWatch.fresh`` -> tracking resumes
+  unlatched;
+* QoS deadline: ``SourceWatch.deadline_missed`` -> no hold before the (slow) watchdog;
+* liveliness: ``SourceWatch.liveliness`` -> no latched fault when the publisher goes; a latch
   when it goes before its first measurement;
 * lock-step: the plant-mode check -> holds published to a lock-step simulator;
-* checkpoints: ``_periodic_checkpoint`` / ``_restore`` -> no file, or initial weights;
+* checkpoints: ``CheckpointWriter.measured`` / ``restore`` -> no file, or initial weights;
 * non-finite values: the conversions' ``finite=False`` -> the set dropped, no hold.
 """
 import math
