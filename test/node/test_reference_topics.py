@@ -99,6 +99,7 @@ def test_target_reached(run):
     r.g.spin_for(0.05)
     r.start()
     r.finish()
+    assert len(r.events("ready")) == 1          # the start handshake, once
     reached = r.events("target_reached")
     assert len(reached) == 1 and np.allclose(reached[0]["target"], target)
     assert [e["source"] for e in r.events("reference_started")][0] == "target"
