@@ -1,16 +1,18 @@
 """The controller node's input guards over real topics (issue 6, items 3, 6 and 9), in process:
 a probe plays the simulator and stops, resumes, restarts its time or loses its liveliness.
 
-What each test trips (remove the guard and it fails):
+What each test trips (remove the guard and it fails; the decisions are in
+``coord_nn_control.node_logic``, unit-tested on a fake clock in test/unit/test_node_logic.py):
 
-* stale state: ``_watchdog`` -> no hold published during a gap;
-* long gap: ``_lose_source`` -> no latch, no refusal of ``~/rearm`` while stale;
-* long gap the watchdog missed: the check in ``_fresh`` -> tracking resumes unlatched;
-* QoS deadline: ``_on_deadline`` -> no hold before the (slow) watchdog;
-* liveliness: ``_on_liveliness`` -> no latched fault when the publisher goes; a latch
+* stale state: ``SourceWatch.tick`` -> no hold published during a gap;
+* long gap: ``SourceWatch.lose`` -> no latch, no refusal of ``~/rearm`` while stale;
+* long gap the watchdog missed: the check in ``SourceWatch.fresh`` -> tracking resumes
+  unlatched;
+* QoS deadline: ``SourceWatch.deadline_missed`` -> no hold before the (slow) watchdog;
+* liveliness: ``SourceWatch.liveliness`` -> no latched fault when the publisher goes; a latch
   when it goes before its first measurement;
 * lock-step: the plant-mode check -> holds published to a lock-step simulator;
-* checkpoints: ``_periodic_checkpoint`` / ``_restore`` -> no file, or initial weights;
+* checkpoints: ``CheckpointWriter.measured`` / ``restore`` -> no file, or initial weights;
 * non-finite values: the conversions' ``finite=False`` -> the set dropped, no hold.
 """
 import math
@@ -119,7 +121,7 @@ def test_a_long_gap_is_seen_on_arrival_when_the_watchdog_did_not_run(
     # the watchdog has not seen the gap; here it is cancelled to make that order certain
     node, sensors, log = setup(graph, **WATCHDOG)
     feed(graph, node, sensors, range(1, 6))
-    node._watchdog_timer.cancel()
+    node.watchdog_timer.cancel()
     graph.spin_for(2 * WATCHDOG["fault_timeout"])
     assert not node.controller.fault_status.latched
     seen = len(sensors.diagnostics())
@@ -167,7 +169,7 @@ def test_liveliness_lost_before_the_first_measurement_does_not_latch(
     # lose its liveliness before its first state: nothing to hold, so no fault
     node, sensors, log = setup(graph, **LIVELINESS)
     sensors.publish({"joints": sensors.measurement_set(1 * MS)["joints"]})   # alive, no set
-    graph.spin_until(lambda: node._alive, TIMEOUT, "alive")
+    graph.spin_until(lambda: node.watch.alive, TIMEOUT, "alive")
     qos = sensors.pubs["joints"].qos_profile
     sensors.destroy_publisher(sensors.pubs["joints"])
     graph.spin_until(lambda: node.qos_events["liveliness_lost"] == 1, TIMEOUT, "liveliness lost")
