@@ -58,7 +58,7 @@ RUNTIME_GAINS = ("K_D", "Lambda", "k_s", "boundary_layer", "K_I", "internal_forc
                  "adapt", "gamma_D", "gamma_C", "gamma_G", "desired_internal_force",
                  "trajectory_offset", "trajectory_amplitude", "trajectory_omega",
                  "trajectory_phase", "object_state_source", "hold_K_p", "hold_K_d",
-                 "hold_gravity", "hold_joint_damping", "reference_source",
+                 "hold_gravity", "hold_joint_damping", "reference_source", "reference_start",
                  "reference_velocity_limit", "reference_acceleration_limit", "target_tolerance",
                  "adaptation_robustness", "sigma", "e_modification_gain", "weight_bound",
                  "dead_zone")

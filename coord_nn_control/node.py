@@ -323,9 +323,22 @@ class ControllerNode(ConfiguredNode):
         verdict = self.watch.plant_status(fields["event"], fields.get("mode"))
         if verdict == "mode":
             self._report("plant_mode", f"the simulator runs in {self.plant_mode} mode")
+            self._start_as_the_plant_runs()
         elif verdict == "done":
             self._report("plant_done", f"the simulator ended its run ({fields['event']}): its "
                          "silence is no fault")
+
+    def _start_as_the_plant_runs(self) -> None:
+        """A real-time plant runs its clock from its own start, not from our first step: its
+        reference starts from the measured state ('auto' means 'measured' then); a lock-step
+        plant gets the configured start (the paper's stamp start of 'auto')."""
+        start = self._effective_start(self.get_parameter("reference_start").value)
+        if self.controller.params.reference_start != start:
+            self.controller.set_params(reference_start=start)
+
+    def _effective_start(self, configured: str) -> str:
+        return "measured" if configured == "auto" and self.plant_mode == "realtime" \
+            else configured
 
     def _on_deadline(self, topic: str, info) -> None:
         verdict = self.watch.deadline_missed()
@@ -419,6 +432,8 @@ class ControllerNode(ConfiguredNode):
                                        reason=f"{fixed} cannot change while running")
         changes = {p.name: p.value if isinstance(p.value, (bool, int, float, str))
                    else list(p.value) for p in parameters if p.name in RUNTIME_GAINS}
+        if "reference_start" in changes:
+            changes["reference_start"] = self._effective_start(changes["reference_start"])
         try:
             if changes:
                 self.controller.set_params(**changes)

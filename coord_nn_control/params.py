@@ -38,8 +38,9 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
           "t = 0); 'measured' (the clock starts at 0 then and the reference starts at the "
           "measured pose and velocity, blending into the source within the limits); 'auto': "
           "'stamp' when the first measurement is stamped 0 s and the object is within "
-          "reference_start_tolerance of x_od(0), else 'measured'",
-          choices=("auto", "stamp", "measured"), read_only=True),
+          "reference_start_tolerance of x_od(0), else 'measured'; the controller node takes "
+          "'auto' as 'measured' while the simulator reports real time; a change applies at "
+          "the next start of the reference clock", choices=("auto", "stamp", "measured")),
     Param("reference_start_tolerance", [0.1, 0.1], "'auto' start: largest distance of the "
           "object from x_od(0) that still counts as the paper's start: translation m, rotation "
           "rad (Section 5 starts 0.071 m and 0.06 rad away)", low=0.0, lengths=(2,),
