@@ -94,7 +94,7 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     t, x = t[keep], np.array([poses[answered[k]] for k in keep])
     x_od = x + np.array([diags[k]["e_o"] for k in keep])
     p = controller_params()
-    v_lim, _ = p.reference_velocity_limit, p.reference_acceleration_limit
+    v_lim = p.reference_velocity_limit[0]                 # translation, m/s
     steps = np.linalg.norm(np.diff(x_od[:, :2], axis=0), axis=1) / np.diff(t)
     start_gap = np.abs(x_od[0] - x[0])
     print(f"\n{first} first, {delay} s apart: object moved {moved * 1e3:.2f} mm before "
