@@ -52,7 +52,7 @@ def parameter_file(out: Path, rate: float, duration: float) -> Path:
     ``time_step`` 1/rate."""
     from coord_nn_control.experiment import load_parameters
     from coord_nn_control.launcher import case_parameter_file
-    from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+    from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
     sim, _ = load_parameters(DEFAULT_PARAMETER_FILE)
     path = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, out, duration,
                                "realtime")

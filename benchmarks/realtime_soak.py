@@ -48,7 +48,7 @@ def parameter_file(out: Path, rate: float, seconds: float, controller: dict) -> 
     from coord_nn_control.experiment import load_parameters
     from coord_nn_control.launcher import case_parameter_file
     from coord_nn_control.params import controller_params
-    from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+    from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
     sim, _ = load_parameters(DEFAULT_PARAMETER_FILE)
     duration = seconds * rate * sim.time_step
     path = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, out, duration,

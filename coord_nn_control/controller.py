@@ -39,6 +39,7 @@ from coord_nn_control import kernels
 from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
                                          Weights, build_families, fit_summary, fit_to_model,
                                          input_boxes)
+from coord_nn_control.params import CONTROLLER_PARAMS, SHARED_NAMES
 from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus, SafetyReport,
                                      TorqueLimiter, condition_numbers, hold_force, per_joint,
                                      time_scale)
@@ -51,17 +52,11 @@ from coord_sim.arm import tip_jacobians
 from coord_sim.closed_chain import ClosedChain, grasp_maps
 from coord_sim.errors import CoordSimError, SingularConfigurationError
 from coord_sim.params import build_chain, sim_params
-from msg_config.schema import ParamSet
+from msg_config.schema import ParamSet, runtime_names
 
-#: Gains and switches that may change while the controller runs (the rest may not).
-RUNTIME_GAINS = ("K_D", "Lambda", "k_s", "boundary_layer", "K_I", "internal_force_law",
-                 "adapt", "gamma_D", "gamma_C", "gamma_G", "desired_internal_force",
-                 "trajectory_offset", "trajectory_amplitude", "trajectory_omega",
-                 "trajectory_phase", "object_state_source", "hold_K_p", "hold_K_d",
-                 "hold_gravity", "hold_joint_damping", "reference_source",
-                 "reference_velocity_limit", "reference_acceleration_limit", "target_tolerance",
-                 "adaptation_robustness", "sigma", "e_modification_gain", "weight_bound",
-                 "dead_zone")
+#: Gains and switches that may change while the controller runs: the table's entries not
+#: marked read_only.
+RUNTIME_GAINS = runtime_names(CONTROLLER_PARAMS)
 
 
 #: The reference's look-ahead condition number (:meth:`AdaptiveController._reference_condition`)
@@ -943,8 +938,7 @@ def build_controller(p: ParamSet, sim: ParamSet | None = None, true_chain: Close
     ``true_chain`` replaces the nominal chain of a ``model`` estimator (the exact-model
     baseline, offline only).
     """
-    shared = {k: p[k] for k in ("arm_bases", "elbows", "link_lengths", "grasp_points",
-                                "grasp_angles", "gravity", "min_singular_value")}
+    shared = {k: p[k] for k in SHARED_NAMES}
     base = sim or sim_params()
     nominal = build_chain(base.replace(arm_model="paper", coriolis="christoffel",
                                        paper_p=p.nominal_p, object_mass=p.nominal_object_mass,

@@ -30,7 +30,7 @@ from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, plot_
                                      run_status, safety_summary, status_line, write_case,
                                      write_comparison, write_json)
 from coord_sim.params import SIM_PARAMS, build_chain, sim_params
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE, load_node_parameters
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, load_node_parameters
 from msg_config.schema import ParameterError, ParamSet
 
 SIM_NAMES = {p.name for p in SIM_PARAMS}

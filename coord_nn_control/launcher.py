@@ -59,9 +59,9 @@ from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, run_s
 from coord_sim.params import build_chain
 from msg_config import topics as T
 from msg_config.network import NetworkError, check_security, confine_discovery
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
-from msg_config.recording import TopicRecorder, read_messages
-from msg_config.recording import summary as recording_summary
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
+from coord_nn_control.tools.recording import TopicRecorder, read_messages
+from coord_nn_control.tools.recording import summary as recording_summary
 from msg_config.schema import ParameterError, ParamSet, namespace_prefix, node_section
 
 NODES = {"simulator": "coord_sim.node", "controller": "coord_nn_control.node"}
@@ -154,7 +154,7 @@ def start_node(name: str, params_file: Path, out: Path, namespace: str | None = 
     given (e.g. ``ip netns exec NS``); its output goes to ``out/NAME.log``. Returns the
     process and the open log file."""
     log = open(out / f"{name}.log", "w")
-    module = {**NODES, "fault_relay": "msg_config.fault_relay"}[name]
+    module = {**NODES, "fault_relay": "coord_nn_control.tools.fault_relay"}[name]
     # SIGINT blocked in the child until the node module installs its handler
     # (msg_config.quiet_start unblocks it): one while the interpreter starts (Ctrl-C reaches
     # the launcher's whole process group) would end it with 'Fatal Python error:

@@ -2,7 +2,9 @@
 
 Kinematics (arm bases, link lengths, elbows, grasps) is known to the controller (Assumption
 3.3) and shared with the simulator: those entries are the simulator's own :data:`SIM_PARAMS`
-entries, so one parameter file section (``/**``) configures both nodes.
+entries, so one parameter file section (``/**``) configures both nodes. The rules spanning
+several entries (:data:`CONTROLLER_RULES`) are part of the table: every
+:func:`controller_params`, the node's declare step and the parameter-file loader check them.
 """
 from __future__ import annotations
 
@@ -11,14 +13,56 @@ from typing import Any, Mapping
 
 from coord_sim.arm import PAPER_P_HAT
 from coord_sim.params import SIM_PARAMS
-from msg_config.schema import Param, ParamSet
+from msg_config.schema import Param, ParamSet, Rule, Table
 
 #: Parameters both nodes read: the chain's kinematics and the control period.
 SHARED_NAMES = ("arm_bases", "elbows", "link_lengths", "grasp_points", "grasp_angles",
                 "gravity", "min_singular_value", "time_step")
 SHARED_PARAMS = tuple(p for p in SIM_PARAMS if p.name in SHARED_NAMES)
 
-CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
+#: Joints per arm (planar arms: n = 3, the object's degrees of freedom).
+JOINTS = 3
+
+
+def _internal_components(values: Mapping[str, Any]) -> int:
+    """m*n, the number of internal-force components, for the arms of ``arm_bases``."""
+    return JOINTS * (len(values["arm_bases"]) // 2)
+
+
+def _singular_order(v: Mapping[str, Any]) -> str | None:
+    if v["singular_hold"] > 0 and not v["singular_slowdown"] < v["singular_hold"]:
+        return (f"singular_slowdown ({v['singular_slowdown']}) must be below singular_hold "
+                f"({v['singular_hold']})")
+    return None
+
+
+def _K_I_size(v: Mapping[str, Any]) -> str | None:
+    mn = _internal_components(v)
+    if len(v["K_I"]) not in (1, mn):
+        return f"K_I: expected 1 or {mn} values, got {len(v['K_I'])}"
+    return None
+
+
+def _F_Id_size(v: Mapping[str, Any]) -> str | None:
+    mn = _internal_components(v)
+    if len(v["desired_internal_force"]) != mn:
+        return (f"desired_internal_force: expected {mn} values, got "
+                f"{len(v['desired_internal_force'])}")
+    return None
+
+
+#: Rules spanning several controller parameters.
+CONTROLLER_RULES: tuple[Rule, ...] = (
+    Rule(("singular_slowdown", "singular_hold"),
+         "`singular_slowdown` < `singular_hold` unless `singular_hold` is 0 (guard off)",
+         _singular_order),
+    Rule(("K_I", "arm_bases"), "`K_I` has 1 or m*n values (m arms of `arm_bases`, n = 3)",
+         _K_I_size),
+    Rule(("desired_internal_force", "arm_bases"),
+         "`desired_internal_force` has m*n values (m arms of `arm_bases`, n = 3)", _F_Id_size),
+)
+
+CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
     # desired motion x_od(t) (Section 5) and internal force F_Id
     Param("trajectory_offset", [0.0, 0.75, 0.0], "x_od offset per axis (x, y, theta)",
           lengths=(3,)),
@@ -165,7 +209,7 @@ CONTROLLER_PARAMS: tuple[Param, ...] = SHARED_PARAMS + (
           "runs", low=0.0, lengths=(1, 3)),
     Param("dead_zone", 0.01, "'dead_zone': no adaptation while norm(r_o) (Euclidean) is "
           "below this; set it to the error that noise and disturbances alone cause", low=0.0),
-)
+), CONTROLLER_RULES)
 
 
 def controller_params(overrides: Mapping[str, Any] | None = None) -> ParamSet:

@@ -1,8 +1,10 @@
 """Parameter tables of the nodes' own settings (not physics or control, so not in the Section 5
-file). No rclpy here, so the documentation can list them."""
+file), with the rules spanning them. No rclpy here, so the documentation can list them."""
 from __future__ import annotations
 
-from msg_config.schema import Param
+from typing import Any, Mapping
+
+from msg_config.schema import Param, Rule, Table
 
 #: The names of the interface, read by both nodes (so one ``/**`` section of a parameter file
 #: configures both; docs/ros_interface.md shows one for a ros2_control cell). Empty lists
@@ -72,7 +74,39 @@ SIMULATOR_NODE_PARAMS: tuple[Param, ...] = (
 )
 
 #: Settings of the controller node (coord_nn_control.node), on top of CONTROLLER_PARAMS.
-CONTROLLER_NODE_PARAMS: tuple[Param, ...] = (
+def _timeouts(v: Mapping[str, Any]) -> str | None:
+    if 0 < v["fault_timeout"] < v["stale_timeout"]:
+        return (f"fault_timeout ({v['fault_timeout']}) must not be shorter than stale_timeout "
+                f"({v['stale_timeout']})")
+    return None
+
+
+#: Rules spanning several controller-node settings.
+CONTROLLER_NODE_RULES: tuple[Rule, ...] = (
+    Rule(("fault_timeout", "stale_timeout"),
+         "`fault_timeout` >= `stale_timeout` unless `fault_timeout` is 0 (off)", _timeouts),
+)
+
+#: The rule between the two nodes' state QoS, for the documentation: what the controller
+#: requests must be compatible with what the simulator offers (:func:`state_qos_mismatch`).
+STATE_QOS_RULE = ("the controller's `state_deadline` and `liveliness_lease` are 0 (none, "
+                  "infinite) or at least the simulator's")
+
+
+def state_qos_mismatch(offered: Mapping[str, Any], requested: Mapping[str, Any]) -> str | None:
+    """Why a subscriber requesting ``requested`` (``state_deadline``, ``liveliness_lease``, s;
+    0: none, infinite) does not match a publisher offering ``offered`` (0: none, infinite),
+    or None: DDS matches a request of 0, or of at least a non-zero offer."""
+    for name, zero in (("state_deadline", "none"), ("liveliness_lease", "infinite")):
+        want, offer = requested[name], offered[name]
+        if want and (not offer or want < offer):
+            offer_text = f"{offer} s" if offer else f"0 ({zero})"
+            return (f"a requested {name} of {want} s does not match the offered {offer_text}: "
+                    f"request 0 ({zero}) or at least the offer")
+    return None
+
+
+CONTROLLER_NODE_PARAMS: Table = Table((
     Param("max_measurement_age", 0.05, "under use_sim_time: drop measurements stamped more "
           "than this behind the node's clock, s (0: no check)", low=0.0, read_only=True),
     Param("max_future_stamp", 0.5, "drop measurements stamped more than this ahead of the "
@@ -105,4 +139,4 @@ CONTROLLER_NODE_PARAMS: tuple[Param, ...] = (
           "checkpoints (0: only on request and at shutdown)", low=0.0, read_only=True),
     Param("status_period", 1.0, "wall-clock seconds between two 'status' events on "
           "controller/status (counters, cycles served)", low=0.01, read_only=True),
-)
+), CONTROLLER_NODE_RULES)

@@ -7,7 +7,7 @@ import os
 import signal
 import sys
 
-NODE_MODULES = ("coord_sim.node", "coord_nn_control.node", "msg_config.fault_relay")
+NODE_MODULES = ("coord_sim.node", "coord_nn_control.node", "coord_nn_control.tools.fault_relay")
 NODE_SCRIPTS = ("simulator", "controller", "fault_relay")
 
 

@@ -1,11 +1,13 @@
 """Declarative parameter tables: one entry per parameter feeds validation, the ROS parameter
-descriptors and the tables of docs/parameters.md. No rclpy here; the nodes turn a :class:`Param`
-into a ``ParameterDescriptor``."""
+descriptors and the tables of docs/parameters.md; the rules spanning several parameters of a
+table (:class:`Rule`) sit beside it in a :class:`Table` and are checked wherever a
+:class:`ParamSet` of the table is made (the nodes' declare step, the parameter-file loader,
+the cores). No rclpy here; the nodes turn a :class:`Param` into a ``ParameterDescriptor``."""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 
 class ParameterError(ValueError):
@@ -19,9 +21,11 @@ class Param:
 
     ``low``/``high`` bound a number or every element of a list; ``lengths`` lists the allowed
     list lengths (empty: any non-empty length); ``choices`` restricts a string;
-    ``read_only`` parameters cannot change while a node runs. A ``str[]`` parameter whose
-    default is the empty tuple also accepts an empty list (its node derives the value, e.g.
-    names from the number of arms); its names must be non-empty and distinct.
+    ``read_only`` parameters cannot change while a node runs; ``unit`` is the SI unit of the
+    value (of every element of a list; per-axis units are named in the description). A
+    ``str[]`` parameter whose default is the empty tuple also accepts an empty list (its node
+    derives the value, e.g. names from the number of arms); its names must be non-empty and
+    distinct.
     """
 
     name: str
@@ -32,6 +36,7 @@ class Param:
     lengths: tuple[int, ...] = ()
     choices: tuple[str, ...] = ()
     read_only: bool = False
+    unit: str = ""
 
     @property
     def kind(self) -> str:
@@ -101,10 +106,56 @@ class Param:
         return int(value) if integral else float(value)
 
 
+@dataclass(frozen=True)
+class Rule:
+    """A rule spanning parameters ``names``: ``check(values)`` returns the one-line error
+    message when ``values`` (a mapping holding at least ``names``, each valid on its own)
+    break it, else None. ``text`` states the rule for the documentation."""
+
+    names: tuple[str, ...]
+    text: str
+    check: Callable[[Mapping[str, Any]], str | None]
+
+    def enforce(self, values: Mapping[str, Any]) -> None:
+        """Raise ParameterError with the rule's message if ``values`` break it."""
+        message = self.check(values)
+        if message:
+            raise ParameterError(message)
+
+
+class Table(tuple):
+    """A parameter table: a tuple of :class:`Param` with the :class:`Rule` entries that span
+    its parameters in :attr:`rules` (a plain tuple of Params is a table without rules)."""
+
+    rules: tuple[Rule, ...]
+
+    def __new__(cls, params: Iterable[Param], rules: Iterable[Rule] = ()) -> "Table":
+        self = super().__new__(cls, params)
+        self.rules = tuple(rules)
+        names = {p.name for p in self}
+        for rule in self.rules:
+            missing = sorted(set(rule.names) - names)
+            if missing:
+                raise ValueError(f"rule {rule.text!r} names {missing}, not in its table")
+        return self
+
+
+def rules_of(table: tuple[Param, ...]) -> tuple[Rule, ...]:
+    """The rules of ``table`` (none for a plain tuple)."""
+    return getattr(table, "rules", ())
+
+
+def runtime_names(table: tuple[Param, ...]) -> tuple[str, ...]:
+    """The names of ``table`` that may change while a node runs (not ``read_only``)."""
+    return tuple(p.name for p in table if not p.read_only)
+
+
 class ParamSet(Mapping):
-    """Validated values of a parameter table, readable as ``p.name`` or ``p["name"]``."""
+    """Validated values of a parameter table, readable as ``p.name`` or ``p["name"]``: every
+    value by its :class:`Param`, then the table's rules."""
 
     def __init__(self, table: tuple[Param, ...], overrides: Mapping[str, Any] | None = None):
+        self._table = table
         self.table = {p.name: p for p in table}
         overrides = dict(overrides or {})
         unknown = sorted(set(overrides) - set(self.table))
@@ -112,6 +163,8 @@ class ParamSet(Mapping):
             raise ParameterError(f"unknown parameter(s) {unknown}")
         self._values = {name: p.validate(overrides.get(name, p.default))
                         for name, p in self.table.items()}
+        for rule in rules_of(table):
+            rule.enforce(self._values)
 
     def __getitem__(self, name: str) -> Any:
         return self._values[name]
@@ -130,7 +183,7 @@ class ParamSet(Mapping):
 
     def replace(self, **changes) -> "ParamSet":
         """A copy with some values changed (validated)."""
-        return type(self)(tuple(self.table.values()), {**self._values, **changes})
+        return type(self)(self._table, {**self._values, **changes})
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self._values)
@@ -155,9 +208,10 @@ def node_section(node_name: str, namespace: str | None = None) -> str:
     return f"{namespace_prefix(namespace)}/{node_name}" if namespace else node_name
 
 
-def markdown_table(table: tuple[Param, ...]) -> str:
-    """The Markdown table of a parameter table."""
-    rows = ["| name | type | default | range | description |", "|---|---|---|---|---|"]
+def markdown_table(table: tuple[Param, ...], rules: Iterable[str] = ()) -> str:
+    """The Markdown table of a parameter table, followed by the list of ``rules`` (text)."""
+    rows = ["| name | type | unit | default | range | description |",
+            "|---|---|---|---|---|---|"]
     for p in table:
         bounds = ", ".join(p.choices) if p.choices else (
             f"[{'-inf' if p.low is None else p.low}, {'inf' if p.high is None else p.high}]"
@@ -166,5 +220,7 @@ def markdown_table(table: tuple[Param, ...]) -> str:
             bounds += f" length {'/'.join(map(str, p.lengths))}"
         ro = " (read-only)" if p.read_only else ""
         default = list(p.default) if p.kind == "str[]" else p.default
-        rows.append(f"| `{p.name}` | {p.kind} | `{default}` | {bounds} | {p.description}{ro} |")
-    return "\n".join(rows)
+        rows.append(f"| `{p.name}` | {p.kind} | {p.unit} | `{default}` | {bounds} | "
+                    f"{p.description}{ro} |")
+    items = [f"* {text}" for text in rules]
+    return "\n".join(rows + (["", "Rules:", ""] + items if items else []))

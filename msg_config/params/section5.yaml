@@ -1,6 +1,6 @@
 # Section 5 parameters of the simulator and controller nodes (ROS 2 parameter file).
-# Generated from the parameter tables by msg_config.parameter_file; do not edit by hand:
-#   python -m msg_config.parameter_file msg_config/params/section5.yaml
+# Generated from the parameter tables by coord_nn_control.tools.parameter_file; do not edit
+# by hand:  python -m coord_nn_control.tools.parameter_file msg_config/params/section5.yaml
 # Usage: --ros-args --params-file section5.yaml. A node's section beats a plain
 # "-p name:=value" (ROS applies wildcard assignments first): name the node, -p simulator:name:=value
 /**:

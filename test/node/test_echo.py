@@ -1,4 +1,4 @@
-"""msg_config.echo prints a live topic as ``ros2 topic echo`` does."""
+"""coord_nn_control.tools.echo prints a live topic as ``ros2 topic echo`` does."""
 import os
 import subprocess
 import sys
@@ -10,7 +10,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 
 from msg_config import topics as T
-from msg_config.echo import message_to_yaml
+from coord_nn_control.tools.echo import message_to_yaml
 
 
 def test_message_to_yaml_layout():
@@ -38,7 +38,7 @@ def test_echo_prints_a_live_topic_once():
     thread = threading.Thread(target=publish)
     thread.start()
     try:
-        out = subprocess.run([sys.executable, "-m", "msg_config.echo", "joint_states", "--once"],
+        out = subprocess.run([sys.executable, "-m", "coord_nn_control.tools.echo", "joint_states", "--once"],
                              capture_output=True, text=True, timeout=60, env=env)
     finally:
         stop.set()

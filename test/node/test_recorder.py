@@ -1,4 +1,4 @@
-"""msg_config.recording: complete message definitions that mcap_ros2 parses, and MCAP files
+"""coord_nn_control.tools.recording: complete message definitions that mcap_ros2 parses, and MCAP files
 recorded from real rclpy topics that read back field for field, with rosbag2's conventions."""
 import array
 import errno
@@ -32,7 +32,7 @@ from std_msgs.msg import (ColorRGBA, Float64MultiArray, Header, MultiArrayDimens
                           MultiArrayLayout, String)
 from visualization_msgs.msg import Marker, MarkerArray, MeshFile, UVCoordinate
 
-from msg_config.recording import (DEFINITION_DELIMITER, RecordingError, TopicRecorder,
+from coord_nn_control.tools.recording import (DEFINITION_DELIMITER, RecordingError, TopicRecorder,
                                   _interface_file, message_definition, read_messages, summary,
                                   type_hash, type_name)
 

@@ -16,7 +16,7 @@ from coord_sim.hold import hold_torque
 from coord_sim.node import SimulatorNode
 from coord_sim.params import build_chain, sim_params
 from msg_config import topics as T
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 

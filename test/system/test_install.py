@@ -77,7 +77,7 @@ def test_ament_index_finds_the_package(prefix, monkeypatch):
 
 def test_installed_modules_are_used(prefix):
     out = run_installed(prefix, sys.executable, "-c",
-                        "import coord_sim.node, msg_config.parameter_file as f; "
+                        "import coord_sim.node, coord_nn_control.parameter_file as f; "
                         "print(coord_sim.node.__file__); print(f.DEFAULT_PARAMETER_FILE)")
     assert out.returncode == 0, out.stderr
     assert all(Path(line).is_relative_to(prefix) for line in out.stdout.split())

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from msg_config.recording import summary as recording_summary
+from coord_nn_control.tools.recording import summary as recording_summary
 
 from conftest import next_domain_id
 

@@ -6,7 +6,7 @@ import os
 import pytest
 
 from coord_nn_control.launcher import graph_topics, main
-from msg_config.recording import summary
+from coord_nn_control.tools.recording import summary
 
 from conftest import next_domain_id, offline_parity
 

@@ -14,7 +14,7 @@ import pytest
 from coord_nn_control.experiment import load_parameters
 from coord_nn_control.launcher import case_parameter_file, graph_topics, run_graph, topic_name
 from msg_config import topics as T
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
 
 from conftest import next_domain_id, offline_parity
 

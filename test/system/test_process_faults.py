@@ -21,7 +21,7 @@ from coord_nn_control.experiment import load_parameters
 from coord_nn_control.params import controller_params
 from coord_nn_control.launcher import case_parameter_file, start_node, stop_processes
 from msg_config import topics as T
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
 
 from probes import Recorder, StatusLog, call
 

@@ -14,7 +14,7 @@ from rclpy.node import Node
 from coord_nn_control.experiment import load_parameters
 from coord_nn_control.launcher import case_parameter_file, start_node, stop_process
 from msg_config import topics as T
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
 
 SHUTDOWN_LIMIT = 2.0     # s, the requirement
 NAMESPACE = "/shutdown"

@@ -19,7 +19,7 @@ from coord_nn_control.reference_generator import ReferenceRejected
 from coord_nn_control.report import figures_of_merit, run_status, safety_summary
 from coord_sim.errors import InvalidInputError
 from coord_sim.params import build_chain, sim_params
-from msg_config.parameter_file import (DEFAULT_PARAMETER_FILE, load_node_parameters,
+from coord_nn_control.parameter_file import (DEFAULT_PARAMETER_FILE, load_node_parameters,
                                        read_parameter_file)
 from msg_config.schema import ParameterError
 

@@ -29,8 +29,8 @@ import yaml
 from coord_nn_control.experiment import load_parameters
 from coord_nn_control.launcher import case_parameter_file, topic_name
 from msg_config import topics as T
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
-from msg_config.recording import read_messages
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
+from coord_nn_control.tools.recording import read_messages
 
 from conftest import next_domain_id, offline_parity
 from test_process_faults import CONTROLLER, gentle_trajectory

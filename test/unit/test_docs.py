@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from msg_config.docs import TABLES, blocks, render
+from coord_nn_control.tools.docs import TABLES, blocks, render
 
 ROOT = Path(__file__).resolve().parents[2]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -15,7 +15,7 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 def test_parameter_tables_are_current(path):
     text = path.read_text()
     assert set(blocks(text)) <= set(TABLES)
-    assert render(text) == text, "run: python -m msg_config.docs"
+    assert render(text) == text, "run: python -m coord_nn_control.tools.docs"
 
 
 def test_every_table_is_documented():

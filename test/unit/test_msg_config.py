@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import yaml
 
+from coord_nn_control.parameter_file import (DEFAULT_PARAMETER_FILE, load_node_parameters,
+                                             read_parameter_file)
 from coord_nn_control.params import SHARED_PARAMS, controller_params
+from coord_nn_control.tools.parameter_file import default_parameters, write_default_parameter_file
 from coord_sim.params import sim_params
 from msg_config import topics as T
-from msg_config.parameter_file import (DEFAULT_PARAMETER_FILE, default_parameters,
-                                       load_node_parameters, write_default_parameter_file)
 from msg_config.node_params import INTERFACE_PARAMS
-from msg_config.parameter_file import read_parameter_file
 from msg_config.schema import ParameterError, ParamSet
 
 NAMES = T.joint_names(2, 3)
@@ -110,7 +110,7 @@ def test_status_json():
 
 def test_parameter_file_equals_the_tables(tmp_path):
     """The committed file is what the tables generate (regenerate with
-    ``python -m msg_config.parameter_file``)."""
+    ``python -m coord_nn_control.tools.parameter_file``)."""
     assert yaml.safe_load(DEFAULT_PARAMETER_FILE.read_text()) == default_parameters()
     path = write_default_parameter_file(tmp_path / "p.yaml")
     assert path.read_text() == DEFAULT_PARAMETER_FILE.read_text()

@@ -1,7 +1,7 @@
 """A fault-injecting relay: the graph's topics forwarded between a plant namespace and a
 controller namespace, with messages dropped and delayed at random (issue 6's lossy link).
 
-    python -m msg_config.fault_relay --plant /plant --controller /control [--arms 2]
+    python -m coord_nn_control.tools.fault_relay --plant /plant --controller /control [--arms 2]
         [--drop 0.05] [--delay 0.05] [--max-delay 0.005] [--seed 0] [--ros-args ...]
 
 State topics (joint states, wrenches, object pose and twist) go from the plant to the

@@ -1,31 +1,33 @@
-"""The ROS 2 parameter file of the Section 5 values, generated from the parameter tables.
+"""The strict reader of ROS 2 parameter files for the simulator and controller nodes.
 
-``params/section5.yaml`` has a ``/**`` section with the parameters both nodes read
-(:data:`coord_nn_control.params.SHARED_PARAMS`) and one section per node with the rest of its
-table. It is written by :func:`write_default_parameter_file`; a test checks that the file in
-the repository equals the tables' defaults, so it cannot drift from them::
-
-    python -m msg_config.parameter_file [PATH]
+:func:`read_parameter_file` checks a file as the nodes would read it, and more: every
+section and name known, every value by its parameter's rules, and the rules spanning
+parameters (each node's tables' :class:`~msg_config.schema.Rule` entries and the state QoS
+the controller requests against the simulator's offer,
+:func:`~msg_config.node_params.state_qos_mismatch`) on what each node of a namespace
+reads. :data:`DEFAULT_PARAMETER_FILE` holds the Section 5 values (written by
+:mod:`coord_nn_control.tools.parameter_file`).
 """
 from __future__ import annotations
 
 import difflib
-import sys
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from coord_nn_control.params import CONTROLLER_PARAMS, SHARED_PARAMS
+import msg_config
+from coord_nn_control.params import CONTROLLER_PARAMS
 from coord_sim.params import SIM_PARAMS
-from msg_config.node_params import CONTROLLER_NODE_PARAMS, SIMULATOR_NODE_PARAMS
-from msg_config.schema import Param, ParameterError, ParamSet, integer_for_float, namespace_prefix
+from msg_config.node_params import (CONTROLLER_NODE_PARAMS, SIMULATOR_NODE_PARAMS,
+                                    state_qos_mismatch)
+from msg_config.schema import (Param, ParameterError, ParamSet, integer_for_float,
+                               namespace_prefix, rules_of)
 
 __all__ = ["DEFAULT_PARAMETER_FILE", "FILE_TABLES", "NODE_TABLES", "closest",
-           "default_parameters", "load_node_parameters", "read_parameter_file",
-           "write_default_parameter_file"]
+           "load_node_parameters", "read_parameter_file"]
 
-DEFAULT_PARAMETER_FILE = Path(__file__).with_name("params") / "section5.yaml"
+DEFAULT_PARAMETER_FILE = Path(msg_config.__file__).with_name("params") / "section5.yaml"
 
 #: Node name -> its full parameter table (shared entries included).
 NODE_TABLES: dict[str, tuple[Param, ...]] = {"simulator": SIM_PARAMS,
@@ -42,33 +44,11 @@ FILE_TABLES: dict[str, dict[str, Param]] = {
         ("simulator", SIM_PARAMS + SIMULATOR_NODE_PARAMS + ROS_PARAMS),
         ("controller", CONTROLLER_PARAMS + CONTROLLER_NODE_PARAMS + ROS_PARAMS),
         ("fault_relay", ROS_PARAMS))}
+#: The tables of each node whose rules a file's values must keep.
+RULE_TABLES: dict[str, tuple[tuple[Param, ...], ...]] = {
+    "simulator": (SIM_PARAMS, SIMULATOR_NODE_PARAMS),
+    "controller": (CONTROLLER_PARAMS, CONTROLLER_NODE_PARAMS)}
 _WILDCARD = "**"
-
-_HEADER = """\
-# Section 5 parameters of the simulator and controller nodes (ROS 2 parameter file).
-# Generated from the parameter tables by msg_config.parameter_file; do not edit by hand:
-#   python -m msg_config.parameter_file msg_config/params/section5.yaml
-# Usage: --ros-args --params-file section5.yaml. A node's section beats a plain
-# "-p name:=value" (ROS applies wildcard assignments first): name the node, -p simulator:name:=value
-"""
-
-
-def default_parameters() -> dict[str, Any]:
-    """The parameter file's content: ``{section: {"ros__parameters": {name: default}}}``."""
-    shared = ParamSet(SHARED_PARAMS).as_dict()
-    sections = {"/**": shared}
-    for node, table in NODE_TABLES.items():
-        sections[node] = {k: v for k, v in ParamSet(table).as_dict().items() if k not in shared}
-    return {section: {"ros__parameters": values} for section, values in sections.items()}
-
-
-def write_default_parameter_file(path: str | Path = DEFAULT_PARAMETER_FILE) -> Path:
-    """Write :func:`default_parameters` as a ROS 2 parameter file; returns the path."""
-    path = Path(path)
-    path.write_text(_HEADER + yaml.safe_dump(default_parameters(), sort_keys=False,
-                                             default_flow_style=None, width=100))
-    return path
-
 
 def closest(name: str, known) -> str:
     """`` (did you mean 'x'?)`` for the known name closest to ``name``, or ``""``."""
@@ -166,7 +146,44 @@ def read_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
                 raise ParameterError(f"{path}: section {key!r}: unknown parameter {name!r}"
                                      f"{closest(str(name), table)} (not a parameter of {what})")
         out[key] = {name: _checked(path, key, table[name], v) for name, v in values.items()}
+    _check_rules(path, out)
     return out
+
+
+def _namespace(key: str) -> str:
+    """The namespace prefix of section ``key`` (``""`` for the root): ``/ns`` of ``/ns/node``."""
+    parts = key.strip("/").split("/")
+    return namespace_prefix("/".join(parts[:-1]) or None)
+
+
+def _merged(data: dict[str, dict[str, Any]], node: str, prefix: str) -> dict[str, Any]:
+    """What node ``node`` under namespace ``prefix`` reads from the checked sections ``data``:
+    the wildcard sections, then its own."""
+    merged: dict[str, Any] = {}
+    for wanted in ({"/**", f"{prefix}/**"}, {f"{prefix}/{node}"}):
+        for key, values in data.items():
+            if "/" + key.lstrip("/") in wanted:
+                merged.update(values)
+    return {k: v for k, v in merged.items() if k in FILE_TABLES[node]}
+
+
+def _check_rules(path: Path, data: dict[str, dict[str, Any]]) -> None:
+    """Each node of each namespace the file names keeps its tables' rules (defaults for what
+    the file leaves out), and the controller's requested state QoS matches the simulator's."""
+    for prefix in sorted({_namespace(key) for key in data}):
+        settings: dict[str, dict[str, Any]] = {}
+        for node, tables in RULE_TABLES.items():
+            values = _merged(data, node, prefix)
+            settings[node] = {}
+            for table in tables:
+                own = {k: v for k, v in values.items() if k in {p.name for p in table}}
+                try:
+                    settings[node].update(ParamSet(table, own))
+                except ParameterError as exc:
+                    raise ParameterError(f"{path}: {prefix}/{node}: {exc}") from None
+        mismatch = state_qos_mismatch(settings["simulator"], settings["controller"])
+        if mismatch:
+            raise ParameterError(f"{path}: {prefix}/controller: {mismatch} ({prefix}/simulator)")
 
 
 def load_node_parameters(path: str | Path, node_name: str,
@@ -174,16 +191,4 @@ def load_node_parameters(path: str | Path, node_name: str,
     """What a node called ``node_name`` (under ``namespace``) reads from a ROS 2 parameter
     file (checked by :func:`read_parameter_file`): the ``/**`` section (every node)
     overridden by the node's own section (a plain ``simulator:`` is ``/simulator``'s)."""
-    data = read_parameter_file(path)
-    own = f"{namespace_prefix(namespace)}/{node_name}"
-    wildcards = {"/**", f"{namespace_prefix(namespace)}/**"}
-    merged: dict[str, Any] = {}
-    for wanted in (wildcards, {own}):
-        for key, values in data.items():
-            if "/" + key.lstrip("/") in wanted:
-                merged.update(values)
-    return {k: v for k, v in merged.items() if k in FILE_TABLES[node_name]}
-
-
-if __name__ == "__main__":
-    print(write_default_parameter_file(*sys.argv[1:2]))
+    return _merged(read_parameter_file(path), node_name, namespace_prefix(namespace))

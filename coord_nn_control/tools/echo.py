@@ -1,6 +1,6 @@
 """``ros2 topic echo`` for machines without ros2cli: print a topic's messages as YAML.
 
-    python -m msg_config.echo TOPIC [--once] [--count N]
+    python -m coord_nn_control.tools.echo TOPIC [--once] [--count N]
 
 The message type is looked up in the graph; the output has the layout of ``ros2 topic echo``
 (rosidl_runtime_py's ``message_to_yaml``: one ``field: value`` per line, nested messages
