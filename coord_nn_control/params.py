@@ -65,13 +65,13 @@ CONTROLLER_RULES: tuple[Rule, ...] = (
 CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
     # desired motion x_od(t) (Section 5) and internal force F_Id
     Param("trajectory_offset", [0.0, 0.75, 0.0], "x_od offset per axis (x, y, theta)",
-          lengths=(3,)),
+          lengths=(3,), unit="m, m, rad"),
     Param("trajectory_amplitude", [-0.25, -0.25, 0.10], "x_od amplitude per axis of "
-          "offset + amplitude cos(omega t + phase)", lengths=(3,)),
-    Param("trajectory_omega", [math.pi] * 3, "x_od angular frequency per axis, rad/s",
-          lengths=(3,)),
-    Param("trajectory_phase", [0.0, 0.0, -math.pi / 2], "x_od phase per axis, rad",
-          lengths=(3,)),
+          "offset + amplitude cos(omega t + phase)", lengths=(3,), unit="m, m, rad"),
+    Param("trajectory_omega", [math.pi] * 3, "x_od angular frequency per axis",
+          lengths=(3,), unit="rad/s"),
+    Param("trajectory_phase", [0.0, 0.0, -math.pi / 2], "x_od phase per axis",
+          lengths=(3,), unit="rad"),
     # the reference generator (coord_nn_control.reference_generator, docs/reference.md)
     Param("reference_source", "paper", "active reference source: 'paper' (the sinusoid "
           "above) or 'hold' (stop where the reference is, within the limits); setting it "
@@ -85,30 +85,27 @@ CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
           "reference_start_tolerance of x_od(0), else 'measured'",
           choices=("auto", "stamp", "measured"), read_only=True),
     Param("reference_start_tolerance", [0.1, 0.1], "'auto' start: largest distance of the "
-          "object from x_od(0) that still counts as the paper's start: translation m, rotation "
-          "rad (Section 5 starts 0.071 m and 0.06 rad away)", low=0.0, lengths=(2,),
-          read_only=True),
+          "object from x_od(0) that still counts as the paper's start: translation, rotation",
+          low=0.0, lengths=(2,), read_only=True, unit="m, rad"),
     Param("reference_velocity_limit", [1.2, 0.5], "speed limits of the reference: "
-          "translation norm(x', y') m/s, rotation abs(theta') rad/s; planned motions (target, "
+          "translation norm(x', y'), rotation abs(theta'); planned motions (target, "
           "hold, blends, the measured start) stay within them and every trajectory, target "
-          "and paper path is checked against them (Section 5 peaks: 1.11 m/s, 0.31 rad/s)",
-          low=1e-9, lengths=(2,)),
+          "and paper path is checked against them", low=1e-9, lengths=(2,), unit="m/s, rad/s"),
     Param("reference_acceleration_limit", [4.0, 2.0], "acceleration limits of the reference: "
-          "translation m/s^2, rotation rad/s^2 (Section 5 peaks: 3.49 m/s^2, 0.99 rad/s^2)",
-          low=1e-9, lengths=(2,)),
+          "translation, rotation", low=1e-9, lengths=(2,), unit="m/s^2, rad/s^2"),
     Param("reach_margin", 0.05, "feasibility check: every arm's wrist stays this far inside "
-          "its reach (between abs(l1 - l2) and l1 + l2) along a reference path, m (Section 5: "
-          "at least 0.475 m)", low=0.0, read_only=True),
+          "its reach (between abs(l1 - l2) and l1 + l2) along a reference path", low=0.0,
+          read_only=True, unit="m"),
     Param("target_tolerance", [0.002, 0.01], "a target counts as reached when the reference "
-          "is there and the measured object within this: translation m, rotation rad",
-          low=0.0, lengths=(2,)),
+          "is there and the measured object within this: translation, rotation",
+          low=0.0, lengths=(2,), unit="m, rad"),
     Param("desired_internal_force", [0.0] * 6, "F_Id, stacked per arm (projected onto the "
-          "null space of J_o^T)"),
+          "null space of J_o^T)", unit="N, N, N m"),
     # motion control (34)
     Param("K_D", [20.0] * 3, "K_D, diagonal of the r_o feedback gain (34)", low=0.0,
           lengths=(3,)),
     Param("Lambda", [10.0] * 3, "Lambda, diagonal of the sliding-surface gain (27)", low=0.0,
-          lengths=(3,)),
+          lengths=(3,), unit="1/s"),
     Param("k_s", 0.0, "sliding-mode gain k_s of k_s sgn(r_o) (34)", low=0.0),
     Param("boundary_layer", 0.0, "boundary-layer width: sgn(r) becomes sat(r / width) "
           "(Remark 4.4); 0 keeps sgn", low=0.0),
@@ -129,8 +126,8 @@ CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
           choices=("network", "model", "gravity"), read_only=True),
     Param("nominal_p", PAPER_P_HAT.tolist(), "nominal P^ (one arm or every arm), for the "
           "weight fit and the model estimators", read_only=True),
-    Param("nominal_object_mass", 4.0, "nominal m^_o, kg", low=1e-9, read_only=True),
-    Param("nominal_object_inertia", 0.8, "nominal I^_o, kg m^2", low=1e-9, read_only=True),
+    Param("nominal_object_mass", 4.0, "nominal m^_o", low=1e-9, read_only=True, unit="kg"),
+    Param("nominal_object_inertia", 0.8, "nominal I^_o", low=1e-9, read_only=True, unit="kg m^2"),
     # networks
     Param("nodes_D", 200, "nodes per D_M network", low=1, high=100000, read_only=True),
     Param("nodes_C", 200, "nodes per C_M network", low=1, high=100000, read_only=True),
@@ -145,11 +142,11 @@ CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
     Param("variance_convention", "sigma2", "'sigma2': exp(-|z-c|^2/v); '2sigma2': "
           "exp(-|z-c|^2/(2v))", choices=("sigma2", "2sigma2"), read_only=True),
     Param("box_lower", [-0.4, 0.4, -0.2], "input box of x_o, lower corner", lengths=(3,),
-          read_only=True),
+          read_only=True, unit="m, m, rad"),
     Param("box_upper", [0.4, 1.1, 0.2], "input box of x_o, upper corner", lengths=(3,),
-          read_only=True),
+          read_only=True, unit="m, m, rad"),
     Param("velocity_box", [1.0, 1.0, 0.5], "input box of x_o': +- these", lengths=(3,),
-          low=1e-9, read_only=True),
+          low=1e-9, read_only=True, unit="m/s, m/s, rad/s"),
     Param("centre_seed", 0, "seed of the low-discrepancy centre layouts", low=0,
           read_only=True),
     Param("initial_weights", "nominal", "'nominal': least-squares fit to the nominal model; "
@@ -168,11 +165,12 @@ CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
     Param("reference_arm", 1, "arm (1-based) used by Remark 4.1", low=1, read_only=True),
     # safety guards (coord_nn_control.safety; docs/safety.md)
     Param("torque_limit", [300.0], "joint torque limit: every command is clamped to abs(tau) <= "
-          "this, N m (one value, one per joint or one per joint of every arm; 0: no limit)",
-          low=0.0, read_only=True),
+          "this (one value, one per joint or one per joint of every arm; 0: no limit)",
+          low=0.0, read_only=True, unit="N m"),
     Param("torque_rate_limit", [30000.0], "limit on the change of a joint torque between "
-          "consecutive commands, N m/s: at most this times time_step per step (one value, one "
-          "per joint or one per joint of every arm; 0: no limit)", low=0.0, read_only=True),
+          "consecutive commands: at most this times time_step per step (one value, one "
+          "per joint or one per joint of every arm; 0: no limit)", low=0.0, read_only=True,
+          unit="N m/s"),
     Param("singular_slowdown", 10.0, "condition number of J_e (worst arm) above which the "
           "reference slows down: its clock runs at s = (singular_hold - kappa) / "
           "(singular_hold - singular_slowdown)", low=1.0, read_only=True),
@@ -181,10 +179,10 @@ CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
           "min_singular_value still holds)", low=0.0, read_only=True),
     Param("hold_K_p", [2000.0, 2000.0, 200.0], "safe hold: stiffness K_hold_p of u_M = "
           "G^_M(x_hold) + K_hold_p (x_hold - x_o) - K_hold_d x_o' (the hold sags by the error "
-          "of G^_M over K_hold_p: 4.7 mm with the initial weights), N/m, N/m, N m/rad",
-          low=0.0, lengths=(3,)),
-    Param("hold_K_d", [200.0, 200.0, 20.0], "safe hold: damping K_hold_d, N s/m, N s/m, "
-          "N m s/rad", low=0.0, lengths=(3,)),
+          "of G^_M over K_hold_p)",
+          low=0.0, lengths=(3,), unit="N/m, N/m, N m/rad"),
+    Param("hold_K_d", [200.0, 200.0, 20.0], "safe hold: damping K_hold_d", low=0.0, lengths=(3,),
+          unit="N s/m, N s/m, N m s/rad"),
     Param("hold_gravity", "initial", "safe hold: the weights G^_M(x_hold) comes from: "
           "'initial' (the fit to the nominal model, unaffected by what adaptation did; "
           "with initial_weights 'zero', which know no gravity, the current weights), "
@@ -192,7 +190,7 @@ CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
           choices=("initial", "adapted")),
     Param("hold_joint_damping", 20.0, "safe hold: joint damping K_hold_q, tau = (32) - "
           "K_hold_q q'; it scales with the arms' inertia near a singularity, where the "
-          "object-space damping cannot stop them, N m s/rad", low=0.0),
+          "object-space damping cannot stop them", low=0.0, unit="N m s/rad"),
     Param("latch_faults", True, "a fault latches the safe hold until clear_faults() "
           "(acknowledge); false: tracking resumes with the first clean step", read_only=True),
     Param("adaptation_robustness", "none", "remedy against weight drift: 'none' (the paper's "
@@ -200,13 +198,12 @@ CONTROLLER_PARAMS: Table = Table(SHARED_PARAMS + (
           "'projection' (deviation from the initial weights bounded), 'dead_zone'",
           choices=("none", "sigma", "e_modification", "projection", "dead_zone")),
     Param("sigma", 0.1, "'sigma': leakage rate of every weight towards its initial value, "
-          "theta' = Gamma xi r - sigma (theta - theta0), 1/s", low=0.0),
+          "theta' = Gamma xi r - sigma (theta - theta0)", low=0.0, unit="1/s"),
     Param("e_modification_gain", 1.0, "'e_modification': theta' = Gamma xi r - nu norm(r_o) "
-          "(theta - theta0), nu in 1/m", low=0.0),
+          "(theta - theta0)", low=0.0, unit="1/m"),
     Param("weight_bound", [5.0, 2.0, 30.0], "'projection': radius of each family's weight "
           "deviation norm(theta_F - theta0_F) (Frobenius) from its initial weights, for D, C, G "
-          "(one value: all three); the default is twice the largest deviation of the Section 5 "
-          "runs", low=0.0, lengths=(1, 3)),
+          "(one value: all three)", low=0.0, lengths=(1, 3)),
     Param("dead_zone", 0.01, "'dead_zone': no adaptation while norm(r_o) (Euclidean) is "
           "below this; set it to the error that noise and disturbances alone cause", low=0.0),
 ), CONTROLLER_RULES)

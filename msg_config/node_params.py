@@ -43,31 +43,32 @@ SIMULATOR_NODE_PARAMS: tuple[Param, ...] = (
           "graph may show only after the controller) besides the controller's other "
           "conditions", low=1, high=1000, read_only=True),
     Param("rate", 1000.0, "realtime: steps per wall-clock second (each advances time_step; "
-          "rate * time_step is the real-time factor)", low=1e-3, high=1e5, read_only=True),
+          "rate * time_step is the real-time factor)", low=1e-3, high=1e5, read_only=True,
+          unit="1/s"),
     Param("command_timeout", 0.1, "realtime: an arm whose last command is older than this "
-          "(wall-clock s) is held", low=1e-6, read_only=True),
+          "(wall clock) is held", low=1e-6, read_only=True, unit="s"),
     Param("command_authority", "controller", "the one node whose commands the arms obey: a "
           "node name in the simulator's namespace or a fully qualified /namespace/name; while "
           "any other node (or an unidentified one) publishes on a command topic the whole "
           "chain is held and that topic's commands are dropped", read_only=True),
     Param("resume_quiet", 0.2, "after a foreign publisher left: its topic's commands are "
           "still dropped until the topic was silent this long (lock-step) or for this long "
-          "(realtime), wall-clock s", low=0.0, high=60.0, read_only=True),
+          "(realtime); wall-clock time", low=0.0, high=60.0, read_only=True, unit="s"),
     Param("actuator_torque_limit", [600.0], "the simulator's own joint torque limit: every "
-          "applied torque is clamped to abs(tau) <= this, N m (one value, one per joint or one "
-          "per joint of every arm; 0: no limit)", low=0.0, read_only=True),
+          "applied torque is clamped to abs(tau) <= this (one value, one per joint or one "
+          "per joint of every arm; 0: no limit)", low=0.0, read_only=True, unit="N m"),
     Param("actuator_rate_limit", [60000.0], "the simulator's own limit on the change of a "
-          "joint torque between consecutive steps, N m/s: at most this times time_step per "
+          "joint torque between consecutive steps: at most this times time_step per "
           "step (one value, one per joint or one per joint of every arm; 0: no limit)",
-          low=0.0, read_only=True),
-    Param("hold_damping", 10.0, "safe hold: decay rate d of x_o'' = -d x_o', 1/s", low=0.0,
-          read_only=True),
+          low=0.0, read_only=True, unit="N m/s"),
+    Param("hold_damping", 10.0, "safe hold: decay rate d of x_o'' = -d x_o'", low=0.0,
+          read_only=True, unit="1/s"),
     Param("state_deadline", 0.02, "QoS deadline offered on the state topics (joint states, "
-          "pose, twist, wrenches), s; a subscriber must request at least this (0: none)",
-          low=0.0, read_only=True),
+          "pose, twist, wrenches); a subscriber must request at least this (0: none)",
+          low=0.0, read_only=True, unit="s"),
     Param("liveliness_lease", 0.5, "QoS automatic liveliness lease offered on the state "
-          "topics, s; a subscriber must request at least this (0: infinite)", low=0.0,
-          read_only=True),
+          "topics; a subscriber must request at least this (0: infinite)", low=0.0,
+          read_only=True, unit="s"),
     Param("publish_markers", True, "publish visualization markers", read_only=True),
     Param("marker_period", 20, "publish markers every this many steps", low=1,
           read_only=True),
@@ -108,24 +109,24 @@ def state_qos_mismatch(offered: Mapping[str, Any], requested: Mapping[str, Any])
 
 CONTROLLER_NODE_PARAMS: Table = Table((
     Param("max_measurement_age", 0.05, "under use_sim_time: drop measurements stamped more "
-          "than this behind the node's clock, s (0: no check)", low=0.0, read_only=True),
+          "than this behind the node's clock (0: no check)", low=0.0, read_only=True, unit="s"),
     Param("max_future_stamp", 0.5, "drop measurements stamped more than this ahead of the "
-          "node's clock (under use_sim_time the simulation clock, else the system clock), s, "
-          "counted as 'future' (0: no check)", low=0.0, read_only=True),
-    Param("stale_timeout", 0.1, "no complete measurement for this long (wall-clock s): "
+          "node's clock (under use_sim_time the simulation clock, else the system clock), "
+          "counted as 'future' (0: no check)", low=0.0, read_only=True, unit="s"),
+    Param("stale_timeout", 0.1, "no complete measurement for this long (wall clock): "
           "publish the safe hold, adaptation frozen, until fresh measurements return (0: "
           "off; off while the simulator reports lock-step and after it reported done)",
-          low=0.0, read_only=True),
-    Param("fault_timeout", 0.5, "no complete measurement for this long (wall-clock s), or the "
+          low=0.0, read_only=True, unit="s"),
+    Param("fault_timeout", 0.5, "no complete measurement for this long (wall clock), or the "
           "joint_states publisher's liveliness lost: a latched fault; the hold stays until "
-          "~/rearm (0: off)", low=0.0, read_only=True),
-    Param("state_deadline", 0.0, "QoS deadline requested on the state topics, s (0: none, "
+          "~/rearm (0: off)", low=0.0, read_only=True, unit="s"),
+    Param("state_deadline", 0.0, "QoS deadline requested on the state topics (0: none, "
           "hears any publisher, e.g. ros2_control's SystemDefaultsQoS; else at least the "
           "publisher's offer, and a missed deadline is counted and triggers the hold)",
-          low=0.0, read_only=True),
+          low=0.0, read_only=True, unit="s"),
     Param("liveliness_lease", 0.0, "QoS automatic liveliness lease requested on the state "
-          "topics, s (0: infinite, hears any publisher; else at least the publisher's offer)",
-          low=0.0, read_only=True),
+          "topics (0: infinite, hears any publisher; else at least the publisher's offer)",
+          low=0.0, read_only=True, unit="s"),
     Param("weights_file", "", "weight checkpoint (checkpoint.py format): written by "
           "~/save_weights, every checkpoint_period and at shutdown, restored at start "
           "('': no checkpoints)", read_only=True),
@@ -135,8 +136,8 @@ CONTROLLER_NODE_PARAMS: Table = Table((
     Param("checkpoint_weight_bound", 1e4, "a checkpoint's weights are rejected when a "
           "family's deviation from the initial weights exceeds this times 1 + the initial "
           "norm (Frobenius; 0: no check)", low=0.0, read_only=True),
-    Param("checkpoint_period", 1.0, "seconds of measurement time between periodic "
-          "checkpoints (0: only on request and at shutdown)", low=0.0, read_only=True),
-    Param("status_period", 1.0, "wall-clock seconds between two 'status' events on "
-          "controller/status (counters, cycles served)", low=0.01, read_only=True),
+    Param("checkpoint_period", 1.0, "measurement time between periodic "
+          "checkpoints (0: only on request and at shutdown)", low=0.0, read_only=True, unit="s"),
+    Param("status_period", 1.0, "wall-clock time between two 'status' events on "
+          "controller/status (counters, cycles served)", low=0.01, read_only=True, unit="s"),
 ), CONTROLLER_NODE_RULES)

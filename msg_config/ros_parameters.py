@@ -21,9 +21,10 @@ _INT64 = 2**63 - 1
 
 
 def descriptor(p: Param) -> ParameterDescriptor:
-    """The descriptor of ``p``: type, description, range (numbers; list bounds, choices and
-    lengths go to ``additional_constraints``) and read-only flag."""
-    d = ParameterDescriptor(name=p.name, type=_TYPES[p.kind], description=p.description,
+    """The descriptor of ``p``: type, description (with the unit), range (numbers; list
+    bounds, choices and lengths go to ``additional_constraints``) and read-only flag."""
+    description = f"{p.description} [{p.unit}]" if p.unit else p.description
+    d = ParameterDescriptor(name=p.name, type=_TYPES[p.kind], description=description,
                             read_only=p.read_only)
     bounded = p.low is not None or p.high is not None
     if bounded and p.kind == "float":

@@ -22,7 +22,7 @@ class Param:
     ``low``/``high`` bound a number or every element of a list; ``lengths`` lists the allowed
     list lengths (empty: any non-empty length); ``choices`` restricts a string;
     ``read_only`` parameters cannot change while a node runs; ``unit`` is the SI unit of the
-    value (of every element of a list; per-axis units are named in the description). A
+    value (of a list: one for every element, or one per element, comma-separated). A
     ``str[]`` parameter whose default is the empty tuple also accepts an empty list (its node
     derives the value, e.g. names from the number of arms); its names must be non-empty and
     distinct.
