@@ -182,20 +182,32 @@ def test_every_tool_exits_2_with_one_line(tmp_path, capsys, tool, probe):
 
 
 def test_a_node_refusing_its_parameters_is_shown_by_the_launcher(tmp_path):
-    """What the file's rules cannot see (a relation of node settings) reaches the launcher's
-    user as the node's own message."""
-    path = write(tmp_path, "controller:\n  ros__parameters:\n    stale_timeout: 0.5\n"
-                           "    fault_timeout: 0.1\n")
+    """What the file's rules cannot see (a weights file in a missing directory) reaches the
+    launcher's user as the node's own message; a relation of node settings (the table's
+    rule fault_timeout >= stale_timeout) is refused before any node starts, with the same
+    message."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "ROS_DOMAIN_ID": "0",
            "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
-    done = subprocess.run([sys.executable, "-m", "coord_nn_control.launcher", "--case",
-                           "adaptive", "--duration", "0.1", "--params", str(path), "--out",
-                           str(tmp_path / "out")], capture_output=True, text=True, env=env,
-                          cwd=ROOT, timeout=300)
+
+    def launch(text: str, out: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "coord_nn_control.launcher", "--case",
+                               "adaptive", "--duration", "0.1", "--params",
+                               str(write(tmp_path, text)), "--out", str(tmp_path / out)],
+                              capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+
+    done = launch(f"controller:\n  ros__parameters:\n    weights_file: "
+                  f"{tmp_path / 'missing' / 'w.npz'}\n", "out")
     assert done.returncode == 2, done.stderr
     assert "launcher: error: the controller exited with 2: controller: invalid parameters: " \
-           "fault_timeout (0.1) must not be shorter than stale_timeout (0.5)" in done.stderr
+           "weights_file: cannot save checkpoints to" in done.stderr
     assert "Traceback" not in done.stderr
+    done = launch("controller:\n  ros__parameters:\n    stale_timeout: 0.5\n"
+                  "    fault_timeout: 0.1\n", "refused")
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith("launcher: error: ") and done.stderr.endswith(
+        "p.yaml: /controller: fault_timeout (0.1) must not be shorter than stale_timeout "
+        "(0.5)\n"), done.stderr
+    assert not (tmp_path / "refused").exists()
 
 
 def test_summaries_record_the_guards_and_split_the_error(tmp_path):
