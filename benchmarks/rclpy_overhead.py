@@ -332,7 +332,7 @@ def echo(kind: str, domain: int) -> None:
 def slow(kind: str, count: int) -> int:
     """A tenth of ``count`` for the MultiThreadedExecutor, whose ``spin_once`` waits out its
     timeout while the callback runs on a worker (its group is busy, so the subscription is
-    left out of the wait set): 50-100 ms per step."""
+    left out of the wait set; docs/benchmarks.md, Graph)."""
     return count // 10 if kind == "multi" else count
 
 

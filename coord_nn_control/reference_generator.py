@@ -281,7 +281,7 @@ def _rest(tau: float, x) -> _Poly:
 
 def _paper_at(p: SinusoidTrajectory, tau: float) -> np.ndarray:
     """(3, n): the sinusoid at tau, SinusoidTrajectory's expressions in the same order, compiled
-    (a per-step cost: about 2 us instead of some 20 for the numpy arrays; NaN for a
+    (it runs every step, where numpy's small-array overhead would dominate; NaN for a
     non-finite argument, as numpy gives)."""
     out = np.empty((3, p.offset.size))
     paper_reference(p.offset, p.amplitude, p.omega, p.phase, float(tau), out)

@@ -76,6 +76,6 @@ class LatestCommands:
         lapsed = [i for i in range(self._m) if self._fresh[i] and not fresh[i] and not held]
         self._fresh = fresh
         use = [f and self.commanded and not held for f in fresh]
-        full = None if all(use) else hold()       # the hold only when needed (55 us)
+        full = None if all(use) else hold()       # the hold only when needed
         tau = np.array([self._latest[i] if use[i] else full[i] for i in range(self._m)])
         return tau, lapsed, first

@@ -3,13 +3,11 @@ base class of the nodes that configure themselves from parameters.
 
 The nodes spin on rclpy's ``EventsExecutor`` (``rclpy.experimental``): it dispatches each
 callback from the middleware's events instead of rebuilding a wait set in Python per
-``spin_once``: about 20 us per callback instead of 130-210 us, a lock-step step in one
-process 0.15-0.34 ms instead of 0.4-0.7 ms; between two processes less (a round trip
-0.27-0.44 ms instead of 0.45-0.65 ms), where the publish call (60-85 us to a reader in another
-process) and the delivery dominate (``python -m benchmarks --only rclpy_overhead``). It is
-used through ``spin_once`` only, which returns on SIGINT (its ``spin`` does not). rclpy 7.1's
-EventsExecutor raises ``SystemError`` for subscription callbacks that take the message info
-(``callback(msg, info)``); the nodes' callbacks take the message only.
+``spin_once``, which costs several times more per callback (docs/benchmarks.md, Graph;
+``python -m benchmarks --only rclpy_overhead``). It is used through ``spin_once`` only,
+which returns on SIGINT (its ``spin`` does not). rclpy 7.1's EventsExecutor raises
+``SystemError`` for subscription callbacks that take the message info (``callback(msg,
+info)``); the nodes' callbacks take the message only.
 """
 from __future__ import annotations
 

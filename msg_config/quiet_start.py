@@ -1,6 +1,7 @@
 """Imported first by the node modules: a SIGINT or SIGTERM that comes while a node process is
-starting (the launcher blocks SIGINT until here) or still loading its imports (seconds on a loaded machine) ends it quietly with status 0, not
-with a KeyboardInterrupt traceback in its log. Only in a node process (the node module run
+starting (the launcher blocks SIGINT until here) or still loading its imports (seconds on a
+loaded machine) ends it quietly with status 0, not with a KeyboardInterrupt traceback in its
+log. Only in a node process (the node module run
 as ``__main__``, or an installed node script); :func:`msg_config.node_main.run_node` then
 installs the handlers of the running node."""
 import os

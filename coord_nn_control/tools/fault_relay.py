@@ -1,5 +1,5 @@
 """A fault-injecting relay: the graph's topics forwarded between a plant namespace and a
-controller namespace, with messages dropped and delayed at random (issue 6's lossy link).
+controller namespace, with messages dropped and delayed at random (a lossy link).
 
     python -m coord_nn_control.tools.fault_relay --plant /plant --controller /control [--arms 2]
         [--drop 0.05] [--delay 0.05] [--max-delay 0.005] [--seed 0] [--ros-args ...]

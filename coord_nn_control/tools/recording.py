@@ -225,9 +225,9 @@ class TopicRecorder:
     recorded. Raises :class:`RecordingError` if the file cannot be created.
 
     Each callback also records every message already waiting on the recorder's subscriptions
-    (taken directly, about 2 us each): rclpy's SingleThreadedExecutor costs about 0.1 ms per
-    callback, so a recorder served one message per callback falls behind a fast lock-step
-    graph, and the publishers' keep-last histories overwrite what it has not taken.
+    (taken directly, far cheaper than a callback: docs/benchmarks.md, Graph): a recorder
+    served one message per callback of rclpy's SingleThreadedExecutor falls behind a fast
+    lock-step graph, and the publishers' keep-last histories overwrite what it has not taken.
     """
 
     def __init__(self, node: Node, path: str | os.PathLike, topics: TopicSpec,
