@@ -219,7 +219,7 @@ def test_rejections_name_the_first_time_pose_and_arm_and_change_nothing():
     gen.set_target(0.0, [0.0, 0.7, 0.0])
     entries, ref = list(gen._entries), gen.at(0.5)
     # out of reach (the singularity check off, else it fails first, before the reach)
-    far = generator(singular_slowdown=1e9)
+    far = generator(singular_slowdown=1e9, singular_hold=0.0)
     exc = rejected(lambda: far.set_target(0.0, [1.3, 0.75, 0.0]), "out of reach", "arm 1",
                    "margin is 0.05 m")
     assert exc.arm == 1 and exc.t > 0.0 and exc.pose is not None
