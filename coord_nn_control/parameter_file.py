@@ -22,7 +22,7 @@ from coord_sim.params import SIM_PARAMS
 from msg_config.node_params import (CONTROLLER_NODE_PARAMS, SIMULATOR_NODE_PARAMS,
                                     state_qos_mismatch)
 from msg_config.schema import (Param, ParameterError, ParamSet, integer_for_float,
-                               namespace_prefix, rules_of)
+                               namespace_prefix)
 
 __all__ = ["DEFAULT_PARAMETER_FILE", "FILE_TABLES", "NODE_TABLES", "closest",
            "load_node_parameters", "read_parameter_file"]
