@@ -279,3 +279,29 @@ def test_incompatible_qos_names_the_parameter_and_the_offer(graph, cached_contro
         plain.qos_events
     graph.spin_until(lambda: pub.get_subscription_count() == 1, TIMEOUT, "plain matched")
     assert plain._subs[0].get_publisher_count() == 1 and strict._subs[0].get_publisher_count() == 0
+
+
+#: (offered, requested) (state_deadline, liveliness_lease) pairs, matching or not.
+QOS_PAIRS = [((0.02, 0.5), (0.0, 0.0)), ((0.02, 0.5), (0.05, 1.0)), ((0.0, 0.0), (0.0, 0.0)),
+             ((0.02, 0.5), (0.01, 0.0)), ((0.02, 0.5), (0.0, 0.25)), ((0.0, 0.5), (0.05, 0.0))]
+
+
+def test_dds_matches_exactly_what_the_state_qos_rule_allows(graph):
+    """msg_config.node_params.state_qos_mismatch agrees with DDS: a subscriber with the
+    requested state QoS hears a publisher with the offered one iff the rule allows it."""
+    from msg_config.node_params import state_qos_mismatch
+    node = graph.add(Node("qos_rule", context=graph.context))
+    names = ("state_deadline", "liveliness_lease")
+    pairs = []
+    for k, (offered, requested) in enumerate(QOS_PAIRS):
+        pub = node.create_publisher(JointState, f"qos_rule_{k}",
+                                    T.state_qos(*offered, T.OFFERED_QOS))
+        node.create_subscription(JointState, f"qos_rule_{k}", lambda msg: None,
+                                 T.state_qos(*requested))
+        allowed = state_qos_mismatch(dict(zip(names, offered)), dict(zip(names, requested)))
+        pairs.append((pub, allowed is None))
+    assert [ok for _, ok in pairs] == [True, True, True, False, False, False]
+    graph.spin_until(lambda: all(p.get_subscription_count() == 1 for p, ok in pairs if ok),
+                     TIMEOUT, "the allowed pairs matched")
+    graph.spin_for(0.5)
+    assert [p.get_subscription_count() for p, _ in pairs] == [1, 1, 1, 0, 0, 0]
