@@ -24,13 +24,13 @@ from coord_nn_control.closed_loop import RunLog, run_continuous, run_sampled
 from coord_nn_control.controller import build_controller
 from coord_nn_control.inputs import (EXIT_INTERRUPTED, Interrupted, StopRequest, check_run, fail,
                                      output_directory)
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, load_node_parameters
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
 from coord_nn_control.reference_generator import ReferenceRejected, load_sequence
 from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, plot_path,
                                      run_status, safety_summary, status_line, write_case,
                                      write_comparison, write_json)
 from coord_sim.params import SIM_PARAMS, build_chain, sim_params
-from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, load_node_parameters
 from msg_config.schema import ParameterError, ParamSet
 
 SIM_NAMES = {p.name for p in SIM_PARAMS}

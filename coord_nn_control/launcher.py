@@ -54,14 +54,14 @@ from rclpy.signals import SignalHandlerOptions
 from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
 from coord_nn_control.inputs import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Interrupted, StopRequest,
                                      check_run, fail, output_directory)
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
 from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, run_status,
                                      safety_summary, status_line, write_case, write_comparison)
+from coord_nn_control.tools.recording import TopicRecorder, read_messages
+from coord_nn_control.tools.recording import summary as recording_summary
 from coord_sim.params import build_chain
 from msg_config import topics as T
 from msg_config.network import NetworkError, check_security, confine_discovery
-from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
-from coord_nn_control.tools.recording import TopicRecorder, read_messages
-from coord_nn_control.tools.recording import summary as recording_summary
 from msg_config.schema import ParameterError, ParamSet, namespace_prefix, node_section
 
 NODES = {"simulator": "coord_sim.node", "controller": "coord_nn_control.node"}

@@ -109,8 +109,9 @@ def read_parameter_file(path: str | Path) -> dict[str, dict[str, Any]]:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ParameterError(f"parameter file {path} is not UTF-8 text (byte {exc.object[exc.start]:#04x}"
-                             f" at offset {exc.start}): not a YAML parameter file") from None
+        raise ParameterError(f"parameter file {path} is not UTF-8 text (byte "
+                             f"{exc.object[exc.start]:#04x} at offset {exc.start}): not a YAML "
+                             f"parameter file") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -38,8 +38,8 @@ def test_echo_prints_a_live_topic_once():
     thread = threading.Thread(target=publish)
     thread.start()
     try:
-        out = subprocess.run([sys.executable, "-m", "coord_nn_control.tools.echo", "joint_states", "--once"],
-                             capture_output=True, text=True, timeout=60, env=env)
+        out = subprocess.run([sys.executable, "-m", "coord_nn_control.tools.echo", "joint_states",
+                              "--once"], capture_output=True, text=True, timeout=60, env=env)
     finally:
         stop.set()
         thread.join()

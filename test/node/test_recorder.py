@@ -1,5 +1,6 @@
-"""coord_nn_control.tools.recording: complete message definitions that mcap_ros2 parses, and MCAP files
-recorded from real rclpy topics that read back field for field, with rosbag2's conventions."""
+"""coord_nn_control.tools.recording: complete message definitions that mcap_ros2 parses, and
+MCAP files recorded from real rclpy topics that read back field for field, with rosbag2's
+conventions."""
 import array
 import errno
 import shutil
@@ -32,9 +33,10 @@ from std_msgs.msg import (ColorRGBA, Float64MultiArray, Header, MultiArrayDimens
                           MultiArrayLayout, String)
 from visualization_msgs.msg import Marker, MarkerArray, MeshFile, UVCoordinate
 
-from coord_nn_control.tools.recording import (DEFINITION_DELIMITER, RecordingError, TopicRecorder,
-                                  _interface_file, message_definition, read_messages, summary,
-                                  type_hash, type_name)
+from coord_nn_control.tools.recording import (DEFINITION_DELIMITER, RecordingError,
+                                              TopicRecorder, _interface_file,
+                                              message_definition, read_messages, summary,
+                                              type_hash, type_name)
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
