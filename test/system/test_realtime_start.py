@@ -22,7 +22,7 @@ from coord_nn_control.launcher import case_parameter_file
 from coord_nn_control.params import controller_params
 from coord_sim.params import build_chain
 from msg_config import topics as T
-from msg_config.parameter_file import DEFAULT_PARAMETER_FILE
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
 
 from probes import Recorder, StatusLog
 from test_process_faults import CONTROLLER, START, Processes
