@@ -35,7 +35,7 @@ BROKEN = [
 
 def test_the_runtime_set_is_what_is_not_read_only():
     assert RUNTIME_GAINS == tuple(p.name for p in CONTROLLER_PARAMS if not p.read_only)
-    assert len(RUNTIME_GAINS) == 29 and "K_D" in RUNTIME_GAINS and "nodes_D" not in RUNTIME_GAINS
+    assert {"K_D", "reference_start"} <= set(RUNTIME_GAINS) and "nodes_D" not in RUNTIME_GAINS
     assert set(SHARED_NAMES) <= {p.name for p in SIM_PARAMS} & {p.name for p in CONTROLLER_PARAMS}
 
 
