@@ -119,5 +119,6 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     real_max, off_max = real_err[late].max(), off_err[off_late].max()
     print(f"tracking from {SETTLED} s to {tau[-1]:.2f} s: max |e_xy| {real_max * 1e3:.2f} mm in "
           f"real time, {off_max * 1e3:.2f} mm offline; {len(t)} of "
-          f"{round(tau[-1] * 1e3) + 1} steps answered")
+          f"{round(tau[-1] * 1e3) + 1} steps answered and heard with their pose "
+          f"({len(diags)} diagnostics)")
     assert real_max < 2.0 * off_max + 2e-3
