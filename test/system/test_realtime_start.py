@@ -122,3 +122,36 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
           f"{round(tau[-1] * 1e3) + 1} steps answered and heard with their pose "
           f"({len(diags)} diagnostics)")
     assert real_max < 2.0 * off_max + 2e-3
+
+
+def test_a_target_sent_to_a_real_time_graph_is_reached_and_reported(graph, processes):
+    """``ros2 topic pub --once /object/target ...`` against the real-time graph: the target
+    is reached within the tolerance and ``target_reached`` reported; one outside the
+    workspace is rejected with the reason and the reference keeps its course."""
+    status = graph.add(StatusLog(graph.context, (T.CONTROLLER_STATUS,)))
+    topics = graph.add(Recorder(graph.context, "monitor", [
+        (T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS), (T.POSE_TYPE, T.OBJECT_POSE)]))
+    target_pub = topics.create_publisher(T.TARGET_TYPE, T.OBJECT_TARGET, T.STATE_QOS)
+    processes.start("controller")
+    processes.start("simulator")
+    graph.spin_until(lambda: len(topics.diagnostics()) > 50 and
+                     target_pub.get_subscription_count() > 0, START + 60, "control")
+    stamp = T.time_msg(0.0)
+    target_pub.publish(T.pose_msg([3.0, 0.8, 0.0], stamp))             # out of reach
+    graph.spin_until(lambda: status.named("reference_rejected"), 30, "the rejection")
+    rejected = status.named("reference_rejected")[0]
+    assert any(word in rejected["reason"] for word in ("reach", "singular")), rejected
+    target = np.array([0.05, 0.70, 0.02])
+    target_pub.publish(T.pose_msg(target, stamp))
+    graph.spin_until(lambda: status.named("target_reached"), START, "the target reached")
+    reached_at = len(topics.msgs[T.OBJECT_POSE])
+    graph.spin_for(0.5)
+    p = controller_params()
+    errors = np.array([np.abs(T.pose_array(m) - target)
+                       for m in topics.msgs[T.OBJECT_POSE][reached_at - 5:]])
+    xy, theta = np.hypot(errors[:, 0], errors[:, 1]), errors[:, 2]
+    print(f"\nreal-time target reached: error {xy[:5].min() * 1e3:.2f} mm when reported, at "
+          f"most {xy.max() * 1e3:.2f} mm / {theta.max() * 1e3:.2f} mrad over the next "
+          f"{len(xy) - 5} poses; rejected first: {rejected['reason']}")
+    assert xy[:5].min() <= p.target_tolerance[0] and theta[:5].min() <= p.target_tolerance[1]
+    assert xy.max() <= 0.01              # it stays there (the settling of the tracking error)
