@@ -31,7 +31,7 @@ def repeats(quick: bool, nodes: int, reference: bool) -> tuple[int, int]:
 def measure(keys, quick: bool, with_reference: bool = True) -> dict:
     """Time the controllers (and their references) of ``keys`` = [(nodes per network, arms)]
     interleaved; results (also earlier ones) are kept in STEP_CACHE."""
-    from coord_nn_control.reference import ReferenceController
+    from benchmarks.reference_controller import ReferenceController
     todo = [k for k in keys if k not in STEP_CACHE
             or with_reference and STEP_CACHE[k]["reference"] is None]
     inputs_of: dict[int, list] = {}

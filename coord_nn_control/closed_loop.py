@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coord_nn_control.controller import (AdaptiveController, ControlOutput, Measurement,
-                                         internal_force_solve)
-from coord_sim.closed_chain import ClosedChain, ObjectSpaceModel, grasp_maps
+from coord_nn_control import law
+from coord_nn_control.controller import AdaptiveController, ControlOutput, Measurement
+from coord_sim.closed_chain import ClosedChain, ObjectSpaceModel
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 
@@ -157,22 +157,20 @@ def continuous_law(chain: ClosedChain, ctrl: AdaptiveController, t: float, y: np
                    weights):
     """Control law in continuous time at plant state ``y = [x_o, x_o']``: returns the torque,
     the monitored output and the weight rates. ``F_Ic`` solves (33), ``F_Ic = P (F_Id + K_I
-    (F_Id - F_I))`` with ``F_I = F_I0 + F_Ic``, exactly: ``P (I + K_I) F_Ic = P ((I + K_I)
-    F_Id - K_I F_I0)`` on the internal forces (:func:`internal_force_solve`; the relation behind
-    the paper's (I + K_I)^-1 bound, ``e_I = -(I + K_I)_P^-1 F_I0``)."""
+    (F_Id - F_I))`` with ``F_I = F_I0 + F_Ic``, exactly
+    (:func:`coord_nn_control.law.continuous_internal_force`; the relation behind the paper's
+    (I + K_I)^-1 bound, ``e_I = -(I + K_I)_P^-1 F_I0``)."""
     s = chain.state(y[:3], y[3:])
     ref, e, de, r, u_M, est, rates = ctrl.motion(t, s.x_o, s.dx_o, s.q, s.dq, weights)
     zero = np.zeros((chain.m, chain.n))
-    pinv_T, P = grasp_maps(s.J_o_stacked)
+    pinv_T, P = ctrl.grasp_maps(s.x_o)
     tau_u = ctrl.torque(s.q, pinv_T, u_M, zero)
     F_I0 = chain.forward_dynamics(s, tau_u).F_I.ravel()
     g = ctrl.gains
     F_Id = P @ g.F_Id.ravel()
-    if g.uniform_K_I:
-        F_Ic = (P @ (F_Id - g.K_I / (1.0 + g.K_I) * F_I0)).reshape(zero.shape)
-    else:
-        F_Ic = internal_force_solve(P, g.K_I, (1.0 + g.K_I) * F_Id
-                                    - g.K_I * F_I0).reshape(zero.shape)
+    F_Ic = np.empty(F_I0.size)
+    law.continuous_internal_force(P, g.F_Id.ravel(), g.K_I, F_I0, F_Ic)
+    F_Ic = F_Ic.reshape(zero.shape)
     tau = tau_u + (s.J_e.transpose(0, 2, 1) @ F_Ic[..., None])[..., 0]
     F_I = F_I0.reshape(zero.shape) + F_Ic
     out = ControlOutput(tau, u_M, F_Ic, s.x_o, s.dx_o, ref, e, de, r, F_I,

@@ -35,20 +35,22 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from coord_nn_control import kernels
+from coord_nn_control import kernels, law
+from coord_nn_control.law import internal_force_solve  # noqa: F401 (for callers)
 from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
                                          Weights, build_families, fit_summary, fit_to_model,
                                          input_boxes)
 from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus, SafetyReport,
-                                     TorqueLimiter, condition_numbers, hold_force, per_joint,
-                                     time_scale)
+                                     Supervisor, TorqueLimiter, condition_numbers, hold_force,
+                                     per_joint, time_scale)
 from coord_nn_control.reference_generator import (FeasibilityChecker, FeasibilityReport, Limits,
                                                    ReferenceGenerator,
                                                    ReferenceRejected,  # noqa: F401 (for callers)
                                                    ReferenceStatus, sample_times)
 from coord_nn_control.trajectory import Reference, SinusoidTrajectory
 from coord_sim.arm import tip_jacobians
-from coord_sim.closed_chain import ClosedChain, grasp_maps
+from coord_sim.closed_chain import ClosedChain
+from coord_sim.kernels import grasp_maps
 from coord_sim.errors import CoordSimError, SingularConfigurationError
 from coord_sim.params import build_chain, sim_params
 from msg_config.schema import ParamSet
@@ -209,14 +211,34 @@ class _HoldTarget:
     G: np.ndarray
 
 
-def internal_force_solve(P: np.ndarray, K_I: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The internal force ``y = P y`` with ``P (I + K_I) y = P b``: ``(P (I + K_I) P)^+ b``,
-    the inverse of ``I + K_I`` (diagonal, K_I >= 0) on the internal forces, the range of the
-    projector ``P`` (9). ``P (I + K_I) P + (I - P)`` is the same map on the internal forces
-    and the identity on their complement, so it is invertible and one solve gives ``y``
-    (docs/strict_inputs.md derives it). For one common K_I it is ``P b / (1 + K_I)``."""
-    M = (P * (1.0 + K_I)) @ P + np.eye(P.shape[0]) - P
-    return P @ np.linalg.solve(M, P @ b)
+@dataclass
+class ControllerState:
+    """What the controller carries from one step to the next (besides the reference
+    generator, the torque limiter's last command and the fault monitor): the weights, the
+    internal-force filter's F_Ic(k-1), the reference clock (``lag`` = t minus the clock, the
+    clock's rate ``speed_prev`` in the last step, whether it waits for its first measurement
+    or a restart), the last usable measured state, the last tracking step's pose (and G^_M)
+    and the hold target (fixed while a hold lasts). :meth:`initial` is a fresh start."""
+
+    weights: Weights | None
+    F_Ic_prev: np.ndarray
+    t_last: float | None = None             # time of the last measurement with finite t
+    lag: float = 0.0
+    speed_prev: float = 1.0
+    last_state: _Pose | None = None
+    last_good: _HoldTarget | None = None
+    hold_target: _HoldTarget | None = None
+    clock_pending: bool = True              # the first usable measurement sets the clock
+    start_pending: bool = False             # the next tracking step starts from measured
+    restart_clock: float | None = None      # the clock before a restarted source
+    tracked: bool = False                   # a tracking step since the clock began
+    x_tracked: np.ndarray | None = None     # pose of the last tracking step
+
+    @classmethod
+    def initial(cls, estimator, m: int, n: int) -> "ControllerState":
+        """The state before the first step: the estimator's initial weights, nothing
+        commanded yet, the clock waiting for the first usable measurement."""
+        return cls(estimator.initial, np.zeros((m, n)))
 
 
 def _finite(*arrays) -> bool:
@@ -262,42 +284,43 @@ class AdaptiveController:
         if not 0 <= self.ref_arm < kinematics.m:
             raise ValueError(f"reference_arm {p.reference_arm} is not one of the "
                              f"{kinematics.m} arms")
-        self.weights = estimator.initial
-        self._F_Ic_prev = np.zeros((kinematics.m, kinematics.n))   # nothing commanded yet
+        self.state = ControllerState.initial(estimator, kinematics.m, kinematics.n)
         self.safety = SafetyConfig.from_params(p, kinematics.m, kinematics.n)
         self.limiter = TorqueLimiter(self.safety.torque_limit, self.safety.torque_rate_limit,
                                      self.dt)
         self.faults = FaultMonitor()
-        self._t_last: float | None = None       # time of the last measurement with finite t
-        self._lag = 0.0                          # t minus the reference clock (slowdown, hold)
-        self._speed_prev = 1.0                   # the clock's rate in the last step
-        self._last_state: _Pose | None = None    # latest usable measured state
-        self._last_good: _HoldTarget | None = None   # state of the last tracking step
-        self._hold_target: _HoldTarget | None = None  # fixed while a hold lasts
+        self.supervisor = Supervisor(self.faults, self.safety.latch,
+                                     kinematics.min_singular_value, self.safety.singular_hold)
         self._kernel_args = self._kernel_constants()
         self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
         self.reference = build_reference(p, kinematics)
-        self._clock_pending = True               # the first usable measurement sets the clock
-        self._start_pending = False              # the next tracking step starts from measured
-        self._restart_clock: float | None = None  # the clock before a restarted source
-        self._tracked = False                    # a tracking step since the clock began
-        self._x_tracked: np.ndarray | None = None  # pose of the last tracking step
 
-    def _kernel_constants(self) -> tuple | None:
+    def _kernel_constants(self) -> tuple[kernels.Chain, kernels.Network, kernels.Guard] | None:
         """What :func:`kernels.control_step` needs that never changes (None: the compiled
         step does not apply, e.g. the model estimators or a subclassed estimator)."""
         est, cfg, kin = self.estimator, self.safety, self.kin
         if type(est) is not NetworkEstimator:
             return None
         fam_D, fam_C, fam_G = est.families
-        self._kernel_nodes = (fam_D.n_nodes, fam_C.n_nodes, 0 if est._shared_xi else
+        self._kernel_nodes = (fam_D.n_nodes, fam_C.n_nodes, 0 if est.shared_xi else
                               fam_G.n_nodes)             # activations to allocate per step
-        rbf = [v for f in est.families for v in (f._b, f._a, f._inv_scale)]
-        guard = kernels.guard_thresholds(kin.min_singular_value, cfg.singular_slowdown,
-                                         cfg.singular_hold, LOOKAHEAD, MARGIN)
-        return (kin._lengths, kin._bases, kin._elbows, kin.obj.points, kin.obj.angles, *rbf,
-                est._shared_xi, est.joint_inputs, self.ref_arm, *guard, self.limiter._step,
-                self.limiter.limit)
+        chain = kernels.Chain(kin.lengths, kin.bases, kin.elbows, kin.obj.points,
+                              kin.obj.angles)
+        net = kernels.Network(*fam_D.coefficients, *fam_C.coefficients, *fam_G.coefficients,
+                              est.shared_xi, est.joint_inputs, self.ref_arm)
+        guard = kernels.Guard(*kernels.guard_thresholds(
+            kin.min_singular_value, cfg.singular_slowdown, cfg.singular_hold, LOOKAHEAD, MARGIN),
+            self.limiter.rate_step, self.limiter.limit)
+        return chain, net, guard
+
+    @property
+    def weights(self) -> Weights | None:
+        """The current weights (``state.weights``)."""
+        return self.state.weights
+
+    @weights.setter
+    def weights(self, weights: Weights | None) -> None:
+        self.state.weights = weights
 
     # --- runtime changes ------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -306,13 +329,14 @@ class AdaptiveController:
         state (at t = nan the kernel returns at once)."""
         if self._kernel_args is not None:
             zeros, zero = np.zeros((self.kin.m, self.kin.n)), np.zeros(self.kin.n)
-            pending = self._clock_pending, self._start_pending
-            self._clock_pending = self._start_pending = False     # (they wait for real input)
+            pending = self.state.clock_pending, self.state.start_pending
+            # (they wait for real input)
+            self.state.clock_pending = self.state.start_pending = False
             try:
                 self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero,
                                                         zero)))
             finally:
-                self._clock_pending, self._start_pending = pending
+                self.state.clock_pending, self.state.start_pending = pending
 
     def set_params(self, **changes) -> None:
         """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes."""
@@ -339,7 +363,7 @@ class AdaptiveController:
                 gen.checker = copy.copy(gen.checker)
                 gen.checker.limits = gen.limits
         if any(k.startswith("trajectory_") for k in changes):
-            if self._clock_pending and self._restart_clock is None:     # not started yet
+            if self.state.clock_pending and self.state.restart_clock is None:     # not started yet
                 gen.replace_paper(paper_trajectory(p))
             else:
                 gen.use_paper(tau, paper_trajectory(p))
@@ -355,13 +379,12 @@ class AdaptiveController:
         """Weights back to their initial values; the internal-force filter, the torque-rate
         memory and the reference clock cleared (a fresh start). Latched faults stay until
         :meth:`clear_faults`."""
-        self.weights = self.estimator.initial
-        self._F_Ic_prev = np.zeros_like(self._F_Ic_prev)
+        st = self.state
+        self.state = replace(ControllerState.initial(self.estimator, self.kin.m, self.kin.n),
+                             last_state=st.last_state, last_good=st.last_good,
+                             hold_target=st.hold_target)
         self.limiter.reset()
-        self._t_last, self._lag, self._speed_prev = None, 0.0, 1.0
         self.reference.reset()
-        self._clock_pending, self._start_pending, self._restart_clock = True, False, None
-        self._tracked, self._x_tracked = False, None
 
     def clear_faults(self) -> None:
         """Acknowledge the faults: the latch opens and the next clean step tracks again. The
@@ -369,7 +392,7 @@ class AdaptiveController:
         state (:meth:`ReferenceGenerator.start`: the measured pose and velocity, blended into
         the source within the limits), as after every hold."""
         self.faults.clear()
-        self._hold_target = None
+        self.state.hold_target = None
 
     def new_source(self, restarted: bool) -> None:
         """The measurements come from a new source (the old one was lost, e.g. a restarted
@@ -379,20 +402,20 @@ class AdaptiveController:
         ``reference_start`` and a trajectory, target or hold carries on in the new clock;
         the reference re-enters from the measured state unless the paper starts by its stamp.
         Latched faults stay."""
-        self._last_state = self._last_good = self._hold_target = None
+        self.state.last_state = self.state.last_good = self.state.hold_target = None
         if restarted:
-            if not self._clock_pending:
-                self._restart_clock = self.clock
-            self._t_last, self._lag, self._speed_prev = None, 0.0, 1.0
-            self._clock_pending, self._tracked = True, False
+            if not self.state.clock_pending:
+                self.state.restart_clock = self.clock
+            self.state.t_last, self.state.lag, self.state.speed_prev = None, 0.0, 1.0
+            self.state.clock_pending, self.state.tracked = True, False
 
     # --- the reference (coord_nn_control.reference_generator, docs/reference.md) -----------
     @property
     def clock(self) -> float:
         """The reference clock at the last measurement (0 before the clock began)."""
-        if self._clock_pending or self._t_last is None:
-            return 0.0 if self._restart_clock is None else self._restart_clock
-        return self._t_last - self._lag
+        if self.state.clock_pending or self.state.t_last is None:
+            return 0.0 if self.state.restart_clock is None else self.state.restart_clock
+        return self.state.t_last - self.state.lag
 
     def set_trajectory(self, times, poses, vels=None, accs=None) -> FeasibilityReport | None:
         """Follow waypoints: ``times`` in s from now (increasing, > 0), ``poses`` (k, 3), optional
@@ -425,11 +448,11 @@ class AdaptiveController:
         st = self.reference.status(self.clock)
         reached = False
         if st.source == "target" and st.done and st.target is not None \
-                and self._x_tracked is not None:
-            err = self._x_tracked - np.asarray(st.target)
+                and self.state.x_tracked is not None:
+            err = self.state.x_tracked - np.asarray(st.target)
             tol_t, tol_r = self.params.target_tolerance
             reached = bool(math.hypot(err[0], err[1]) <= tol_t and abs(err[2]) <= tol_r)
-        return replace(st, started=self._tracked, target_reached=reached)
+        return replace(st, started=self.state.tracked, target_reached=reached)
 
     def _measured_start(self, t: float, x: np.ndarray) -> bool:
         """Whether the reference starts from the measured state at a first measurement at
@@ -448,14 +471,14 @@ class AdaptiveController:
         """At the first usable measurement (finite ``t``, object pose ``x``): the reference
         clock starts by ``reference_start`` (measured: 0 now, and the reference starts from
         the measured state at the next tracking step)."""
-        self._clock_pending = False
+        self.state.clock_pending = False
         measured = self._measured_start(t, x)
-        if self._restart_clock is not None:          # a restarted source: carry on in the new clock
-            self.reference.shift((0.0 if measured else t) - self._restart_clock)
-            self._restart_clock = None
+        if self.state.restart_clock is not None:   # a restarted source: on in the new clock
+            self.reference.shift((0.0 if measured else t) - self.state.restart_clock)
+            self.state.restart_clock = None
         if measured:
-            self._lag = t
-            self._start_pending = True
+            self.state.lag = t
+            self.state.start_pending = True
 
     def check_run(self, x0, dx0, duration: float, schedule=(),
                   start: bool = True) -> FeasibilityReport | None:
@@ -492,7 +515,7 @@ class AdaptiveController:
                 raise ValueError(f"weights {name}: shape {np.shape(w)}, expected {w0.shape}")
             if not np.isfinite(w).all():
                 raise ValueError(f"weights {name}: non-finite values")
-        self.weights = Weights(*(np.array(getattr(weights, k), dtype=float) for k in "DCG"))
+        self.state.weights = Weights(*(np.array(getattr(weights, k), dtype=float) for k in "DCG"))
 
     # --- the law --------------------------------------------------------------------------
     def _parse(self, meas: Measurement) -> dict[str, np.ndarray]:
@@ -523,50 +546,50 @@ class AdaptiveController:
         the step to the checked path (a bad number or a guard threshold in sight)."""
         g = self.gains
         if self._kernel_args is None or not g.measured_object \
-                or 0.0 < self._speed_prev < 1.0 or (self.safety.latch and self.faults.latched):
+                or 0.0 < self.state.speed_prev < 1.0 \
+                or self.supervisor.blocked:
             return None                 # (the clock's rate does not change after a hold: s 0)
+        update = g.adapt and g.robustness.kind == "none"
         if self._kernel_gains[0] is not g:    # Gains are frozen: their scalars checked once
-            self._kernel_gains = (g, np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas],
-                                              dtype=float) if g.robustness.finite() else None)
-        scalars = self._kernel_gains[1]
-        if scalars is None:
+            self._kernel_gains = (g, kernels.LawGains(
+                g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
+                np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas], dtype=float),
+                g.law == "paper", update, self.dt) if g.robustness.finite() else None)
+        gains = self._kernel_gains[1]
+        if gains is None:
             return None
-        t, w, prev = float(f["t"]), self.weights, self.limiter.previous
-        if self._clock_pending or self._start_pending:
+        t, w, prev = float(f["t"]), self.state.weights, self.limiter.previous
+        if self.state.clock_pending or self.state.start_pending:
             if not (math.isfinite(t) and _finite(f["q"], f["dq"], f["x_o"], f["dx_o"])):
                 return None
-            if self._clock_pending:
+            if self.state.clock_pending:
                 self._begin_clock(t, f["x_o"])
-            if self._start_pending:
-                self.reference.start(t - self._lag - self._elapsed(t), f["x_o"], f["dx_o"])
-        ref = self.reference.at(t - self._lag)
-        update = g.adapt and g.robustness.kind == "none"
-        m, n, (N_D, N_C, N_G) = self.kin.m, self.kin.n, self._kernel_nodes
-        outs = (np.empty((10, n)), np.empty((4, m, n)), np.empty((2, n, n)), np.empty(N_D),
-                np.empty(N_C), np.empty(N_G), np.empty(w.D.shape), np.empty(w.C.shape),
-                np.empty(w.G.shape))
+            if self.state.start_pending:
+                self.reference.start(t - self.state.lag - self._elapsed(t), f["x_o"], f["dx_o"])
+        ref = self.reference.at(t - self.state.lag)
+        outs = kernels.outputs(self.kin.m, self.kin.n, self._kernel_nodes, w)
+        inp = kernels.StepInput(t - self.state.lag, ref, f["q"], f["dq"], f["F_e"], f["x_o"],
+                                f["dx_o"], self.state.F_Ic_prev,
+                                self.state.F_Ic_prev if prev is None else prev, prev is not None,
+                                w.D, w.C, w.G)
         status, kappa, kappa_ref, rate_limited, clamped = kernels.control_step(
-            *self._kernel_args, g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
-            ref, scalars, g.law == "paper", update, self.dt, t - self._lag, f["q"], f["dq"], f["F_e"],
-            f["x_o"], f["dx_o"], self._F_Ic_prev, self._F_Ic_prev if prev is None else prev,
-            prev is not None, w.D, w.C, w.G, *outs)
+            *self._kernel_args, gains, inp, outs)
         if status != kernels.OK:
             return None
         vectors, arms, (D, C), xi_D, xi_C, xi_G, new_D, new_C, new_G = outs
-        u_M, rx, rdx, rddx, e, de, r, G, xr1, xr2 = vectors
+        u_M, G, rx, rdx, rddx, e, de, r, xr1, xr2 = vectors
         tau, F_Ic, F_I, e_I = arms
         est = Estimate(D, C, G, (xi_D, xi_C, xi_D if xi_G.size == 0 else xi_G))
         state = _Pose(f["q"], f["dq"], f["x_o"], f["dx_o"])
-        self._last_state = state
+        self.state.last_state = state
         self._commit_tracking(state, F_Ic, G)
         faults: list[Fault] = []
         if update:
-            self.weights, adaptation, projected = Weights(new_D, new_C, new_G), "on", False
+            self.state.weights, adaptation, projected = Weights(new_D, new_C, new_G), "on", False
         else:
             adaptation, projected = self._adapt(self._rates(est, r, xr1, xr2, w), t, faults)
-        for fault in faults:
-            self.faults.report(fault)
-        self._t_last = t
+        self.supervisor.report(faults)
+        self.state.t_last = t
         self.limiter.record(tau, rate_limited, clamped)
         report = SafetyReport(False, tuple(faults), self.faults.latched, 1.0, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
@@ -583,13 +606,12 @@ class AdaptiveController:
         ref = self.reference(t)
         if speed != 1.0 or dspeed != 0.0:
             ref = Reference(ref.x, speed * ref.dx, speed * speed * ref.ddx + dspeed * ref.dx)
-        e, de = ref.x - x, ref.dx - dx
-        xr1 = ref.dx + g.Lambda * e
-        xr2 = ref.ddx + g.Lambda * de
-        r = xr1 - dx
+        signals = np.empty((5, x.shape[0]))
+        law.reference_signals(np.stack((ref.x, ref.dx, ref.ddx)), x, dx, g.Lambda, signals)
+        e, de, r, xr1, xr2 = signals
         est = self.estimator.estimate(x, dx, q[self.ref_arm], dq[self.ref_arm], weights)
-        sliding = np.sign(r) if g.boundary_layer == 0 else np.clip(r / g.boundary_layer, -1, 1)
-        u_M = est.D @ xr2 + est.C @ xr1 + est.G + g.K_D * r + g.k_s * sliding
+        u_M = np.empty(x.shape[0])
+        law.motion_force(est.D, est.C, est.G, signals, g.K_D, g.k_s, g.boundary_layer, u_M)
         return ref, e, de, r, u_M, est, self._rates(est, r, xr1, xr2, weights)
 
     def _rates(self, est: Estimate, r, xr1, xr2, weights: Weights | None) -> Weights | None:
@@ -612,39 +634,44 @@ class AdaptiveController:
             return "off", False
         if rates is None:
             return "dead_zone", False
-        new, projected = self.estimator.advance(self.weights, self.dt, rates, g.robustness)
+        new, projected = self.estimator.advance(self.state.weights, self.dt, rates, g.robustness)
         if not _finite(new.D, new.C, new.G):               # keep the last finite weights
             faults.append(Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
                                 "the weight update gave non-finite weights; not applied"))
             return "frozen", projected
-        self.weights = new
+        self.state.weights = new
         return "on", projected
 
     def _commit_tracking(self, state: _Pose, F_Ic: np.ndarray, G: np.ndarray) -> None:
         """Remember a tracking step: the internal-force filter state and the pose (with G^_M)
         a later hold holds at."""
-        self._F_Ic_prev = F_Ic
-        self._last_good = _HoldTarget(state.q.copy(), state.x.copy(), G.copy())
-        self._hold_target = None
-        self._start_pending, self._tracked, self._x_tracked = False, True, state.x
+        self.state.F_Ic_prev = F_Ic
+        self.state.last_good = _HoldTarget(state.q.copy(), state.x.copy(), G.copy())
+        self.state.hold_target = None
+        self.state.start_pending, self.state.tracked, self.state.x_tracked = False, True, state.x
 
     def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`grasp_maps` at object pose ``x``."""
-        obj = self.kin.obj
-        return grasp_maps(obj._grasp_jacobians(obj._lever(x[2])).reshape(-1, self.kin.n))
+        """``(J_o^T)^+`` and ``P`` (9) at object pose ``x``
+        (:func:`coord_sim.kernels.grasp_maps`)."""
+        mn = self.kin.m * self.kin.n
+        pinv_T, P = np.empty((mn, self.kin.n)), np.empty((mn, mn))
+        if not grasp_maps(self.kin.obj.points, float(x[2]), pinv_T, P):
+            raise np.linalg.LinAlgError("singular grasp matrix J_o^T J_o")
+        return pinv_T, P
 
     def torque(self, q: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
         """Torque (32): ``tau = J_e^T ((J_o^T)^+ u_M + F_Ic)``; raises
         SingularConfigurationError near a singular arm (the continuous loop's check; ``step``
         holds instead)."""
-        J_e = tip_jacobians(self.kin._lengths, q)
+        J_e = tip_jacobians(self.kin.lengths, q)
         self.kin.check_singular(J_e)
         return self._torque(J_e, pinv_T, u_M, F_Ic)
 
     @staticmethod
     def _torque(J_e: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
-        F = (pinv_T @ u_M).reshape(F_Ic.shape) + F_Ic
-        return (J_e.transpose(0, 2, 1) @ F[..., None])[..., 0]
+        tau = np.empty(F_Ic.shape)
+        law.joint_torque(J_e, pinv_T, u_M, np.ascontiguousarray(F_Ic), tau)
+        return tau
 
     def internal_force_command(self, P: np.ndarray, F_I: np.ndarray):
         """``(F_Ic, e_I)`` from the measured internal force F_I (m, n): (33) or the filtered
@@ -658,17 +685,11 @@ class AdaptiveController:
         multiplies the error by ``-K_I`` every step.
         """
         g = self.gains
-        F_Id = P @ g.F_Id.ravel()
-        e_I = F_Id - F_I.ravel()
-        paper = F_Id + g.K_I * e_I
-        if g.law == "paper":
-            return (P @ paper).reshape(F_I.shape), e_I.reshape(F_I.shape)
-        prev = self._F_Ic_prev.ravel()
-        if g.uniform_K_I:
-            step = (paper - prev) / (1.0 + g.K_I)
-        else:
-            step = internal_force_solve(P, g.K_I, paper - prev)
-        return (P @ (prev + step)).reshape(F_I.shape), e_I.reshape(F_I.shape)
+        F_Ic, e_I = np.empty(F_I.size), np.empty(F_I.size)
+        law.internal_force_command(P, np.ascontiguousarray(F_I).ravel(), g.F_Id.ravel(), g.K_I,
+                                   np.ascontiguousarray(self.state.F_Ic_prev).ravel(),
+                                   g.law == "paper", F_Ic, e_I)
+        return F_Ic.reshape(F_I.shape), e_I.reshape(F_I.shape)
 
     def step(self, meas: Measurement) -> ControlOutput:
         """One sampled-data control step: the torque to hold over the next period, then the
@@ -696,22 +717,21 @@ class AdaptiveController:
             elapsed = self._elapsed(t_f)
             faults = [Fault(kind, t_f, message)]
             parts = self._hold(None, None, faults, t_f)
-            for fault in faults:
-                self.faults.report(fault, latch)
+            self.supervisor.report(faults, latch)
             if math.isfinite(t_f):
-                self._t_last = t_f
+                self.state.t_last = t_f
             return self._finish(parts, t_f, elapsed, 0.0, math.nan, tuple(faults), True,
                                 "frozen", False)
 
     # --- step internals -------------------------------------------------------------------
     def _fault_time(self) -> float:
-        return self._t_last if self._t_last is not None else math.nan
+        return self.state.t_last if self.state.t_last is not None else math.nan
 
     def _elapsed(self, t: float) -> float:
         """Time since the last measurement (0 for the first; one period if t is unknown)."""
         if not math.isfinite(t):
             return self.dt
-        return max(t - self._t_last, 0.0) if self._t_last is not None else 0.0
+        return max(t - self.state.t_last, 0.0) if self.state.t_last is not None else 0.0
 
     def _step(self, f: dict[str, np.ndarray]) -> ControlOutput:
         g, kin, cfg = self.gains, self.kin, self.safety
@@ -743,8 +763,8 @@ class AdaptiveController:
                 except (CoordSimError, np.linalg.LinAlgError) as exc:
                     faults.append(Fault(FaultKind.INVALID_STATE, t_f, str(exc)))
         if state is not None:
-            self._last_state = state
-            if self._clock_pending and math.isfinite(t):
+            self.state.last_state = state
+            if self.state.clock_pending and math.isfinite(t):
                 self._begin_clock(t, state.x)
         if not (g.finite() and self.reference.finite()):
             faults.append(Fault(FaultKind.NON_FINITE_PARAMETER, t_f,
@@ -752,36 +772,31 @@ class AdaptiveController:
         # singularity guard
         kappa, speed, J_e = math.nan, 1.0, None
         if "q" not in bad:
-            J_e = tip_jacobians(kin._lengths, q)
-            kappas, smallest = condition_numbers(J_e)
-            kappa = float(kappas.max())
-            worst = int(np.argmax(kappas))
-            if smallest.min() < kin.min_singular_value or \
-                    (cfg.singular_hold > 0 and kappa >= cfg.singular_hold):
-                faults.append(Fault(FaultKind.SINGULAR, t_f,
-                                    f"arm {worst + 1}: condition number of J_e {kappa:.4g}, "
-                                    f"smallest singular value {smallest[worst]:.3g}"))
+            J_e = tip_jacobians(kin.lengths, q)
+            kappa, fault = self.supervisor.singular(J_e, t_f)
+            if fault is not None:
+                faults.append(fault)
             speed = time_scale(kappa, cfg.singular_slowdown, cfg.singular_hold)
-        if self._start_pending and state is not None and math.isfinite(t) and not faults \
-                and not (cfg.latch and self.faults.latched):
+        if self.state.start_pending and state is not None and math.isfinite(t) and not faults \
+                and not self.supervisor.blocked:
             # the reference re-enters from the measured state where its clock stood
-            self.reference.start(t - self._lag - elapsed, state.x, state.dx)
+            self.reference.start(t - self.state.lag - elapsed, state.x, state.dx)
         kappa_ref = math.nan
         if cfg.singular_hold > 0 and not faults and kappa >= LOOKAHEAD * cfg.singular_slowdown:
-            kappa_ref = self._reference_condition(t - self._lag)
+            kappa_ref = self._reference_condition(t - self.state.lag)
             if math.isnan(kappa_ref):
                 faults.append(Fault(FaultKind.NON_FINITE_REFERENCE, t_f,
-                                    f"non-finite reference at clock {t - self._lag}"))
+                                    f"non-finite reference at clock {t - self.state.lag}"))
             else:
                 speed = min(speed, time_scale(kappa_ref, cfg.singular_slowdown,
                                               cfg.singular_hold))
-        holding = bool(faults) or (cfg.latch and self.faults.latched)
+        holding = self.supervisor.holds(faults)
         adaptation, projected = "frozen", False
         parts = None
         if not holding:
-            dspeed = (speed - self._speed_prev) / elapsed \
-                if elapsed > 0 and self._speed_prev > 0 else 0.0
-            parts, fault = self._track(t - (self._lag + (1.0 - speed) * elapsed), t_f, state,
+            dspeed = (speed - self.state.speed_prev) / elapsed \
+                if elapsed > 0 and self.state.speed_prev > 0 else 0.0
+            parts, fault = self._track(t - (self.state.lag + (1.0 - speed) * elapsed), t_f, state,
                                        f["F_e"], J_e, speed, dspeed)
             if fault is not None:
                 faults.append(fault)
@@ -792,10 +807,9 @@ class AdaptiveController:
             adaptation, projected = self._adapt(rates, t_f, faults)
         if holding:
             parts = self._hold(state, f["F_e"] if "F_e" not in bad else None, faults, t_f)
-        for fault in faults:
-            self.faults.report(fault)
+        self.supervisor.report(faults)
         if math.isfinite(t):
-            self._t_last = t
+            self.state.t_last = t
         return self._finish(parts, t_f, elapsed, 0.0 if holding else speed, kappa,
                             tuple(faults), holding, adaptation, projected, kappa_ref)
 
@@ -810,7 +824,7 @@ class AdaptiveController:
             q = self.kin.joint_positions(x)
         except CoordSimError:
             return math.inf
-        return float(condition_numbers(tip_jacobians(self.kin._lengths, q))[0].max())
+        return float(condition_numbers(tip_jacobians(self.kin.lengths, q))[0].max())
 
     def _track(self, t_ref: float, t_f: float, state: _Pose, F_e, J_e, speed: float,
                dspeed: float):
@@ -818,7 +832,7 @@ class AdaptiveController:
         the fault that stops it."""
         try:
             ref, e, de, r, u_M, est, rates = self.motion(t_ref, state.x, state.dx, state.q,
-                                                         state.dq, self.weights, speed,
+                                                         state.dq, self.state.weights, speed,
                                                          dspeed)
         except SingularConfigurationError as exc:
             return None, Fault(FaultKind.SINGULAR, t_f, str(exc))
@@ -831,7 +845,7 @@ class AdaptiveController:
         if not _finite(tau, u_M, F_Ic, est.G, ref.x, ref.dx, ref.ddx):
             # one check on the fast path; the cause is looked for only when it fails (a
             # non-finite weight always shows here: every activation is positive)
-            w = self.weights
+            w = self.state.weights
             if w is not None and not _finite(w.D, w.C, w.G):
                 return None, Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
                                    "non-finite network weights")
@@ -849,10 +863,10 @@ class AdaptiveController:
         (e.g. corrupted current weights), else zero."""
         n, init = self.kin.n, self.estimator.initial
         if init is None:                                   # a model estimator: no weights
-            candidates = [self.weights]
+            candidates = [self.state.weights]
         else:
             initial_first = self.gains.hold_initial and init.norm() > 0
-            order = (init, self.weights) if initial_first else (self.weights, init)
+            order = (init, self.state.weights) if initial_first else (self.state.weights, init)
             candidates = [w for w in order if _finite(w.D, w.C, w.G)]
         for w in candidates:
             try:
@@ -880,18 +894,19 @@ class AdaptiveController:
         grows with it (q' = J_e^-1 J_o x_o')."""
         g, n, m = self.gains, self.kin.n, self.kin.m
         zero = np.zeros((m, n))
-        self._start_pending = True      # tracking resumes with the reference from the measured state
-        current = state or (None if self._last_state is None else _Pose(
-            self._last_state.q, np.zeros((m, n)), self._last_state.x, np.zeros(n)))
-        if self._hold_target is None:
-            good = self._last_good
+        # tracking resumes with the reference from the measured state
+        self.state.start_pending = True
+        current = state or (None if self.state.last_state is None else _Pose(
+            self.state.last_state.q, np.zeros((m, n)), self.state.last_state.x, np.zeros(n)))
+        if self.state.hold_target is None:
+            good = self.state.last_good
             if good is not None and not g.hold_initial:
-                self._hold_target = good                   # G^_M of the last tracking step
+                self.state.hold_target = good                   # G^_M of the last tracking step
             elif good is not None or current is not None:
                 at = good or current
-                self._hold_target = _HoldTarget(at.q.copy(), at.x.copy(),
+                self.state.hold_target = _HoldTarget(at.q.copy(), at.x.copy(),
                                                 self._hold_gravity(at.q, at.x))
-        target = self._hold_target
+        target = self.state.hold_target
         if target is None or current is None:
             faults.append(Fault(FaultKind.NO_HOLD_POSE, t_f,
                                 "no usable state to hold at: zero torque"))
@@ -905,11 +920,11 @@ class AdaptiveController:
         pinv_T, P = self.grasp_maps(x)
         F_Id = P @ g.F_Id.ravel()
         F_Ic = (F_Id if _finite(F_Id) else np.zeros(m * n)).reshape(m, n)
-        tau = self._torque(tip_jacobians(self.kin._lengths, current.q), pinv_T, u_M, F_Ic)
+        tau = self._torque(tip_jacobians(self.kin.lengths, current.q), pinv_T, u_M, F_Ic)
         tau = tau - np.where(np.isfinite(g.hold_K_q), g.hold_K_q, 0.0) * current.dq
         if not _finite(tau):
             tau = zero
-        self._F_Ic_prev = F_Ic
+        self.state.F_Ic_prev = F_Ic
         F_I = (P @ F_e.ravel()).reshape(m, n) if F_e is not None else zero
         e = target.x - x
         return dict(tau=tau, u_M=u_M, F_Ic=F_Ic, x=x, dx=dx,
@@ -926,8 +941,9 @@ class AdaptiveController:
             tau = np.zeros_like(tau)
         tau, rate_limited, clamped = self.limiter.apply(tau)
         if speed != 1.0:
-            self._lag += (1.0 - speed) * elapsed      # the reference clock ran at s (0: stopped)
-        self._speed_prev = speed
+            # the reference clock ran at s (0: stopped)
+            self.state.lag += (1.0 - speed) * elapsed
+        self.state.speed_prev = speed
         report = SafetyReport(holding, faults, self.faults.latched, speed, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
         return ControlOutput(tau, parts["u_M"], parts["F_Ic"], parts["x"], parts["dx"],

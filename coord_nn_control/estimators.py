@@ -110,7 +110,7 @@ class NetworkEstimator:
         self.initial = initial
         self.joint_inputs = joint_inputs
         # D and G networks with the same centres share their activations
-        self._shared_xi = (fam_D.variance, fam_D.convention) == (fam_G.variance, fam_G.convention) \
+        self.shared_xi = (fam_D.variance, fam_D.convention) == (fam_G.variance, fam_G.convention) \
             and np.array_equal(fam_D.centres, fam_G.centres)
 
     def estimate(self, x, dx, q_ref, dq_ref, weights: Weights) -> Estimate:
@@ -120,7 +120,7 @@ class NetworkEstimator:
         z, dz = (q_ref, dq_ref) if self.joint_inputs else (x, dx)
         xi_D = fam_D.xi(z)
         xi_C = fam_C.xi(np.concatenate((z, dz)))
-        xi_G = xi_D if self._shared_xi else fam_G.xi(z)
+        xi_G = xi_D if self.shared_xi else fam_G.xi(z)
         return Estimate(weights.D @ xi_D, weights.C @ xi_C, weights.G @ xi_G, (xi_D, xi_C, xi_G))
 
     def rates(self, est: Estimate, r, xr1, xr2, gammas) -> Weights:

@@ -236,6 +236,12 @@ class RBFFamily:
         """Zero initial weights, shape ``weight_shape``."""
         return np.zeros(self.weight_shape)
 
+    @property
+    def coefficients(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """``(b, a, 1 / s)`` with ``xi = exp(min(a + b z - |z|^2 / s, 0))``
+        (:func:`coord_nn_control.law.rbf_activations`)."""
+        return self._b, self._a, self._inv_scale
+
     def activations(self, z: ArrayLike) -> np.ndarray:
         """xi(z): (d,) -> (N,), or a batch (S, d) -> (S, N).  Any finite z (no box limit)."""
         zz = _array(z, "z")

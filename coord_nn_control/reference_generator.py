@@ -439,7 +439,7 @@ class FeasibilityChecker:
     def of_chain(cls, chain, reach_margin: float, singular_slowdown: float, limits: Limits,
                  box=None, velocity_box=None) -> "FeasibilityChecker":
         """The checker of a :class:`coord_sim.closed_chain.ClosedChain`'s kinematics."""
-        return cls(chain._lengths, chain._bases, chain._elbows, chain.obj.points,
+        return cls(chain.lengths, chain.bases, chain.elbows, chain.obj.points,
                    chain.obj.angles, reach_margin, singular_slowdown, limits, box, velocity_box)
 
     @staticmethod

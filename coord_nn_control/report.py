@@ -224,7 +224,7 @@ def plot_path(a: dict[str, np.ndarray], chain, path: Path, title: str, instants=
         m = np.asarray(marks, dtype=float)
         ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="C3", ms=8, label="waypoints / targets")
     colours = plt.cm.viridis(np.linspace(0.0, 0.85, len(instants)))
-    lengths, bases = chain._lengths, chain._bases
+    lengths, bases = chain.lengths, chain.bases
     for ti, colour in zip(instants, colours):
         k = int(np.argmin(np.abs(t - ti)))
         q = chain.joint_positions(x[k])

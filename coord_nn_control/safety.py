@@ -5,6 +5,8 @@ in every ``step``; this module holds the pieces that do not need the control law
 * :class:`FaultKind`, :class:`Fault`, :class:`FaultMonitor`: what went wrong, first and last,
   counted per kind, with a latched flag that only :meth:`FaultMonitor.clear` resets (a fault
   may be reported without latching, e.g. a short gap in the measurements);
+* :class:`Supervisor`: the decisions on them, the singular-arm fault, whether a step
+  holds (a fault now, or the latch closed) and the reports;
 * :class:`TorqueLimiter`: ``|tau| <= torque_limit`` per joint and
   ``|tau(k) - tau(k-1)| <= torque_rate_limit * dt`` between consecutive commands, counting
   every element it changes;
@@ -107,6 +109,46 @@ class FaultMonitor:
                            {k.value: v for k, v in self.counts.items()})
 
 
+class Supervisor:
+    """The fault and hold decisions of one controller: the singular-arm fault, whether a
+    step holds (a fault in this step, or the latch closed with ``latch``), and the reports
+    to the :class:`FaultMonitor` ``monitor``."""
+
+    def __init__(self, monitor: FaultMonitor, latch: bool, min_singular_value: float,
+                 singular_hold: float):
+        self.monitor, self.latch = monitor, bool(latch)
+        self.min_singular_value, self.singular_hold = float(min_singular_value), \
+            float(singular_hold)
+
+    @property
+    def blocked(self) -> bool:
+        """The latch holds the controller until :meth:`FaultMonitor.clear`."""
+        return self.latch and self.monitor.latched
+
+    def holds(self, faults: list) -> bool:
+        """Whether a step with ``faults`` holds."""
+        return bool(faults) or self.blocked
+
+    def singular(self, J_e: np.ndarray, t: float) -> tuple[float, Fault | None]:
+        """The largest condition number of the arms' J_e (m, n, n) and the SINGULAR fault if
+        an arm's smallest singular value is below ``min_singular_value`` or (``singular_hold``
+        > 0) its condition number reaches ``singular_hold``."""
+        kappas, smallest = condition_numbers(J_e)
+        kappa = float(kappas.max())
+        worst = int(np.argmax(kappas))
+        if smallest.min() < self.min_singular_value or \
+                (self.singular_hold > 0 and kappa >= self.singular_hold):
+            return kappa, Fault(FaultKind.SINGULAR, t,
+                                f"arm {worst + 1}: condition number of J_e {kappa:.4g}, "
+                                f"smallest singular value {smallest[worst]:.3g}")
+        return kappa, None
+
+    def report(self, faults, latch: bool = True) -> None:
+        """Count and (with ``latch``) latch every fault of a step."""
+        for fault in faults:
+            self.monitor.report(fault, latch)
+
+
 @dataclass(frozen=True)
 class SafetyReport:
     """What the guards did in one control step (part of every ControlOutput).
@@ -166,10 +208,10 @@ class TorqueLimiter:
     previous: np.ndarray | None = None
     total_clamped: int = 0
     total_rate_limited: int = 0
-    _step: np.ndarray = field(init=False, repr=False)
+    rate_step: np.ndarray = field(init=False, repr=False)   # rate * dt, the largest change
 
     def __post_init__(self) -> None:
-        self._step = self.rate * self.dt
+        self.rate_step = self.rate * self.dt
 
     def reset(self) -> None:
         self.previous = None
@@ -181,7 +223,7 @@ class TorqueLimiter:
         out = np.empty_like(tau)
         has_previous = self.previous is not None
         rate_limited, clamped = limit_torque(tau, self.previous if has_previous else tau,
-                                             has_previous, self._step, self.limit, out)
+                                             has_previous, self.rate_step, self.limit, out)
         self.record(out, rate_limited, clamped)
         return out, rate_limited, clamped
 

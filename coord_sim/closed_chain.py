@@ -110,6 +110,21 @@ class ClosedChain:
         self._elbows = np.array([float(arm.elbow) for arm in self.arms])
         self._kernel_args = self._kernel_parameters()
 
+    @property
+    def lengths(self) -> np.ndarray:
+        """Link lengths (m, 3)."""
+        return self._lengths
+
+    @property
+    def bases(self) -> np.ndarray:
+        """Arm bases (m, 2)."""
+        return self._bases
+
+    @property
+    def elbows(self) -> np.ndarray:
+        """Elbow branches (m,), +1 or -1."""
+        return self._elbows
+
     def _kernel_parameters(self) -> tuple | None:
         """The compiled kernels' view of the chain: every arm in P form with p7..p9 at its
         gravity (None if an arm is neither model, then integration stays in numpy)."""

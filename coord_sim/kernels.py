@@ -54,7 +54,7 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def _inv3(M, out):
+def inv3(M, out):
     """Inverse of a 3x3 matrix by cofactors; returns the determinant (0: ``out`` untouched)."""
     a, b, c = M[0, 0], M[0, 1], M[0, 2]
     d, e, f = M[1, 0], M[1, 1], M[1, 2]
@@ -85,6 +85,56 @@ def inverse_kinematics(lengths, base, elbow, px, py, phi, q):
     q2 = elbow * math.acos(c2)
     q1 = _wrap(math.atan2(wy, wx) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
     q[0], q[1], q[2] = q1, q2, _wrap(phi - q1 - q2)
+    return True
+
+
+@njit(cache=True)
+def tip_jacobian(lengths, q, J):
+    """J_e of a 3-link arm (eq 11, :func:`coord_sim.arm.tip_jacobians`), into ``J`` (3, 3)."""
+    phi = 0.0
+    sx, cx = np.empty(3), np.empty(3)
+    for j in range(3):
+        phi += q[j]
+        sx[j], cx[j] = lengths[j] * math.sin(phi), lengths[j] * math.cos(phi)
+    J[0, 2], J[1, 2] = -sx[2], cx[2]
+    J[0, 1], J[1, 1] = -(sx[2] + sx[1]), cx[2] + cx[1]
+    J[0, 0], J[1, 0] = -(sx[2] + sx[1] + sx[0]), cx[2] + cx[1] + cx[0]
+    J[2, 0] = J[2, 1] = J[2, 2] = 1.0
+
+
+@njit(cache=True)
+def grasp_maps(points, theta, pinv_T, P):
+    """``(J_o^T)^+ = J_o (J_o^T J_o)^-1`` and ``P = I - (J_o^T)^+ J_o^T`` (eq 9) of the
+    stacked grasp Jacobians at object angle ``theta``
+    (:func:`coord_sim.closed_chain.grasp_maps`); False if J_o^T J_o is singular."""
+    m = points.shape[0]
+    mn = 3 * m
+    J = np.zeros((mn, 3))
+    ct, st = math.cos(theta), math.sin(theta)
+    for i in range(m):
+        lx = points[i, 0] * ct + points[i, 1] * -st
+        ly = points[i, 0] * st + points[i, 1] * ct
+        J[3 * i, 0] = J[3 * i + 1, 1] = J[3 * i + 2, 2] = 1.0
+        J[3 * i, 2], J[3 * i + 1, 2] = -ly, lx
+    JtJ, inv = np.zeros((3, 3)), np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            for k in range(mn):
+                JtJ[a, b] += J[k, a] * J[k, b]
+    if inv3(JtJ, inv) == 0.0:
+        return False
+    for k in range(mn):
+        for b in range(3):
+            acc = 0.0
+            for a in range(3):
+                acc += J[k, a] * inv[a, b]
+            pinv_T[k, b] = acc
+    for k in range(mn):
+        for l in range(mn):
+            acc = 0.0
+            for a in range(3):
+                acc += pinv_T[k, a] * J[l, a]
+            P[k, l] = (1.0 if k == l else 0.0) - acc
     return True
 
 
@@ -135,7 +185,7 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
         J[0, 0], J[1, 0] = -(s1 + s2_ + s3_), c1 + c2_ + c3_
         J[2, 0] = J[2, 1] = J[2, 2] = 1.0
         Jinv = Jinvs[i]
-        det = _inv3(J, Jinv)
+        det = inv3(J, Jinv)
         fro = 0.0
         for r in range(3):
             for c in range(3):
@@ -238,7 +288,7 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     DM[2, 2] += inertia
     rhs[1] -= mass * gravity
     GM[1] += mass * gravity
-    if _inv3(DM, T1) == 0.0:
+    if inv3(DM, T1) == 0.0:
         return NONFINITE
     _mv(T1, rhs, ddx)
     JtJ[:, :] = 0.0
@@ -259,7 +309,7 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     for v in ddx:
         if not math.isfinite(v):
             return NONFINITE
-    if _inv3(JtJ, T2) == 0.0:
+    if inv3(JtJ, T2) == 0.0:
         return SINGULAR
     _mv(T2, JtF, v2)
     for i in range(m):

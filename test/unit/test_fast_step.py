@@ -98,7 +98,7 @@ def run_twins(overrides, duration, x0=X0, corrupt=None, sim=SIM, chain=CHAIN):
             assert_close(getattr(ctrl.weights, name), getattr(checked.weights, name),
                          f"step {k}: weights {name}")
         assert_close(ctrl.limiter.previous, checked.limiter.previous, f"step {k}: limiter")
-        assert ctrl._lag == checked._lag and ctrl.fault_status.counts == \
+        assert ctrl.state.lag == checked.state.lag and ctrl.fault_status.counts == \
             checked.fault_status.counts, f"step {k}"
         outs.append(fast)
         try:

@@ -1,5 +1,5 @@
 """The vectorised controller core against its per-element twin
-(:class:`coord_nn_control.reference.ReferenceController`): the same torques, internal-force
+(:class:`benchmarks.reference_controller.ReferenceController`): the same torques, internal-force
 commands, monitored signals and weights, step by step in the Section 5 closed loop, for both
 internal-force laws and with adaptation on and off. Any optimisation of the core must keep
 these passing."""
@@ -8,7 +8,7 @@ import pytest
 
 from coord_nn_control.controller import ControllerInputError, Measurement, build_controller
 from coord_nn_control.params import controller_params
-from coord_nn_control.reference import ReferenceController
+from benchmarks.reference_controller import ReferenceController
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
 

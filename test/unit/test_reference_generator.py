@@ -324,7 +324,7 @@ def test_auto_start_is_the_papers_stamp_start_for_section5():
     ctrl = controller()
     out = ctrl.step(Measurement(0.0, *initial_state(X0)))
     np.testing.assert_allclose(out.ref.x, SinusoidTrajectory.section5()(0.0).x, atol=1e-15)
-    assert ctrl._lag == 0.0 and not ctrl.reference.status(0.0).blending
+    assert ctrl.state.lag == 0.0 and not ctrl.reference.status(0.0).blending
     for t, x in ((0.5, X0), (0.0, X0 + [0.2, 0.0, 0.0])):
         ctrl = controller()
         out = ctrl.step(Measurement(t, *initial_state(x)))
@@ -495,5 +495,5 @@ def test_every_offline_run_is_checked_up_front():
     with pytest.raises(ReferenceRejected, match="arm 1") as info:
         run_sampled(CHAIN, ctrl, np.array([0.0, 0.75, 0.0]), np.zeros(3), 6.0)
     assert 2.0 < info.value.t < 4.0
-    assert ctrl.clock == 0.0 and ctrl._t_last is None     # nothing ran
+    assert ctrl.clock == 0.0 and ctrl.state.t_last is None     # nothing ran
     copy.deepcopy(ctrl)                                   # (the controller stays usable)

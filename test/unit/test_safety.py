@@ -93,7 +93,7 @@ def test_defaults_do_not_act_in_the_nominal_run():
         assert not r.holding and not r.faults and r.speed == 1.0
         assert r.clamped == r.rate_limited == 0 and r.adaptation == "on"
         assert r.condition < 0.6 * ctrl.safety.singular_slowdown     # measured max 5.2
-    assert not ctrl.fault_status.latched and ctrl._lag == 0.0
+    assert not ctrl.fault_status.latched and ctrl.state.lag == 0.0
 
 
 def test_guard_parameters_are_validated():
@@ -157,7 +157,7 @@ def expected_hold(ctrl, x_hold, G_hold, x, dx, q, dq):
     pinv_T, P = grasp_maps(obj.grasp_jacobians(x).reshape(-1, 3))
     F_Ic = (P @ g.F_Id.ravel()).reshape(2, 3)
     F = (pinv_T @ u_M).reshape(2, 3) + F_Ic
-    J_e = tip_jacobians(ctrl.kin._lengths, q)
+    J_e = tip_jacobians(ctrl.kin.lengths, q)
     tau = (J_e.transpose(0, 2, 1) @ F[..., None])[..., 0] - g.hold_K_q * dq
     return u_M, F_Ic, tau
 
@@ -415,7 +415,7 @@ def test_time_scale_and_condition_numbers():
     np.testing.assert_allclose(kappa, sigma[:, 0] / sigma[:, -1])
     q = s.q.copy()
     q[0, 1] = 0.0                                           # stretched: exactly singular
-    assert condition_numbers(tip_jacobians(CHAIN._lengths, q))[0][0] > 1e12
+    assert condition_numbers(tip_jacobians(CHAIN.lengths, q))[0][0] > 1e12
 
 
 STRETCH = {"trajectory_offset": [0.5, 0.75, 0.0], "trajectory_amplitude": [-0.5, 0.0, 0.0],

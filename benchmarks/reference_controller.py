@@ -124,14 +124,14 @@ class ReferenceController:
         kin = ctrl.kin
         self.m, self.n = kin.m, kin.n
         self._kin = kin
-        self.lengths = kin._lengths.tolist()
+        self.lengths = kin.lengths.tolist()
         self.bases = kin._bases.tolist()
         self.points = kin.obj.points.tolist()
         self.angles = kin.obj.angles.tolist()
         self.min_singular_value = kin.min_singular_value
         self.ref_arm = ctrl.ref_arm
         self.dt = ctrl.dt
-        self._F_Ic_prev = [v for row in ctrl._F_Ic_prev.tolist() for v in row]
+        self._F_Ic_prev = [v for row in ctrl.state.F_Ic_prev.tolist() for v in row]
 
     @property
     def weights(self) -> Weights:

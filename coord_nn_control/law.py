@@ -1,0 +1,244 @@
+"""The adaptive control law of Section 4, written once.
+
+Pure numba functions on plain float arrays, one per equation group. The controller's checked
+path (:class:`coord_nn_control.controller.AdaptiveController`), the continuous loop
+(:func:`coord_nn_control.closed_loop.continuous_law`) and the compiled step
+(:func:`coord_nn_control.kernels.control_step`) all call these, so a change of the law is a
+change here. Results go to ``out`` buffers the caller owns (the compiled step allocates
+nothing per equation); the chain kinematics they need (tip Jacobians, grasp maps, inverse
+kinematics) are :mod:`coord_sim.kernels`' compiled ones.
+
+Layout: ``n`` object coordinates, ``m`` arms, forces stacked arm by arm in ``mn`` vectors.
+
+Worked example (one coordinate, Lambda = 2, K_D = 10, k_s = 0, estimates zero): x_od = 1,
+x_od' = x_od'' = 0, x_o = 0.9 at rest gives e_o = 0.1, x_or' = 0.2, r_o = 0.2 and
+u_M = K_D r_o = 2 N.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: Rows of :func:`reference_signals`' output.
+E, DE, R, XR1, XR2 = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def all_finite(a) -> bool:
+    """Every element of ``a`` is finite."""
+    for v in a.flat:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@njit(cache=True)
+def sign(v: float) -> float:
+    """np.sign of a float."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else v)
+
+
+@njit(cache=True)
+def matvec(A, v, out) -> None:
+    """``out = A v``."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * v[j]
+        out[i] = acc
+
+
+@njit(cache=True)
+def reference_signals(ref, x, dx, Lambda, out) -> None:
+    """Reference signals (25)-(28) from the desired motion ``ref`` (3, n) = (x_od, x_od',
+    x_od'') and the object state ``x, x'``: ``out`` (5, n) = (e_o, e_o', r_o, x_or', x_or'')
+    with ``e_o = x_od - x_o`` (25), ``x_or' = x_od' + Lambda e_o`` (26),
+    ``r_o = x_or' - x_o'`` (27), ``x_or'' = x_od'' + Lambda e_o'`` (28)."""
+    for k in range(x.shape[0]):
+        e = ref[0, k] - x[k]
+        de = ref[1, k] - dx[k]
+        xr1 = ref[1, k] + Lambda[k] * e
+        out[E, k], out[DE, k] = e, de
+        out[XR1, k] = xr1
+        out[XR2, k] = ref[2, k] + Lambda[k] * de
+        out[R, k] = xr1 - dx[k]
+
+
+@njit(cache=True)
+def rbf_activations(b, a, inv_scale, z, xi) -> None:
+    """Gaussian activations ``xi_i = exp(-|z - c_i|^2 / s)`` as
+    ``exp(min(a_i + b_i . z - |z|^2 / s, 0))`` (:meth:`coord_nn_control.rbf.RBFFamily.xi`:
+    ``b = 2 c / s``, ``a = -|c|^2 / s``)."""
+    zz = 0.0
+    for k in range(z.shape[0]):
+        zz += z[k] * z[k]
+    for i in range(b.shape[0]):
+        arg = 0.0
+        for k in range(z.shape[0]):
+            arg += b[i, k] * z[k]
+        xi[i] = math.exp(min(arg + a[i] - inv_scale * zz, 0.0))
+
+
+@njit(cache=True)
+def gl_matrix(W, xi, out) -> None:
+    """GL product (4) of a matrix family: ``out[k, j] = theta_kj . xi`` (29), (30)."""
+    for k in range(W.shape[0]):
+        matvec(W[k], xi, out[k])
+
+
+@njit(cache=True)
+def motion_force(D, C, G, signals, K_D, k_s, boundary_layer, out) -> None:
+    """Motion law (34): ``u_M = D^_M x_or'' + C^_M x_or' + G^_M + K_D r_o + k_s sgn(r_o)``,
+    with ``sat(r_o / boundary_layer)`` for sgn when ``boundary_layer`` > 0; ``signals`` as
+    :func:`reference_signals` gives them."""
+    n = G.shape[0]
+    for k in range(n):
+        Dx = 0.0
+        Cx = 0.0
+        for j in range(n):
+            Dx += D[k, j] * signals[XR2, j]
+        for j in range(n):
+            Cx += C[k, j] * signals[XR1, j]
+        r = signals[R, k]
+        slide = sign(r) if boundary_layer == 0.0 else min(max(r / boundary_layer, -1.0), 1.0)
+        out[k] = Dx + Cx + G[k] + K_D[k] * r + k_s * slide
+
+
+@njit(cache=True)
+def internal_force_solve(P, K_I, b):
+    """The internal force ``y = P y`` with ``P (I + K_I) y = P b``: ``(P (I + K_I) P)^+ b``,
+    the inverse of ``I + K_I`` (diagonal, K_I >= 0) on the internal forces, the range of the
+    projector ``P`` (9). ``P (I + K_I) P + (I - P)`` is the same map on the internal forces
+    and the identity on their complement, so it is invertible and one solve gives ``y``
+    (docs/strict_inputs.md derives it). For one common K_I it is ``P b / (1 + K_I)``."""
+    mn = P.shape[0]
+    M, d, y = np.empty((mn, mn)), np.empty(mn), np.empty(mn)
+    for a in range(mn):
+        for c in range(mn):
+            acc = 0.0
+            for k in range(mn):
+                acc += P[a, k] * (1.0 + K_I[k]) * P[k, c]
+            M[a, c] = acc + (1.0 if a == c else 0.0) - P[a, c]
+    matvec(P, b, d)
+    matvec(P, np.linalg.solve(M, d), y)
+    return y
+
+
+@njit(cache=True)
+def uniform(K_I) -> bool:
+    """One common K_I for every component: ``(I + K_I)`` then commutes with ``P`` and its
+    inverse on the internal forces is ``1 / (1 + K_I)``."""
+    for v in K_I:
+        if v != K_I[0]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def internal_force_command(P, F_I, F_Id, K_I, F_Ic_prev, paper_law, F_Ic, e_I) -> None:
+    """Internal-force command from the measured internal force ``F_I`` (mn,) (9), all
+    stacked: ``e_I = P F_Id - F_I`` and
+
+    * ``paper_law``: (33), ``F_Ic = P (F_Id + K_I e_I)``;
+    * else the sampled-data ``filtered`` law, ``F_Ic = P (F_Ic(k-1) + (I + K_I)_P^-1
+      (F_Id + K_I e_I - F_Ic(k-1)))`` with ``(I + K_I)_P^-1`` the inverse of ``I + K_I`` on
+      the internal forces (:func:`internal_force_solve`; ``1 / (1 + K_I)`` for one common
+      K_I). Its fixed point is (33) solved with ``F_I = F_Ic + w``; in the sampled loop,
+      where ``F_I(k+1) = F_Ic(k) + w``, it gets there in one step for any K_I >= 0, while
+      (33) multiplies the error by ``-K_I`` every step.
+
+    Example (one common K_I = 0.8, F_Id = 0, F_Ic(k-1) = 0, F_I = w): the filtered law
+    commands ``-0.8 w / 1.8``, after which the measured internal force is ``w / 1.8`` and
+    the next command ``-0.8 w / 1.8`` again: the fixed point."""
+    mn = F_I.shape[0]
+    F_Id_int, step = np.empty(mn), np.empty(mn)
+    matvec(P, F_Id, F_Id_int)
+    same = uniform(K_I)
+    for l in range(mn):
+        e = F_Id_int[l] - F_I[l]
+        e_I[l] = e
+        paper = F_Id_int[l] + K_I[l] * e
+        if paper_law:
+            step[l] = paper
+        elif same:
+            step[l] = F_Ic_prev[l] + (paper - F_Ic_prev[l]) / (1.0 + K_I[l])
+        else:
+            step[l] = paper - F_Ic_prev[l]
+    if not (paper_law or same):
+        y = internal_force_solve(P, K_I, step)
+        for l in range(mn):
+            step[l] = F_Ic_prev[l] + y[l]
+    matvec(P, step, F_Ic)
+
+
+@njit(cache=True)
+def continuous_internal_force(P, F_Id, K_I, F_I0, F_Ic) -> None:
+    """(33) solved exactly in continuous time, where the internal force is
+    ``F_I = F_I0 + F_Ic`` (``F_I0`` that of the motion torque alone):
+    ``P (I + K_I) F_Ic = P ((I + K_I) P F_Id - K_I F_I0)`` on the internal forces; for one
+    common K_I ``F_Ic = P (P F_Id - K_I / (1 + K_I) F_I0)``."""
+    mn = F_I0.shape[0]
+    F_Id_int, b = np.empty(mn), np.empty(mn)
+    matvec(P, F_Id, F_Id_int)
+    if uniform(K_I):
+        for l in range(mn):
+            b[l] = F_Id_int[l] - K_I[l] / (1.0 + K_I[l]) * F_I0[l]
+        matvec(P, b, F_Ic)
+    else:
+        for l in range(mn):
+            b[l] = (1.0 + K_I[l]) * F_Id_int[l] - K_I[l] * F_I0[l]
+        F_Ic[:] = internal_force_solve(P, K_I, b)
+
+
+@njit(cache=True)
+def joint_torque(J_e, pinv_T, u_M, F_Ic, tau) -> None:
+    """Joint torque (32): ``tau_i = J_ei^T (((J_o^T)^+ u_M)_i + F_Ic,i)`` per arm i;
+    ``J_e`` (m, n, n), ``pinv_T`` (mn, n), ``F_Ic`` and ``tau`` (m, n)."""
+    m, n = F_Ic.shape
+    F = np.empty(n)
+    for i in range(m):
+        for k in range(n):
+            acc = 0.0
+            for j in range(u_M.shape[0]):
+                acc += pinv_T[n * i + k, j] * u_M[j]
+            F[k] = acc + F_Ic[i, k]
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += J_e[i, k, j] * F[k]
+            tau[i, j] = acc
+
+
+@njit(cache=True)
+def _weight_row(W, dt, gamma, rv, xi, out) -> int:
+    """``out = W + dt gamma rv xi`` over one network's weights (N,); the number of
+    non-finite new weights (a loop without branches, which vectorises)."""
+    bad = 0
+    for i in range(W.shape[0]):
+        w = W[i] + dt * (gamma * (rv * xi[i]))
+        out[i] = w
+        bad += not abs(w) <= 1.7976931348623157e308
+    return bad
+
+
+@njit(cache=True)
+def weight_step_matrix(W, dt, gamma, r, v, xi, out) -> bool:
+    """One Euler step of (35) / (36): ``theta_kj + dt gamma_k (r_o,k v_j) xi`` with
+    ``v = x_or''`` (D) or ``x_or'`` (C); False if a new weight is non-finite."""
+    bad = 0
+    for k in range(W.shape[0]):
+        for j in range(W.shape[1]):
+            bad += _weight_row(W[k, j], dt, gamma, r[k] * v[j], xi, out[k, j])
+    return bad == 0
+
+
+@njit(cache=True)
+def weight_step_vector(W, dt, gamma, r, xi, out) -> bool:
+    """One Euler step of (37): ``theta_k + dt gamma r_o,k xi``; False if a new weight is
+    non-finite."""
+    bad = 0
+    for k in range(W.shape[0]):
+        bad += _weight_row(W[k], dt, gamma, r[k], xi, out[k])
+    return bad == 0
