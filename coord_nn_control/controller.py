@@ -36,7 +36,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from coord_nn_control import kernels, law
-from coord_nn_control.law import internal_force_solve  # noqa: F401 (for callers)
 from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
                                          Weights, build_families, fit_summary, fit_to_model,
                                          input_boxes)
@@ -136,12 +135,6 @@ class Gains:
     hold_K_q: float = 0.0
     hold_initial: bool = True          # the hold's G^_M from the initial weights
     robustness: Robustness = Robustness()
-
-    @property
-    def uniform_K_I(self) -> bool:
-        """One common K_I for every component: ``(I + K_I)`` then commutes with the
-        projector onto the internal forces, and its inverse there is ``1 / (1 + K_I)``."""
-        return bool(np.all(self.K_I == self.K_I[0]))
 
     def finite(self) -> bool:
         """Every number of the law is finite (set_params guarantees it; a corrupted array
@@ -675,15 +668,8 @@ class AdaptiveController:
 
     def internal_force_command(self, P: np.ndarray, F_I: np.ndarray):
         """``(F_Ic, e_I)`` from the measured internal force F_I (m, n): (33) or the filtered
-        law, with ``e_I = F_Id - F_I`` (F_Id projected onto the internal forces).
-
-        ``filtered``: ``F_Ic(k) = F_Ic(k-1) + (I + K_I)_P^-1 (F_Id + K_I e_I(k) - F_Ic(k-1))``
-        with ``(I + K_I)_P^-1`` the inverse of ``I + K_I`` on the internal forces
-        (:func:`internal_force_solve`; for one common K_I simply ``1 / (1 + K_I)``). Its fixed
-        point is the paper's (33) solved with ``F_I = F_Ic + w``; in the sampled loop (where
-        ``F_I(k+1) = F_Ic(k) + w``) it reaches it in one step for any K_I >= 0, while (33)
-        multiplies the error by ``-K_I`` every step.
-        """
+        law (:func:`coord_nn_control.law.internal_force_command`) from the state's
+        F_Ic(k-1), with ``e_I = F_Id - F_I`` (F_Id projected onto the internal forces)."""
         g = self.gains
         F_Ic, e_I = np.empty(F_I.size), np.empty(F_I.size)
         law.internal_force_command(P, np.ascontiguousarray(F_I).ravel(), g.F_Id.ravel(), g.K_I,
