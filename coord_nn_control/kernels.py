@@ -199,17 +199,46 @@ def outputs(m: int, n: int, nodes: tuple[int, int, int], weights) -> StepOutput:
                       np.empty(weights.G.shape))
 
 
-@njit(cache=True)
-def control_step(chain, net, guard, gains, inp, out):
+def control_step(chain: Chain, net: Network, guard: Guard, gains: LawGains, inp: StepInput,
+                 out: StepOutput) -> tuple[int, float, float, int, int]:
     """One tracking step: the law of :mod:`coord_nn_control.law` for ``chain``, ``net``,
-    ``guard``, ``gains`` and the inputs ``inp`` (:class:`StepInput`; the reference ``ref`` is
+    ``guard``, ``gains`` and the inputs ``inp`` (the reference ``ref`` is
     :class:`coord_nn_control.reference_generator.ReferenceGenerator`'s, the kernel only uses
-    it) into the buffers ``out`` (:class:`StepOutput`). The singularity guard's thresholds
+    it) into the buffers ``out``. The singularity guard's thresholds
     (:func:`guard_thresholds`): every arm's smallest singular value of J_e above ``sv_min``;
     ``thresholds`` = (look_lo, look_hi, slow): the condition number kappa outside [look_lo,
     look_hi) and below ``slow``, and from look_hi on the reference pose reachable with
     kappa_ref below ``slow`` (the clock keeps full speed). Returns (status, kappa, kappa_ref,
-    rate_limited, clamped)."""
+    rate_limited, clamped).
+
+    The compiled function takes the tuples' fields one by one: numba types a flat argument
+    list much faster than named tuples, and this call happens every control period."""
+    return _control_step(*chain, *net, *guard, *gains, *inp, *out)
+
+
+@njit(cache=True)
+def _control_step(
+    lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G,
+    shared_xi, joint_inputs, ref_arm, sv_min, thresholds, torque_step, torque_limit,
+    K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, paper_law, update, dt, t_ref,
+    ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev, W_D, W_C, W_G, vectors, arms,
+    DC, xi_D, xi_C, xi_G, new_D, new_C, new_G):
+    """:func:`control_step` on the named tuples' fields, in their order."""
+    return _tracking_step(
+        Chain(lengths, bases, elbows, points, angles),
+        Network(b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, shared_xi,
+                joint_inputs, ref_arm),
+        Guard(sv_min, thresholds, torque_step, torque_limit),
+        LawGains(K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, paper_law,
+                 update, dt),
+        StepInput(t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev,
+                  W_D, W_C, W_G),
+        StepOutput(vectors, arms, DC, xi_D, xi_C, xi_G, new_D, new_C, new_G))
+
+
+@njit(cache=True)
+def _tracking_step(chain, net, guard, gains, inp, out):
+    """The body of :func:`control_step`."""
     q, dq, x, dx, ref = inp.q, inp.dq, inp.x, inp.dx, inp.ref
     m, n = q.shape
     mn = m * n
