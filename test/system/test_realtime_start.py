@@ -124,14 +124,18 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     assert real_max < 2.0 * off_max + 2e-3
 
 
-def test_a_target_sent_to_a_real_time_graph_is_reached_and_reported(graph, processes):
-    """``ros2 topic pub --once /object/target ...`` against the real-time graph: the target
-    is reached within the tolerance and ``target_reached`` reported; one outside the
-    workspace is rejected with the reason and the reference keeps its course."""
+def test_targets_and_a_trajectory_sent_to_a_real_time_graph(graph, processes):
+    """``ros2 topic pub --once /object/target ...`` against the real-time graph: one outside
+    the workspace is rejected with the reason and the reference keeps its course; a target is
+    reached within the tolerance and ``target_reached`` reported; a new target sent
+    mid-approach re-plans bumplessly (x_od and its rate continuous); a three-waypoint
+    trajectory is tracked."""
     status = graph.add(StatusLog(graph.context, (T.CONTROLLER_STATUS,)))
     topics = graph.add(Recorder(graph.context, "monitor", [
         (T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS), (T.POSE_TYPE, T.OBJECT_POSE)]))
     target_pub = topics.create_publisher(T.TARGET_TYPE, T.OBJECT_TARGET, T.STATE_QOS)
+    trajectory_pub = topics.create_publisher(T.TRAJECTORY_TYPE, T.OBJECT_TRAJECTORY,
+                                             T.STATE_QOS)
     processes.start("controller")
     processes.start("simulator")
     graph.spin_until(lambda: len(topics.diagnostics()) > 50 and
@@ -155,3 +159,35 @@ def test_a_target_sent_to_a_real_time_graph_is_reached_and_reported(graph, proce
           f"{len(xy) - 5} poses; rejected first: {rejected['reason']}")
     assert xy[:5].min() <= p.target_tolerance[0] and theta[:5].min() <= p.target_tolerance[1]
     assert xy.max() <= 0.01              # it stays there (the settling of the tracking error)
+
+    # a new target mid-approach, then back: x_od and its rate stay continuous
+    mark = len(topics.diagnostics())
+    target_pub.publish(T.pose_msg([-0.1, 0.8, 0.0], stamp))
+    graph.spin_until(lambda: len(topics.diagnostics()) > mark + 40, 30, "the approach")
+    target_pub.publish(T.pose_msg([0.0, 0.65, 0.0], stamp))
+    graph.spin_until(lambda: len(status.named("target_reached")) >= 2, START, "the new target")
+    diags = topics.diagnostics()[mark:]
+    t_d = np.array([d["t"][0] for d in diags])
+    x_od = np.array([d["x_od"] for d in diags])
+    v = np.diff(x_od[:, :2], axis=0) / np.diff(t_d)[:, None]
+    a = np.linalg.norm(np.diff(v, axis=0), axis=1) / np.diff(t_d)[1:]
+    v_lim, a_lim = p.reference_velocity_limit[0], p.reference_acceleration_limit[0]
+    print(f"re-planned mid-approach: speed at most {np.linalg.norm(v, axis=1).max():.3f} m/s, "
+          f"acceleration at most {a.max():.2f} m/s^2 (limits {v_lim}, {a_lim})")
+    assert np.linalg.norm(v, axis=1).max() <= 1.01 * v_lim and a.max() <= 1.05 * a_lim
+
+    # three waypoints
+    mark = len(topics.diagnostics())
+    done = len(status.named("reference_done"))
+    trajectory_pub.publish(T.trajectory_msg([1.0, 2.0, 3.0], [[0.1, 0.75, 0.05],
+                                                              [-0.1, 0.7, -0.05],
+                                                              [0.0, 0.65, 0.0]]))
+    graph.spin_until(lambda: len(status.named("reference_done")) > done
+                     and status.named("reference_done")[-1].get("source") == "trajectory",
+                     START, "the trajectory done")
+    graph.spin_for(0.2)
+    diags = topics.diagnostics()[mark:]
+    error = max(np.hypot(*d["e_o"][:2]) for d in diags)
+    print(f"three waypoints in real time: max |e_xy| {error * 1e3:.2f} mm over "
+          f"{len(diags)} answered steps")
+    assert error < 0.015
