@@ -39,13 +39,16 @@ HOLD_SAG = 0.01
 START = 120.0          # generous: the first start compiles and fits
 
 
-def parameter_file(tmp_path):
+def parameter_file(tmp_path, simulator: dict = SIMULATOR, controller: dict | None = None):
+    """The adaptive case's real-time file with the ``simulator`` and ``controller`` settings
+    (default: CONTROLLER and the gentle trajectory)."""
     sim, _ = load_parameters(DEFAULT_PARAMETER_FILE)
     path = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, tmp_path, None,
                                "realtime")
     data = yaml.safe_load(path.read_text())
-    data["simulator"]["ros__parameters"].update(SIMULATOR)
-    data["controller"]["ros__parameters"].update(CONTROLLER, **gentle_trajectory(sim))
+    data["simulator"]["ros__parameters"].update(simulator)
+    data["controller"]["ros__parameters"].update(
+        controller if controller is not None else {**CONTROLLER, **gentle_trajectory(sim)})
     path.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100))
     return path
 

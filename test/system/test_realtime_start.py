@@ -13,19 +13,16 @@ import time
 
 import numpy as np
 import pytest
-import yaml
 
 from coord_nn_control.closed_loop import run_sampled
 from coord_nn_control.controller import build_controller
 from coord_nn_control.experiment import load_parameters
-from coord_nn_control.launcher import case_parameter_file
 from coord_nn_control.params import controller_params
 from coord_sim.params import build_chain
 from msg_config import topics as T
-from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
 
 from probes import Recorder, StatusLog
-from test_process_faults import CONTROLLER, START, Processes
+from test_process_faults import CONTROLLER, START, Processes, parameter_file
 
 RATE = 200.0
 SIMULATOR = dict(mode="realtime", rate=RATE, duration=600.0, state_deadline=0.1,
@@ -34,21 +31,10 @@ SIMULATOR = dict(mode="realtime", rate=RATE, duration=600.0, state_deadline=0.1,
 TRACKED, SETTLED = 1.5, 0.5
 
 
-def parameter_file(tmp_path):
-    sim, _ = load_parameters(DEFAULT_PARAMETER_FILE)
-    path = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, tmp_path, None,
-                               "realtime")
-    data = yaml.safe_load(path.read_text())
-    data["simulator"]["ros__parameters"].update(SIMULATOR)
-    data["controller"]["ros__parameters"].update(CONTROLLER)
-    path.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100))
-    return path
-
-
 @pytest.fixture
 def processes(graph, tmp_path, monkeypatch):
     monkeypatch.setenv("ROS_DOMAIN_ID", str(graph.domain_id))
-    procs = Processes(parameter_file(tmp_path), tmp_path)
+    procs = Processes(parameter_file(tmp_path, SIMULATOR, CONTROLLER), tmp_path)
     yield procs
     procs.close()
 
