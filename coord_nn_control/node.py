@@ -262,7 +262,7 @@ class ControllerNode(ConfiguredNode):
             self._status.report("fault", fault.message, "error", kind=fault.kind.value)
         self._publish(out, meas.t, used)
         self.steps += 1
-        self.reference.observe(self.controller.reference_status())
+        self.reference.observe(self.controller.reference_status(), meas.t, out.ref.x, out.x_o)
         self._report_reference()
         if self.settings.weights_file and self.controller.weights is not None:
             self.writer.measured(meas.t, self._checkpoint_args)

@@ -428,13 +428,13 @@ class ReferenceSwitch:
     ``set_trajectory``, ``hold_reference``, ``use_paper``); :meth:`reject` reports a message
     that could not be converted; :meth:`apply` runs the queued change before a step (a
     :class:`ReferenceRejected` leaves the running reference as it is); :meth:`observe` turns
-    the reference status after a step into reference_done / target_reached events, once per
-    source started."""
+    the reference status after a step into reference_started / reference_done /
+    target_reached events, once per source started."""
 
     def __init__(self) -> None:
         self._queued: tuple[str, Callable[[], object]] | None = None
         self._source: str | None = None
-        self._done = self._reached = False
+        self._done = self._reached = self._restarted = False
         self.events: list[ReferenceEvent] = []
 
     def request(self, source: str, change: Callable[[], object]) -> None:
@@ -446,7 +446,7 @@ class ReferenceSwitch:
                                           {"source": source, "reason": reason}))
 
     def apply(self) -> None:
-        """Run the queued change, if any."""
+        """Run the queued change, if any; the step that follows reports it started."""
         if self._queued is None:
             return
         (source, change), self._queued = self._queued, None
@@ -455,18 +455,20 @@ class ReferenceSwitch:
         except ReferenceRejected as exc:
             self.reject(source, str(exc))
             return
-        self._started(source)
+        self._restarted = True
 
-    def _started(self, source: str) -> None:
-        self._source, self._done, self._reached = source, False, False
-        self.events.append(ReferenceEvent("reference_started", f"reference source {source}",
-                                          {"source": source}))
-
-    def observe(self, status: ReferenceStatus) -> None:
-        """The reference status after a step (a source switched by a parameter counts as
-        started)."""
-        if status.source != self._source:
-            self._started(status.source)
+    def observe(self, status: ReferenceStatus, t: float, x_od, x_o) -> None:
+        """The reference status after the step answering the state stamped ``t`` (s), at
+        which the reference was ``x_od`` and the object ``x_o``. A source switched in (by a
+        request or a parameter) is reported ``reference_started`` with these three, so that
+        a monitor can check where it began."""
+        if status.source != self._source or self._restarted:
+            self._source, self._done, self._reached = status.source, False, False
+            self._restarted = False
+            self.events.append(ReferenceEvent(
+                "reference_started", f"reference source {status.source} from t = {t:.6g} s",
+                {"source": status.source, "t": float(t), "x_od": tuple(float(v) for v in x_od),
+                 "x_o": tuple(float(v) for v in x_o)}))
         if status.done and not self._done:
             self._done = True
             self.events.append(ReferenceEvent("reference_done", f"{status.source} done at "

@@ -63,17 +63,21 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     assert all(p.poll() is None for p in procs.values()), "a node ended"
     assert not [e for e in status.events if e["event"] == "error"]
 
+    # where the controller says its reference began: the stamp, x_od and the measured x_o
+    # (the monitor may join the processes' discovery late and miss the first messages)
+    assert status.named("reference_started"), "no reference_started on controller/status"
+    started = status.named("reference_started")[0]
+    t_start, ns_start = started["t"], T.to_nanoseconds(started["t"])
+    x_start, x_o_start = np.array(started["x_od"]), np.array(started["x_o"])
     poses = by_stamp(topics.msgs[T.OBJECT_POSE], T.pose_array)
     twists = by_stamp(topics.msgs[T.OBJECT_TWIST], T.twist_array)
-    diags = topics.diagnostics()
-    t0 = T.to_nanoseconds(float(diags[0]["t"][0]))
-    stamps = sorted(poses)
-    before = np.array([poses[s] for s in stamps if s <= t0])
-    moved = np.abs(before[:, :2] - before[0, :2]).max()
+    before = np.array([x_o_start] + [poses[s] for s in sorted(poses) if s <= ns_start])
+    moved = np.abs(before[:, :2] - x_o_start[:2]).max()
     if first == "simulator":
         assert [e for e in status.events if e["event"] == "holding"]
 
-    # the reference: x_od = x_o + e_o at each answered stamp
+    # the reference: x_od = x_o + e_o at each answered stamp heard with its pose
+    diags = topics.diagnostics()
     t = np.array([d["t"][0] for d in diags])
     answered = [T.to_nanoseconds(float(s)) for s in t]
     keep = [k for k, s in enumerate(answered) if s in poses]
@@ -81,13 +85,19 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     x_od = x + np.array([diags[k]["e_o"] for k in keep])
     p = controller_params()
     v_lim = p.reference_velocity_limit[0]                 # translation, m/s
-    steps = np.linalg.norm(np.diff(x_od[:, :2], axis=0), axis=1) / np.diff(t)
-    start_gap = np.abs(x_od[0] - x[0])
+    after = t > t_start
+    path_t, path_x = np.r_[t_start, t[after]], np.vstack([x_start, x_od[after]])
+    steps = np.linalg.norm(np.diff(path_x[:, :2], axis=0), axis=1) / np.diff(path_t)
+    start_gap = np.abs(x_start - x_o_start)
+    heard_start = ns_start in poses
     print(f"\n{first} first, {delay} s apart: object moved {moved * 1e3:.2f} mm before "
-          f"control (held {len(before)} states); reference starts {start_gap[:2].max() * 1e3:.3f}"
-          f" mm / {start_gap[2]:.2e} rad from the object, moves at most {steps.max():.3f} m/s")
+          f"control (heard {len(before) - 1} held states); reference starts at t = "
+          f"{t_start:.3f} s, {start_gap[:2].max() * 1e3:.3f} mm / {start_gap[2]:.2e} rad from "
+          f"the object (its pose heard: {heard_start}), moves at most {steps.max():.3f} m/s")
     assert moved < 0.01
     assert start_gap.max() < 1e-6                          # begins at the measured pose
+    if heard_start:                                        # which is the simulator's
+        assert np.abs(poses[ns_start] - x_o_start).max() < 1e-9
     assert steps.max() <= 1.01 * v_lim                     # no step anywhere after
 
     # offline: the sampled loop from the same state with the same (measured) start
@@ -95,9 +105,9 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     chain = build_chain(sim)
     ctrl, _ = build_controller(controller_params({**ctrl_overrides, "reference_start":
                                                   "measured"}), sim)
-    offline = run_sampled(chain, ctrl, poses[answered[0]], twists[answered[0]],
-                          t[-1] - t[0]).arrays()
-    tau = t - t[0]
+    twist_start = twists.get(ns_start, np.zeros(3))        # held: at rest
+    offline = run_sampled(chain, ctrl, x_o_start, twist_start, t[-1] - t_start).arrays()
+    tau = t - t_start
     real_err = np.linalg.norm(x_od[:, :2] - x[:, :2], axis=1)
     off_err = np.linalg.norm(offline["x_d"][:, :2] - offline["x_o"][:, :2], axis=1)
     off_tau = offline["t"] - offline["t"][0]

@@ -234,23 +234,30 @@ def test_a_failed_periodic_checkpoint_is_counted_and_reported():
 
 
 # --- reference switches -------------------------------------------------------------------
+#: The step observed: its stamp (s), the reference and the object pose.
+STEP = (0.25, (0.1, 0.7, 0.0), (0.1, 0.7005, 0.0))
+
+
 def status(source, done=False, reached=False, target=None):
     return ReferenceStatus(source, 0.0, done, False, 1.0, target, target_reached=reached)
 
 
 def test_reference_events_started_done_reached_and_rejected():
     r, applied = ReferenceSwitch(), []
-    r.observe(status("paper"))
-    assert [e.event for e in r.take()] == ["reference_started"]
+    r.observe(status("paper"), *STEP)
+    [started] = r.take()
+    assert started.event == "reference_started"
+    assert started.fields == {"source": "paper", "t": 0.25, "x_od": (0.1, 0.7, 0.0),
+                              "x_o": (0.1, 0.7005, 0.0)}
     r.request("target", lambda: applied.append("t1"))
     r.request("target", lambda: applied.append("t2"))      # the later request wins
     assert applied == []                                   # not before the next step
     r.apply()
     assert applied == ["t2"]
-    r.observe(status("target", target=(0.1, 0.2, 0.0)))
-    r.observe(status("target", done=True, target=(0.1, 0.2, 0.0)))
-    r.observe(status("target", done=True, reached=True, target=(0.1, 0.2, 0.0)))
-    r.observe(status("target", done=True, reached=True, target=(0.1, 0.2, 0.0)))
+    r.observe(status("target", target=(0.1, 0.2, 0.0)), *STEP)
+    r.observe(status("target", done=True, target=(0.1, 0.2, 0.0)), *STEP)
+    r.observe(status("target", done=True, reached=True, target=(0.1, 0.2, 0.0)), *STEP)
+    r.observe(status("target", done=True, reached=True, target=(0.1, 0.2, 0.0)), *STEP)
     events = r.take()
     assert [e.event for e in events] == ["reference_started", "reference_done",
                                          "target_reached"]
@@ -265,5 +272,5 @@ def test_reference_events_started_done_reached_and_rejected():
     assert "outside the workspace" in rejected.fields["reason"]
     r.reject("trajectory", "trajectory has joints []")
     assert r.take()[0].fields == {"source": "trajectory", "reason": "trajectory has joints []"}
-    r.observe(status("hold"))                               # a parameter switched it
+    r.observe(status("hold"), *STEP)                               # a parameter switched it
     assert [e.event for e in r.take()] == ["reference_started"]
