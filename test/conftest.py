@@ -18,10 +18,16 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 _DOMAINS = itertools.count()
 
 
+#: The DDS domain ids the graphs of this run use, ``first:last`` (inclusive); give parallel
+#: runs on one host disjoint ranges (``COORD_TEST_DOMAINS=0:49 pytest ...``).
+DOMAIN_RANGE = tuple(int(v) for v in os.environ.get("COORD_TEST_DOMAINS", "100:199").split(":"))
+
+
 def next_domain_id() -> int:
     """A DDS domain id unused by the other graphs of this process (and, by the process id,
-    unlikely to be used by a parallel test run)."""
-    return 100 + (7 * os.getpid() + next(_DOMAINS)) % 100
+    unlikely to be used by a parallel run in the same range)."""
+    first, last = DOMAIN_RANGE
+    return first + (7 * os.getpid() + next(_DOMAINS)) % (last - first + 1)
 
 
 def overrides(values: dict) -> list[Parameter]:
