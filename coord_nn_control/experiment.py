@@ -28,7 +28,7 @@ from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, load_node_pa
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
 from coord_nn_control.reference_generator import ReferenceRejected, load_sequence
 from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, plot_path,
-                                     run_status, safety_summary, status_line, write_case,
+                                     case_line, run_status, safety_summary, write_case,
                                      write_comparison, write_json)
 from coord_sim.params import SIM_PARAMS, build_chain, sim_params
 from msg_config.schema import ParameterError, ParamSet
@@ -164,11 +164,8 @@ def main(argv: list[str] | None = None) -> int:
             if schedule:
                 _path_figures(args, sim, schedule, arrays, summary, case == cases[0])
             summaries[case] = summary
-            note = status_line(summary)
-            print(f"{case}: rms_e_xy_tail={summary.get('rms_e_xy_tail', float('nan')):.3e} m, "
-                  f"rms_e_theta_tail={summary.get('rms_e_theta_tail', float('nan')):.3e} rad, "
-                  f"rms_e_I={summary.get('rms_e_I', float('nan')):.3e} N, "
-                  f"wall {summary['wall_time_s']:.1f} s" + (f"; {note}" if note else ""),
+            print(case_line(case, summary, f"rms_e_I={summary.get('rms_e_I', float('nan')):.3e} N",
+                            f"wall {summary['wall_time_s']:.1f} s"),
                   file=sys.stderr, flush=True)
             if log.interrupted or stop.requested:
                 raise Interrupted(stop.requested or "SIGINT")

@@ -55,8 +55,8 @@ from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
 from coord_nn_control.inputs import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Interrupted, StopRequest,
                                      check_run, fail, output_directory)
 from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
-from coord_nn_control.report import (METRIC_DEFINITIONS, figures_of_merit, run_status,
-                                     safety_summary, status_line, write_case, write_comparison)
+from coord_nn_control.report import (METRIC_DEFINITIONS, case_line, figures_of_merit, run_status,
+                                     safety_summary, write_case, write_comparison)
 from coord_nn_control.tools.recording import TopicRecorder, read_messages
 from coord_nn_control.tools.recording import summary as recording_summary
 from coord_sim.params import build_chain
@@ -533,11 +533,8 @@ def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
             summary = graph_summary(case, out, run_sim, args.mode, info, params_file,
                                     args.namespace, interrupted or stop.requested is not None)
             summaries[case] = summary
-            note = status_line(summary)
-            print(f"{case}: rms_e_xy_tail={summary.get('rms_e_xy_tail', float('nan')):.3e} m, "
-                  f"rms_e_theta_tail={summary.get('rms_e_theta_tail', float('nan')):.3e} rad, "
-                  f"{len(summary.get('figures', []))} figures, "
-                  f"{summary['steps_per_second']:.0f} steps/s" + (f"; {note}" if note else ""),
+            print(case_line(case, summary, f"{len(summary.get('figures', []))} figures",
+                            f"{summary['steps_per_second']:.0f} steps/s"),
                   file=sys.stderr, flush=True)
         if stop.requested:
             print(f"launcher: interrupted ({stop.requested}); the summaries of what ran are in "

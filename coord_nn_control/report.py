@@ -109,6 +109,16 @@ def status_line(summary: dict[str, Any]) -> str:
     return f"status {status.upper()}" + why + more
 
 
+def case_line(case: str, summary: dict[str, Any], *extras: str) -> str:
+    """The console line of one finished case: its tail errors, ``extras`` (what the caller
+    adds, e.g. the wall time) and the :func:`status_line` of a run that was not ``ok``."""
+    parts = [f"rms_e_xy_tail={summary.get('rms_e_xy_tail', float('nan')):.3e} m",
+             f"rms_e_theta_tail={summary.get('rms_e_theta_tail', float('nan')):.3e} rad",
+             *extras]
+    note = status_line(summary)
+    return f"{case}: " + ", ".join(parts) + (f"; {note}" if note else "")
+
+
 def _save(fig, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
