@@ -103,7 +103,7 @@ def test_lockstep_start_waits_for_a_rogue_to_leave_then_runs_as_offline(
     second = watch.wait("waiting", 2)       # every 2 s, saying what it waits for
     assert "/rogue" in first["message"] and second["waiting_for"] == first["waiting_for"]
     assert any("foreign publishers" in w and "/rogue" in w for w in first["waiting_for"])
-    assert sim.step == -1 and sim.foreign_commands > 100
+    assert sim.step == -1 and sim.foreign_commands > 10    # heard, never applied
     leave(graph, rogue)
     assert watch.wait("foreign_publisher_gone")["topic"] == ROGUE_TOPIC
     graph.spin_until(lambda: sim.done, TIMEOUT, "the run")

@@ -9,8 +9,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -83,12 +81,30 @@ def test_installed_modules_are_used(prefix):
     assert all(Path(line).is_relative_to(prefix) for line in out.stdout.split())
 
 
-def test_installed_simulator_runs_and_exits_when_done(prefix):
+def test_installed_graph_runs_a_lockstep_case_and_stops_on_sigint(prefix):
+    """The installed simulator and controller, started as ``ros2 run`` starts them (both at
+    once, so that their first-run compilations overlap): the simulator's lock-step run of
+    50 steps completes and it exits 0; the controller keeps spinning and exits 0 on SIGINT."""
     params = prefix / "share" / PACKAGE / "params/section5.yaml"
-    out = run_installed(prefix, str(prefix / "lib" / PACKAGE / "simulator"), "--ros-args",
-                        "--params-file", str(params), "-p", "simulator:duration:=0.0")
-    assert out.returncode == 0, out.stderr
-    assert "run complete" in out.stderr
+    args = ["--ros-args", "--params-file", str(params)]
+    env, log = installed_env(prefix), prefix / "controller.log"
+    with log.open("w") as err:
+        controller = subprocess.Popen([str(prefix / "lib" / PACKAGE / "controller"), *args],
+                                      env=env, cwd=prefix, stderr=err)
+    try:
+        simulator = subprocess.run(
+            [str(prefix / "lib" / PACKAGE / "simulator"), *args, "-p",
+             "simulator:duration:=0.05"], env=env, cwd=prefix, capture_output=True, text=True,
+            timeout=240)
+        assert simulator.returncode == 0, simulator.stderr
+        assert "run complete" in simulator.stderr
+        assert controller.poll() is None, log.read_text()
+        controller.send_signal(signal.SIGINT)
+        assert controller.wait(10) == 0, log.read_text()
+        assert "ready:" in log.read_text()
+    finally:
+        if controller.poll() is None:
+            controller.kill()
 
 
 def test_installed_simulator_rejects_invalid_parameters(prefix):
@@ -103,29 +119,6 @@ def test_installed_controller_starts_and_validates_its_parameters(prefix):
                         "-p", "K_D:=[1.0, -2.0, 3.0]")
     assert out.returncode == 2
     assert "invalid parameters: K_D" in out.stderr
-
-
-def test_installed_controller_runs_until_interrupted(prefix):
-    exe = prefix / "lib" / PACKAGE / "controller"
-    proc = subprocess.Popen([str(exe)], env=installed_env(prefix), cwd=prefix,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        # imports, the weight fit, the compiled step (a fresh prefix: numba compiles), then
-        # the node logs that it is ready and spins
-        lines, watchdog = [], threading.Timer(180.0, proc.kill)   # never hang the suite
-        watchdog.start()
-        for line in proc.stderr:
-            lines.append(line)
-            if "ready:" in line:
-                break
-        watchdog.cancel()
-        assert proc.poll() is None, "".join(lines)
-        time.sleep(0.5)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(10) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_installed_launcher_shows_its_usage(prefix):
