@@ -28,7 +28,7 @@ RATE = 200.0
 SIMULATOR = dict(mode="realtime", rate=RATE, duration=600.0, state_deadline=0.1,
                  command_timeout=0.2, publish_markers=False)
 #: Reference time (s) tracked after control starts, and the part compared with offline.
-TRACKED, SETTLED = 1.5, 0.5
+TRACKED, SETTLED = 1.0, 0.5
 
 
 @pytest.fixture

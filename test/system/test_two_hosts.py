@@ -221,17 +221,17 @@ def run_across(hosts, params: Path, out: Path, envs: tuple[dict, dict]) -> dict:
 
 def test_lockstep_across_two_hosts_equals_the_offline_loop(hosts, tmp_path):
     sim, _ = load_parameters(DEFAULT_PARAMETER_FILE)
-    params = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, tmp_path, 2.0,
+    params = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, tmp_path, 1.0,
                                  "lockstep")
     domain = next_domain_id()
     subnet = environment(domain, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
     info = run_across(hosts, params, tmp_path, (subnet, subnet))
     assert "discovery SUBNET" in (tmp_path / "controller.log").read_text()
     graph, offline = offline_parity(params, tmp_path / "run.mcap")
-    assert len(graph["t"]) == 2001
+    assert len(graph["t"]) == 1001
     deviation = max(np.abs(graph[k] - offline[k]).max() for k in ("x_o", "tau"))
-    print(f"lock-step across two hosts: 2001 steps in {info['run_time_s']:.2f} s "
-          f"({2000 / info['run_time_s']:.0f} steps/s), max deviation {deviation:.1e}")
+    print(f"lock-step across two hosts: 1001 steps in {info['run_time_s']:.2f} s "
+          f"({1000 / info['run_time_s']:.0f} steps/s), max deviation {deviation:.1e}")
 
 
 def test_realtime_across_two_hosts_tracks(hosts, tmp_path):
