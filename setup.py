@@ -27,5 +27,7 @@ setup(
     ],
     install_requires=["numpy>=1.26,<3", "scipy>=1.11,<2", "matplotlib>=3.7,<4", "pyyaml>=6,<7",
                       "numba>=0.60,<1", "mcap>=1.1,<2", "mcap-ros2-support>=0.5,<1"],
+    # The spatial cell (coord_sim.spatial): MuJoCo plant, Pinocchio arms, the UR5 URDF.
+    extras_require={"spatial": ["mujoco>=3.1,<5", "pin>=4.1,<5", "example-robot-data>=6,<7"]},
     zip_safe=True,
 )
