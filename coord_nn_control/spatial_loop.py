@@ -1,0 +1,214 @@
+"""Offline closed loop of the spatial cell: the law of Section 4 on the MuJoCo UR5 pair.
+
+One sampled step per 1 ms hold, composed of :mod:`coord_nn_control.law` only (the law written
+once, here at n = 6, m = 2): the object state from arm 1's joints (Remark 4.1: forward
+kinematics through its grasp and ``x_o' = J_o1^-1 J_e1 q_1'``), the reference signals
+(25)-(28), the RBF estimates (29)-(31) with 6-D inputs for D and G and 12-D for C, the motion
+law (34), the sampled-data internal-force law on the measured wrenches (``F_I = P F_e``,
+eq 9), the torque (32) and one Euler step of (35)-(37). The plant is
+:class:`coord_sim.spatial.mujoco_plant.MujocoPlant`; the controller sees only joint states,
+wrist wrenches and kinematics.
+
+    python -m coord_nn_control.spatial_loop --out DIR [--duration S]
+
+runs the ``adaptive`` case (zero initial weights, adaptation on) and ``pd`` (the same law with
+the adaptation off, so K_D r_o and the sliding term alone), writes ``DIR/summary.json`` and the
+figures ``DIR/spatial_error.png`` and ``DIR/spatial_internal_force.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from coord_nn_control import law
+from coord_nn_control.rbf import RBFFamily
+from coord_sim.closed_chain import grasp_maps
+from coord_sim.spatial import rigid_body
+from coord_sim.spatial.cell import SpatialCell, ur5_pair
+
+
+@dataclass(frozen=True)
+class SpatialGains:
+    """Gains of the law at n = 6: ``Lambda``, ``K_D`` per coordinate (translation, then
+    roll-pitch-yaw), the sliding gain ``k_s`` with its boundary layer, ``K_I`` and the
+    squeeze ``F_Id`` (N, along the box's x axis, each tool pushing into the box), and the
+    adaptation gains of (35)-(37)."""
+
+    Lambda: tuple[float, ...] = (8.0,) * 6
+    K_D: tuple[float, ...] = (400.0, 400.0, 400.0, 20.0, 20.0, 20.0)
+    k_s: float = 1.0
+    boundary_layer: float = 0.01
+    K_I: float = 20.0
+    squeeze: float = 10.0
+    gamma_D: float = 2.0
+    gamma_C: float = 2.0
+    gamma_G: float = 400.0
+
+
+@dataclass(frozen=True)
+class BoxTrajectory:
+    """``x_od(t) = x_0 + a (1 - cos(w t)) / 2`` per coordinate: starts at rest at ``x_0``;
+    the default moves the box 8 cm along x, 6 cm along z and tilts it 0.2 rad in pitch."""
+
+    x0: tuple[float, ...]
+    amplitude: tuple[float, ...] = (0.08, 0.0, 0.06, 0.0, 0.2, 0.0)
+    omega: float = 2.0 * np.pi / 4.0
+
+    def __call__(self, t: float) -> np.ndarray:
+        """``(x_od, x_od', x_od'')`` (3, 6)."""
+        a, w = np.array(self.amplitude), self.omega
+        return np.array([np.array(self.x0) + a * (1.0 - np.cos(w * t)) / 2.0,
+                         a * w * np.sin(w * t) / 2.0, a * w * w * np.cos(w * t) / 2.0])
+
+
+def families(x0, nodes: int = 200, variance: float = 1.0) -> tuple[RBFFamily, ...]:
+    """D, C, G families with scrambled Sobol centres over a box around ``x0`` (x_o within
+    +-0.2 m and +-0.4 rad, x_o' within +-0.3 m/s and +-0.6 rad/s)."""
+    half = np.array([0.2, 0.2, 0.2, 0.4, 0.4, 0.4])
+    rate = np.array([0.3, 0.3, 0.3, 0.6, 0.6, 0.6])
+    lo, hi = np.asarray(x0) - half, np.asarray(x0) + half
+    return (RBFFamily.from_box(lo, hi, nodes, (6, 6), layout="sobol", variance=variance),
+            RBFFamily.from_box(np.r_[lo, -rate], np.r_[hi, rate], nodes, (6, 6),
+                               layout="sobol", variance=variance, seed=1),
+            RBFFamily.from_box(lo, hi, nodes, 6, layout="sobol", variance=variance, seed=2))
+
+
+def squeeze_force(cell: SpatialCell, x_o: np.ndarray, force: float) -> np.ndarray:
+    """``F_Id`` (6m,): each tool pushes ``force`` into the box along its own z axis."""
+    R = rigid_body.rotation(x_o[3:])
+    out = np.zeros((cell.m, 6))
+    for i, grasp in enumerate(cell.grasps):
+        out[i, :3] = force * (R @ grasp[:3, 2])
+    return out.reshape(-1)
+
+
+def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
+        gains: SpatialGains = SpatialGains()) -> dict[str, np.ndarray]:
+    """Run one case (``adaptive`` or ``pd``); returns the sampled log."""
+    from coord_sim.spatial.mujoco_plant import MujocoPlant
+    from coord_sim.spatial.pinocchio_chain import PinocchioChain
+
+    cell = cell or ur5_pair()
+    chain = PinocchioChain(cell)
+    arms, points = chain.arms, chain.points
+    x0 = np.array(cell.x_o0)
+    plant = MujocoPlant(cell)
+    plant.reset(chain.joint_positions(x0), x0)
+    traj = BoxTrajectory(tuple(x0))
+    fam_D, fam_C, fam_G = families(x0)
+    W = [fam.zeros() for fam in (fam_D, fam_C, fam_G)]
+    adapt = case == "adaptive"
+    Lambda, K_D = np.array(gains.Lambda), np.array(gains.K_D)
+    K_I = np.full(6 * cell.m, gains.K_I)
+    xi = [np.empty(f.n_nodes) for f in (fam_D, fam_C, fam_G)]
+    est = [np.empty((6, 6)), np.empty((6, 6)), np.empty(6)]
+    sig, u_M, tau = np.empty((5, 6)), np.empty(6), np.empty((cell.m, 6))
+    F_Ic, e_I, F_prev = np.empty(6 * cell.m), np.empty(6 * cell.m), np.zeros(6 * cell.m)
+    steps = int(round(duration / plant.hold))
+    log = {k: [] for k in ("t", "x_o", "x_od", "F_I", "F_Id", "tau")}
+    start = time.perf_counter()
+    for k in range(steps):
+        t = k * plant.hold
+        q, dq = plant.q, plant.dq
+        J_e = np.array([arm.jacobian(qi) for arm, qi in zip(arms, q)])
+        x = arms[0].object_pose(q[0])
+        J_o = np.array([rigid_body.grasp_jacobian(x, r) for r in points])
+        dx = np.linalg.solve(J_o[0], J_e[0] @ dq[0])
+        pinv_T, P = grasp_maps(J_o.reshape(-1, 6))
+        ref = traj(t)
+        law.reference_signals(ref, x, dx, Lambda, sig)
+        for fam, z, w, a, o in zip((fam_D, fam_C, fam_G), (x, np.r_[x, dx], x), W, xi, est):
+            law.rbf_activations(*fam.coefficients, z, a)
+            (law.gl_matrix if o.ndim == 2 else law.matvec)(w, a, o)
+        law.motion_force(est[0], est[1], est[2], sig, K_D, gains.k_s, gains.boundary_layer,
+                         u_M)
+        F_Id = squeeze_force(cell, x, gains.squeeze)
+        F_I = P @ plant.wrenches().reshape(-1)
+        law.internal_force_command(P, F_I, F_Id, K_I, F_prev, False, F_Ic, e_I)
+        F_prev = F_Ic.copy()
+        law.joint_torque(J_e, pinv_T, u_M, F_Ic.reshape(cell.m, 6), tau)
+        if adapt:
+            r = sig[law.R]
+            for w, a, g, v in zip(W, xi, (gains.gamma_D, gains.gamma_C, gains.gamma_G),
+                                  (sig[law.XR2], sig[law.XR1], None)):
+                new = np.empty_like(w)
+                ok = (law.weight_step_vector(w, plant.hold, g, r, a, new) if v is None
+                      else law.weight_step_matrix(w, plant.hold, g, r, v, a, new))
+                if not ok:
+                    raise FloatingPointError(f"non-finite weights at t = {t:.3f} s")
+                w[...] = new
+        plant.step(tau)
+        for key, value in (("t", t), ("x_o", x), ("x_od", ref[0]), ("F_I", F_I),
+                           ("F_Id", P @ F_Id), ("tau", tau.copy())):
+            log[key].append(value)
+    out = {k: np.array(v) for k, v in log.items()}
+    out["seconds"] = np.array(time.perf_counter() - start)
+    return out
+
+
+def summary(log: dict[str, np.ndarray], tail: float = 2.0) -> dict[str, float]:
+    """Tail (last ``tail`` s) and overall position and orientation errors, internal force
+    error, wall time."""
+    e = log["x_od"] - log["x_o"]
+    late = log["t"] >= log["t"][-1] - tail
+    eF = log["F_Id"] - log["F_I"]
+    return {"tail_position_error_m": float(np.abs(e[late, :3]).max()),
+            "tail_orientation_error_rad": float(np.abs(e[late, 3:]).max()),
+            "max_position_error_m": float(np.abs(e[:, :3]).max()),
+            "tail_internal_force_error_N": float(np.abs(eF[late]).max()),
+            "max_torque_Nm": float(np.abs(log["tau"]).max()),
+            "wall_seconds": float(log["seconds"]),
+            "duration_s": float(log["t"][-1] + 1e-3)}
+
+
+def plot(logs: dict[str, dict[str, np.ndarray]], out: Path) -> None:
+    """Position-error and internal-force figures of the cases run."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for case, log in logs.items():
+        e = log["x_od"] - log["x_o"]
+        ax[0].semilogy(log["t"], np.linalg.norm(e[:, :3], axis=1) + 1e-12, label=case)
+        ax[1].semilogy(log["t"], np.linalg.norm(e[:, 3:], axis=1) + 1e-12, label=case)
+    ax[0].set_ylabel("|position error| (m)")
+    ax[1].set_ylabel("|rpy error| (rad)")
+    ax[1].set_xlabel("t (s)")
+    ax[0].legend()
+    fig.tight_layout()
+    fig.savefig(out / "spatial_error.png", dpi=110)
+    plt.close(fig)
+    log = logs.get("adaptive", next(iter(logs.values())))
+    fig, ax = plt.subplots(figsize=(7, 3))
+    for j, name in enumerate("xyz"):
+        ax.plot(log["t"], log["F_I"][:, j], label=f"F_I arm 1 f{name}")
+        ax.plot(log["t"], log["F_Id"][:, j], "--", color=ax.lines[-1].get_color())
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("N")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "spatial_internal_force.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--duration", type=float, default=6.0)
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    logs = {case: run(case, args.duration) for case in ("adaptive", "pd")}
+    result = {case: summary(log) for case, log in logs.items()}
+    (args.out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
+    plot(logs, args.out)
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,41 @@
+"""The law of Section 4 in closed loop on the MuJoCo UR5 pair (coord_nn_control.spatial_loop):
+a short run of each case, the adaptive one tracking the 3-D box trajectory better than the law
+without adaptation, with the internal force held at the squeeze and the torques inside the
+URDF's effort limits."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("pinocchio")
+
+from coord_nn_control.spatial_loop import BoxTrajectory, run, summary  # noqa: E402
+
+DURATION = 0.6
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[str, dict[str, float]]:
+    out = {case: summary(run(case, DURATION), tail=0.2) for case in ("adaptive", "pd")}
+    print("\n", out)
+    return out
+
+
+def test_trajectory_starts_at_rest() -> None:
+    traj = BoxTrajectory((0.0, 0.0, 0.35, 0.0, 0.0, 0.0))
+    np.testing.assert_allclose(traj(0.0)[:2], [[0, 0, 0.35, 0, 0, 0], np.zeros(6)], atol=1e-15)
+    h = 1e-6
+    np.testing.assert_allclose((traj(1 + h)[0] - traj(1 - h)[0]) / (2 * h), traj(1.0)[1],
+                               atol=1e-8)
+
+
+def test_adaptation_tracks_better(results) -> None:
+    adaptive, pd = results["adaptive"], results["pd"]
+    assert adaptive["tail_position_error_m"] < 0.5 * pd["tail_position_error_m"]
+    assert adaptive["tail_position_error_m"] < 3e-3
+    assert adaptive["max_torque_Nm"] < 150.0
+
+
+def test_internal_force_follows_the_squeeze(results) -> None:
+    assert results["adaptive"]["tail_internal_force_error_N"] < 2.0
