@@ -24,7 +24,7 @@ import numpy as np
 
 #: The benchmarks in the order they run.
 MODULES = ("controller_step", "plant_step", "offline", "graph_lockstep", "graph_realtime",
-           "scaling", "rclpy_overhead")
+           "scaling", "rclpy_overhead", "spatial")
 
 #: (nodes per network, arms) -> dict with the controller-step figures' samples.
 STEP_CACHE: dict[tuple[int, int], dict[str, Any]] = {}
