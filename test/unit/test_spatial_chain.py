@@ -142,3 +142,21 @@ def test_kinematics_interface_has_both_arms(chain: PinocchioChain) -> None:
     for arm, q in zip(chain.arms, spatial.q):
         assert isinstance(arm, ArmKinematics) and arm.dim == 6 and isinstance(arm, PinocchioArm)
         np.testing.assert_allclose(arm.object_pose(q), spatial.x_o, atol=1e-12)
+
+
+def test_plant_wrenches_carry_the_box_at_the_static_hold(chain: PinocchioChain) -> None:
+    """At the static torque (zero internal force) each tool carries half the box's weight:
+    F_e = (0, 0, m g / 2, 0, 0, 0) in world axes, and the wrist sensor reads it in tool axes."""
+    x0 = np.array(chain.cell.x_o0)
+    q0 = chain.joint_positions(x0)
+    plant = MujocoPlant(chain.cell)
+    plant.reset(q0, x0)
+    for _ in range(20):
+        plant.step(chain.static_torque(x0, q0))
+    half = chain.cell.box.mass * chain.cell.gravity / 2.0
+    np.testing.assert_allclose(plant.wrenches(), [[0, 0, half, 0, 0, 0]] * 2, atol=1e-5)
+    for F, W, site in zip(plant.wrenches(), plant.wrist_wrenches(), plant.tool_sites):
+        R = plant.data.site_xmat[site].reshape(3, 3)
+        np.testing.assert_allclose(W, np.r_[R.T @ F[:3], R.T @ F[3:]], atol=1e-12)
+    # tool z points into the box along x: the weight is along a tool's x or y axis
+    assert abs(plant.wrist_wrenches()[0, 2]) < 1e-5
