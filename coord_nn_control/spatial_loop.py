@@ -9,18 +9,17 @@ eq 9), the torque (32) and one Euler step of (35)-(37). The plant is
 :class:`coord_sim.spatial.mujoco_plant.MujocoPlant`; the controller sees only joint states,
 wrist wrenches and kinematics.
 
-    python -m coord_nn_control.spatial_loop --out DIR [--duration S]
+    python -m coord_nn_control.spatial_loop --out DIR [--duration S] [--case CASE ...]
 
-runs the ``adaptive`` case (zero initial weights, adaptation on) and ``pd`` (the same law with
-the adaptation off, so K_D r_o and the sliding term alone), writes ``DIR/summary.json`` and the
-figures ``DIR/spatial_error.png`` and ``DIR/spatial_internal_force.png``.
+runs the cases of :data:`CASES`, writes ``DIR/summary.json`` and the figures
+``DIR/spatial_error.png`` and ``DIR/spatial_internal_force.png``.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,16 @@ from coord_nn_control import law
 from coord_nn_control.rbf import RBFFamily
 from coord_sim.closed_chain import grasp_maps
 from coord_sim.spatial import rigid_body
-from coord_sim.spatial.cell import SpatialCell, ur5_pair
+from coord_sim.spatial.cell import Box, SpatialCell, ur5_pair
+
+
+#: The cases: how D^_M, C^_M, G^_M of (34) are obtained.
+CASES = {
+    "adaptive": "RBF networks from zero weights, adaptation (35)-(37) on",
+    "pd": "the same law with the weights left at zero (K_D r_o, sliding, internal force)",
+    "exact-model": "the Pinocchio model of the cell (eqs 18-20) at the measured state",
+    "nominal-model": "the same model with the box 20 % light and the links 10 % heavy",
+}
 
 
 @dataclass(frozen=True)
@@ -89,12 +97,20 @@ def squeeze_force(cell: SpatialCell, x_o: np.ndarray, force: float) -> np.ndarra
 
 def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         gains: SpatialGains = SpatialGains()) -> dict[str, np.ndarray]:
-    """Run one case (``adaptive`` or ``pd``); returns the sampled log."""
+    """Run one case of :data:`CASES`; returns the sampled log."""
     from coord_sim.spatial.mujoco_plant import MujocoPlant
     from coord_sim.spatial.pinocchio_chain import PinocchioChain
 
+    if case not in CASES:
+        raise ValueError(f"case must be one of {sorted(CASES)}, got {case!r}")
     cell = cell or ur5_pair()
     chain = PinocchioChain(cell)
+    model = None
+    if case == "exact-model":
+        model = chain
+    elif case == "nominal-model":
+        box = Box(0.8 * cell.box.mass, cell.box.half)
+        model = PinocchioChain(replace(cell, box=box), link_scale=1.1)
     arms, points = chain.arms, chain.points
     x0 = np.array(cell.x_o0)
     plant = MujocoPlant(cell)
@@ -122,9 +138,13 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         pinv_T, P = grasp_maps(J_o.reshape(-1, 6))
         ref = traj(t)
         law.reference_signals(ref, x, dx, Lambda, sig)
-        for fam, z, w, a, o in zip((fam_D, fam_C, fam_G), (x, np.r_[x, dx], x), W, xi, est):
-            law.rbf_activations(*fam.coefficients, z, a)
-            (law.gl_matrix if o.ndim == 2 else law.matvec)(w, a, o)
+        if model is None:
+            for fam, z, w, a, o in zip((fam_D, fam_C, fam_G), (x, np.r_[x, dx], x), W, xi, est):
+                law.rbf_activations(*fam.coefficients, z, a)
+                (law.gl_matrix if o.ndim == 2 else law.matvec)(w, a, o)
+        else:
+            M = model.model(model.state(x, dx, q))
+            est = [M.D_M, M.C_M, M.G_M]
         law.motion_force(est[0], est[1], est[2], sig, K_D, gains.k_s, gains.boundary_layer,
                          u_M)
         F_Id = squeeze_force(cell, x, gains.squeeze)
@@ -201,9 +221,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--duration", type=float, default=6.0)
+    parser.add_argument("--case", action="append", choices=sorted(CASES),
+                        help="a case to run (repeatable; default: all)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    logs = {case: run(case, args.duration) for case in ("adaptive", "pd")}
+    logs = {case: run(case, args.duration) for case in (args.case or CASES)}
     result = {case: summary(log) for case, log in logs.items()}
     (args.out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
     plot(logs, args.out)

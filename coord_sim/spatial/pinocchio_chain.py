@@ -48,13 +48,20 @@ class SpatialState:
 
 
 class PinocchioChain:
-    """m Pinocchio arms of the cell rigidly holding its box."""
+    """m Pinocchio arms of the cell rigidly holding its box; ``link_scale`` multiplies every
+    link's mass and rotational inertia (a nominal model with the links off, 1 = the URDF)."""
 
-    def __init__(self, cell: SpatialCell) -> None:
+    def __init__(self, cell: SpatialCell, link_scale: float = 1.0) -> None:
         self.cell = cell
         path = urdf_path(cell.urdf)
         self.arms = tuple(PinocchioArm(path, cell.tip, base, grasp, cell.gravity)
                           for base, grasp in zip(cell.bases, cell.grasps))
+        if link_scale != 1.0:
+            for arm in self.arms:
+                for j, inertia in enumerate(arm.model.inertias):
+                    arm.model.inertias[j] = arm.pin.Inertia(
+                        link_scale * inertia.mass, inertia.lever, link_scale * inertia.inertia)
+                arm.data = arm.model.createData()
         self.m, self.n = cell.m, self.arms[0].n
         self.points = np.array([g[:3, 3] for g in cell.grasps])
 

@@ -160,3 +160,12 @@ def test_plant_wrenches_carry_the_box_at_the_static_hold(chain: PinocchioChain) 
         np.testing.assert_allclose(W, np.r_[R.T @ F[:3], R.T @ F[3:]], atol=1e-12)
     # tool z points into the box along x: the weight is along a tool's x or y axis
     assert abs(plant.wrist_wrenches()[0, 2]) < 1e-5
+
+
+def test_link_scale_scales_the_arm_dynamics(chain: PinocchioChain) -> None:
+    """D and G are linear in the inertial parameters: scaling every link by 1.1 scales them."""
+    heavy = PinocchioChain(chain.cell, link_scale=1.1)
+    q, dq = RNG.normal(size=6), RNG.normal(size=6)
+    for a, b in zip(chain.arms, heavy.arms):
+        np.testing.assert_allclose(b.inertia(q), 1.1 * a.inertia(q), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(b.bias(q, dq), 1.1 * a.bias(q, dq), rtol=1e-12, atol=1e-12)

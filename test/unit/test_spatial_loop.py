@@ -1,7 +1,7 @@
 """The law of Section 4 in closed loop on the MuJoCo UR5 pair (coord_nn_control.spatial_loop):
-a short run of each case, the adaptive one tracking the 3-D box trajectory better than the law
+a short run of three cases: the adaptive one tracks the 3-D box trajectory better than the law
 without adaptation, with the internal force held at the squeeze and the torques inside the
-URDF's effort limits."""
+URDF's effort limits; the law with the exact Pinocchio model tracks best."""
 from __future__ import annotations
 
 import numpy as np
@@ -17,7 +17,7 @@ DURATION = 0.6
 
 @pytest.fixture(scope="module")
 def results() -> dict[str, dict[str, float]]:
-    out = {case: summary(run(case, DURATION), tail=0.2) for case in ("adaptive", "pd")}
+    out = {case: summary(run(case, DURATION), tail=0.2) for case in ("adaptive", "pd", "exact-model")}
     print("\n", out)
     return out
 
@@ -35,6 +35,11 @@ def test_adaptation_tracks_better(results) -> None:
     assert adaptive["tail_position_error_m"] < 0.5 * pd["tail_position_error_m"]
     assert adaptive["tail_position_error_m"] < 3e-3
     assert adaptive["max_torque_Nm"] < 150.0
+
+
+def test_the_exact_model_tracks_best(results) -> None:
+    exact = results["exact-model"]
+    assert exact["tail_position_error_m"] < results["adaptive"]["tail_position_error_m"]
 
 
 def test_internal_force_follows_the_squeeze(results) -> None:
