@@ -50,7 +50,8 @@ def pose_coordinates(T: np.ndarray) -> np.ndarray:
 
 
 def euler_rates(phi) -> np.ndarray:
-    """``E(phi)`` with ``omega = E phi'`` (world axes): columns ``Rz Ry e_x``, ``Rz e_y``, ``e_z``."""
+    """``E(phi)`` with ``omega = E phi'`` (world axes): columns ``Rz Ry e_x``, ``Rz e_y``,
+    ``e_z``."""
     _, p, y = phi
     cp, sp, cy, sy = np.cos(p), np.sin(p), np.cos(y), np.sin(y)
     return np.array([[cy * cp, -sy, 0.0], [sy * cp, cy, 0.0], [-sp, 0.0, 1.0]])

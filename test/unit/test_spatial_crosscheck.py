@@ -99,8 +99,8 @@ def comparison() -> Comparison:
           f"{np.ptp(c.x_o, axis=0).round(3)}, max weld violation {c.weld:.1e} m, closure "
           f"{c.closure:.1e}\n  max |position error| {c.position.max():.2e} m, angle "
           f"{c.angle.max():.2e} rad, |wrench error| {c.wrench[settled:].max():.2e} after "
-          f"{SETTLE} s ({c.wrench.max():.2e} overall); plant {c.plant_seconds / len(c.angle) * 1e3:.2f}"
-          f" ms per 1 ms hold")
+          f"{SETTLE} s ({c.wrench.max():.2e} overall); plant "
+          f"{c.plant_seconds / len(c.angle) * 1e3:.2f} ms per 1 ms hold")
     return c
 
 

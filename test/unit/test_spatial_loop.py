@@ -17,7 +17,8 @@ DURATION = 0.6
 
 @pytest.fixture(scope="module")
 def results() -> dict[str, dict[str, float]]:
-    out = {case: summary(run(case, DURATION), tail=0.2) for case in ("adaptive", "pd", "exact-model")}
+    out = {case: summary(run(case, DURATION), tail=0.2)
+           for case in ("adaptive", "pd", "exact-model")}
     print("\n", out)
     return out
 
