@@ -1,7 +1,7 @@
 """Spatial cell (docs/spatial.md): seconds per 1 ms hold of the MuJoCo UR5 pair
 (``MujocoPlant.step``: 10 RK4 substeps and ``mj_forward``) and per wrench read-out
 (``MujocoPlant.wrenches``), at the static-hold torque; and the real-time factor of the offline
-closed loop (``spatial_loop.run("adaptive")``, law and plant, 2 s; 0.5 s with ``--quick``).
+closed loop (``spatial_loop.run("adaptive-zero")``, law and plant, 2 s; 0.5 s with ``--quick``).
 """
 from __future__ import annotations
 
@@ -35,11 +35,11 @@ def run(quick: bool) -> list[Figure]:
     rtf = []
     for _ in range(1 if quick else 3):
         start = time.perf_counter()
-        run_loop("adaptive", duration)
+        run_loop("adaptive-zero", duration)
         rtf.append(duration / (time.perf_counter() - start))
     return [figure(f"{NAME}.plant_hold", "MujocoPlant.step (1 ms hold, 10 RK4 substeps)", "us",
                    r["hold"], 1e6),
             figure(f"{NAME}.wrenches", "  MujocoPlant.wrenches (weld rows of efc_force)", "us",
                    r["wrenches"], 1e6),
-            figure(f"{NAME}.loop_real_time_factor", "spatial_loop adaptive, law + plant", "x",
+            figure(f"{NAME}.loop_real_time_factor", "spatial_loop adaptive-zero, law + plant", "x",
                    rtf)]

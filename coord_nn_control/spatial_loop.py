@@ -31,13 +31,16 @@ from coord_sim.spatial import rigid_body
 from coord_sim.spatial.cell import Box, SpatialCell, ur5_pair
 
 
-#: The cases: how D^_M, C^_M, G^_M of (34) are obtained.
+#: The cases of Section 5 (as in the planar experiment): how D^_M, C^_M, G^_M of (34) arise.
 CASES = {
-    "adaptive": "RBF networks from zero weights, adaptation (35)-(37) on",
-    "pd": "the same law with the weights left at zero (K_D r_o, sliding, internal force)",
+    "adaptive": "RBF networks fitted to the nominal model, adaptation (35)-(37) on",
+    "non-adaptive": "the same networks with Gamma = 0",
     "exact-model": "the Pinocchio model of the cell (eqs 18-20) at the measured state",
-    "nominal-model": "the same model with the box 20 % light and the links 10 % heavy",
+    "nominal-model": "that model with the box 20 % light and the links 10 % heavy",
+    "pd-gravity": "K_D r_o, the sliding term and the nominal G_M only",
+    "adaptive-zero": "RBF networks from zero weights, adaptation on",
 }
+NOMINAL_BOX, NOMINAL_LINKS = 0.8, 1.1
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,45 @@ def families(x0, nodes: int = 200, variance: float = 1.0) -> tuple[RBFFamily, ..
             RBFFamily.from_box(lo, hi, nodes, 6, layout="sobol", variance=variance, seed=2))
 
 
+def nominal_chain(cell: SpatialCell):
+    """The nominal model: box mass times :data:`NOMINAL_BOX`, every link's mass and inertia
+    times :data:`NOMINAL_LINKS`."""
+    from coord_sim.spatial.pinocchio_chain import PinocchioChain
+
+    box = Box(NOMINAL_BOX * cell.box.mass, cell.box.half)
+    return PinocchioChain(replace(cell, box=box), link_scale=NOMINAL_LINKS)
+
+
+def fitted_weights(fams: tuple[RBFFamily, ...], model, traj: "BoxTrajectory",
+                   samples: int = 400) -> tuple[list[np.ndarray], list[float]]:
+    """Weights of the D, C, G families fitted (ridge least squares, ``rbf.fit_weights``) to
+    ``model``'s D_M, C_M, G_M over a box around the trajectory: its range of x_o and x_o'
+    widened by 5 cm / 0.1 rad and 5 cm/s / 0.1 rad/s; and each fit's relative RMS error on
+    50 validation points."""
+    from coord_nn_control.rbf import box_samples, fit_weights
+
+    path = np.array([traj(t)[:2] for t in np.linspace(0.0, 2 * np.pi / traj.omega, 41)])
+    margin = np.array([0.05] * 3 + [0.1] * 3)
+    lo = np.r_[path[:, 0].min(axis=0) - margin, path[:, 1].min(axis=0) - margin]
+    hi = np.r_[path[:, 0].max(axis=0) + margin, path[:, 1].max(axis=0) + margin]
+
+    def terms(z: np.ndarray):
+        x, dx = z[:6], (z[6:] if z.size == 12 else np.zeros(6))
+        return model.model(model.state(x, dx, model.joint_positions(x)))
+
+    targets = (lambda Z: np.array([terms(z).D_M for z in Z]),
+               lambda Z: np.array([terms(z).C_M for z in Z]),
+               lambda Z: np.array([terms(z).G_M for z in Z]))
+    weights, errors = [], []
+    for fam, target, seed in zip(fams, targets, (3, 4, 5)):
+        d = fam.dim
+        w, report = fit_weights(fam, target, box_samples(lo[:d], hi[:d], samples, seed),
+                                validation=50)
+        weights.append(w)
+        errors.append(report.val_rel_rms)
+    return weights, errors
+
+
 def squeeze_force(cell: SpatialCell, x_o: np.ndarray, force: float) -> np.ndarray:
     """``F_Id`` (6m,): each tool pushes ``force`` into the box along its own z axis."""
     R = rigid_body.rotation(x_o[3:])
@@ -105,12 +147,9 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         raise ValueError(f"case must be one of {sorted(CASES)}, got {case!r}")
     cell = cell or ur5_pair()
     chain = PinocchioChain(cell)
-    model = None
-    if case == "exact-model":
-        model = chain
-    elif case == "nominal-model":
-        box = Box(0.8 * cell.box.mass, cell.box.half)
-        model = PinocchioChain(replace(cell, box=box), link_scale=1.1)
+    model = {"exact-model": chain}.get(case)
+    if case in ("nominal-model", "pd-gravity", "adaptive", "non-adaptive"):
+        model = nominal_chain(cell)
     arms, points = chain.arms, chain.points
     x0 = np.array(cell.x_o0)
     plant = MujocoPlant(cell)
@@ -118,7 +157,10 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
     traj = BoxTrajectory(tuple(x0))
     fam_D, fam_C, fam_G = families(x0)
     W = [fam.zeros() for fam in (fam_D, fam_C, fam_G)]
-    adapt = case == "adaptive"
+    fit_errors = [0.0, 0.0, 0.0]
+    if case in ("adaptive", "non-adaptive"):
+        (W, fit_errors), model = fitted_weights((fam_D, fam_C, fam_G), model, traj), None
+    adapt = case in ("adaptive", "adaptive-zero")
     Lambda, K_D = np.array(gains.Lambda), np.array(gains.K_D)
     K_I = np.full(6 * cell.m, gains.K_I)
     xi = [np.empty(f.n_nodes) for f in (fam_D, fam_C, fam_G)]
@@ -145,6 +187,8 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         else:
             M = model.model(model.state(x, dx, q))
             est = [M.D_M, M.C_M, M.G_M]
+            if case == "pd-gravity":
+                est = [np.zeros((6, 6)), np.zeros((6, 6)), M.G_M]
         law.motion_force(est[0], est[1], est[2], sig, K_D, gains.k_s, gains.boundary_layer,
                          u_M)
         F_Id = squeeze_force(cell, x, gains.squeeze)
@@ -168,12 +212,13 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
             log[key].append(value)
     out = {k: np.array(v) for k, v in log.items()}
     out["seconds"] = np.array(time.perf_counter() - start)
+    out["fit_errors"] = np.array(fit_errors)
     return out
 
 
-def summary(log: dict[str, np.ndarray], tail: float = 2.0) -> dict[str, float]:
+def summary(log: dict[str, np.ndarray], tail: float = 2.0) -> dict[str, float | list[float]]:
     """Tail (last ``tail`` s) and overall position and orientation errors, internal force
-    error, wall time."""
+    error, largest torque, wall time and the networks' fit errors (0 when not fitted)."""
     e = log["x_od"] - log["x_o"]
     late = log["t"] >= log["t"][-1] - tail
     eF = log["F_Id"] - log["F_I"]
@@ -183,6 +228,7 @@ def summary(log: dict[str, np.ndarray], tail: float = 2.0) -> dict[str, float]:
             "tail_internal_force_error_N": float(np.abs(eF[late]).max()),
             "max_torque_Nm": float(np.abs(log["tau"]).max()),
             "wall_seconds": float(log["seconds"]),
+            "fit_validation_rel_rms_D_C_G": [float(v) for v in log["fit_errors"]],
             "duration_s": float(log["t"][-1] + 1e-3)}
 
 

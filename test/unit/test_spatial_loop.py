@@ -1,7 +1,7 @@
 """The law of Section 4 in closed loop on the MuJoCo UR5 pair (coord_nn_control.spatial_loop):
-a short run of three cases: the adaptive one tracks the 3-D box trajectory better than the law
-without adaptation, with the internal force held at the squeeze and the torques inside the
-URDF's effort limits; the law with the exact Pinocchio model tracks best."""
+a short run of three cases: adaptation from zero weights tracks the 3-D box trajectory better
+than PD with the nominal gravity, with the internal force held at the squeeze and the torques
+inside the URDF's effort limits; the law with the exact Pinocchio model tracks best."""
 from __future__ import annotations
 
 import numpy as np
@@ -18,7 +18,7 @@ DURATION = 0.6
 @pytest.fixture(scope="module")
 def results() -> dict[str, dict[str, float]]:
     out = {case: summary(run(case, DURATION), tail=0.2)
-           for case in ("adaptive", "pd", "exact-model")}
+           for case in ("adaptive-zero", "pd-gravity", "exact-model")}
     print("\n", out)
     return out
 
@@ -32,7 +32,7 @@ def test_trajectory_starts_at_rest() -> None:
 
 
 def test_adaptation_tracks_better(results) -> None:
-    adaptive, pd = results["adaptive"], results["pd"]
+    adaptive, pd = results["adaptive-zero"], results["pd-gravity"]
     assert adaptive["tail_position_error_m"] < 0.5 * pd["tail_position_error_m"]
     assert adaptive["tail_position_error_m"] < 3e-3
     assert adaptive["max_torque_Nm"] < 150.0
@@ -40,8 +40,8 @@ def test_adaptation_tracks_better(results) -> None:
 
 def test_the_exact_model_tracks_best(results) -> None:
     exact = results["exact-model"]
-    assert exact["tail_position_error_m"] < results["adaptive"]["tail_position_error_m"]
+    assert exact["tail_position_error_m"] < results["adaptive-zero"]["tail_position_error_m"]
 
 
 def test_internal_force_follows_the_squeeze(results) -> None:
-    assert results["adaptive"]["tail_internal_force_error_N"] < 2.0
+    assert results["adaptive-zero"]["tail_internal_force_error_N"] < 2.0
