@@ -200,6 +200,12 @@ class SourceWatch:
         return self.plant_mode == "lockstep"
 
     @property
+    def period(self) -> float | None:
+        """The watchdog's period (s): half the shorter timeout that is on (None: both off)."""
+        on = [t for t in (self.stale_timeout, self.fault_timeout) if t > 0]
+        return min(on) / 2 if on else None
+
+    @property
     def cycles(self) -> int:
         """Control periods from the first to the last measured instant (of every source)."""
         if self.first is None:
