@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coord_nn_control import law
 from coord_nn_control.rbf import FitReport, RBFFamily, box_samples, fit_weights
 from coord_sim.closed_chain import ClosedChain
 from msg_config.schema import ParamSet
@@ -115,57 +116,68 @@ class NetworkEstimator:
 
     def estimate(self, x, dx, q_ref, dq_ref, weights: Weights) -> Estimate:
         """Eqs (29)-(31) at checked float inputs: one activation vector per family and one
-        ``theta @ xi`` per matrix (the GL product of eq 4)."""
+        ``theta . xi`` per element (the GL product of eq 4), by :mod:`coord_nn_control.law`."""
         fam_D, fam_C, fam_G = self.families
         z, dz = (q_ref, dq_ref) if self.joint_inputs else (x, dx)
         xi_D = fam_D.xi(z)
         xi_C = fam_C.xi(np.concatenate((z, dz)))
         xi_G = xi_D if self.shared_xi else fam_G.xi(z)
-        return Estimate(weights.D @ xi_D, weights.C @ xi_C, weights.G @ xi_G, (xi_D, xi_C, xi_G))
+        n = weights.G.shape[0]
+        D, C, G = np.empty((n, n)), np.empty((n, n)), np.empty(n)
+        law.gl_matrix(weights.D, xi_D, D)
+        law.gl_matrix(weights.C, xi_C, C)
+        law.matvec(weights.G, xi_G, G)
+        return Estimate(D, C, G, (xi_D, xi_C, xi_G))
 
     def rates(self, est: Estimate, r, xr1, xr2, gammas) -> Weights:
         """Adaptive laws (35)-(37): ``theta_Dkj' = Gamma_D xi_D x_or''_j r_k``,
         ``theta_Ckj' = Gamma_C xi_C x_or'_j r_k``, ``theta_Gk' = Gamma_G xi_G r_k``."""
-        xi_D, xi_C, xi_G = est.xi
-        g_D, g_C, g_G = gammas
-        return Weights(g_D * RBFFamily.direction(xi_D, r, xr2),
-                       g_C * RBFFamily.direction(xi_C, r, xr1),
-                       g_G * RBFFamily.direction(xi_G, r))
+        (xi_D, xi_C, xi_G), (g_D, g_C, g_G) = est.xi, gammas
+        n = r.shape[0]
+        D, C = np.empty((n, n, xi_D.size)), np.empty((n, n, xi_C.size))
+        G = np.empty((n, xi_G.size))
+        law.weight_rates_matrix(g_D, r, xr2, xi_D, D)
+        law.weight_rates_matrix(g_C, r, xr1, xi_C, C)
+        law.weight_rates_vector(g_G, r, xi_G, G)
+        return Weights(D, C, G)
 
     def robust_rates(self, rates: Weights, r: np.ndarray, weights: Weights,
                      rob: Robustness) -> Weights | None:
-        """The paper's ``rates`` with the leakage of ``sigma`` / ``e_modification``; None in
-        the dead zone (no update). ``projection`` acts in :meth:`advance` instead."""
+        """The paper's ``rates`` with the leakage of ``sigma`` / ``e_modification``
+        (:func:`coord_nn_control.law.leak`); None in the dead zone (no update).
+        ``projection`` acts in :meth:`advance` instead."""
         if rob.kind == "dead_zone":
             return None if float(np.linalg.norm(r)) < rob.dead_zone else rates
         if rob.kind == "sigma":
-            leak = rob.sigma
+            rate = rob.sigma
         elif rob.kind == "e_modification":
-            leak = rob.e_gain * float(np.linalg.norm(r))
+            rate = rob.e_gain * float(np.linalg.norm(r))
         else:
             return rates
-        w0 = self.initial
-        return Weights(rates.D - leak * (weights.D - w0.D), rates.C - leak * (weights.C - w0.C),
-                       rates.G - leak * (weights.G - w0.G))
+        out = []
+        for v, w, w0 in zip(_families(rates), _families(weights), _families(self.initial)):
+            v = v.copy()
+            law.leak(w.ravel(), w0.ravel(), rate, v.ravel())
+            out.append(v)
+        return Weights(*out)
 
     def advance(self, weights: Weights, dt: float, rates: Weights,
                 rob: Robustness) -> tuple[Weights, bool]:
         """One Euler step of the adaptive laws and, with ``projection``, each family's
-        deviation from the initial weights scaled back to ``weight_bound``; returns the new
-        weights and whether the projection acted."""
+        deviation from the initial weights scaled back to ``weight_bound``
+        (:func:`coord_nn_control.law.project`); returns the new weights and whether the
+        projection acted."""
         new = weights.axpy(dt, rates)
         if rob.kind != "projection":
             return new, False
-        out, acted = [], False
-        for w, w0, bound in zip((new.D, new.C, new.G), (self.initial.D, self.initial.C,
-                                                        self.initial.G), rob.bound):
-            dev = w - w0
-            size = float(np.sqrt(np.sum(dev * dev)))
-            if size > bound:
-                w = w0 + dev * (bound / size)
-                acted = True
-            out.append(w)
-        return Weights(*out), acted
+        acted = False
+        for w, w0, bound in zip(_families(new), _families(self.initial), rob.bound):
+            acted |= law.project(w.ravel(), np.ascontiguousarray(w0).ravel(), bound)
+        return new, acted
+
+
+def _families(w: Weights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return w.D, w.C, w.G
 
 
 class ModelEstimator:

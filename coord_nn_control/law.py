@@ -242,3 +242,48 @@ def weight_step_vector(W, dt, gamma, r, xi, out) -> bool:
     for k in range(W.shape[0]):
         bad += _weight_row(W[k], dt, gamma, r[k], xi, out[k])
     return bad == 0
+
+
+@njit(cache=True)
+def weight_rates_matrix(gamma, r, v, xi, out) -> None:
+    """Rates (35) / (36) of a matrix family: ``theta_kj' = gamma r_o,k v_j xi`` with
+    ``v = x_or''`` (D) or ``x_or'`` (C)."""
+    for k in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            rv = r[k] * v[j]
+            for i in range(xi.shape[0]):
+                out[k, j, i] = gamma * (rv * xi[i])
+
+
+@njit(cache=True)
+def weight_rates_vector(gamma, r, xi, out) -> None:
+    """Rates (37) of a vector family: ``theta_k' = gamma r_o,k xi``."""
+    for k in range(out.shape[0]):
+        for i in range(xi.shape[0]):
+            out[k, i] = gamma * (r[k] * xi[i])
+
+
+@njit(cache=True)
+def leak(W, W0, rate, rates) -> None:
+    """The leakage of the sigma and e-modification remedies, in place:
+    ``rates -= rate (theta - theta0)`` (``W``, ``W0``, ``rates`` flat, one family)."""
+    for i in range(rates.shape[0]):
+        rates[i] = rates[i] - rate * (W[i] - W0[i])
+
+
+@njit(cache=True)
+def project(W, W0, bound) -> bool:
+    """The projection remedy, in place: the deviation ``theta - theta0`` of one family
+    (flat) scaled back onto the ball of radius ``bound`` (Frobenius norm); True if it
+    acted."""
+    acc = 0.0
+    for i in range(W.shape[0]):
+        d = W[i] - W0[i]
+        acc += d * d
+    size = math.sqrt(acc)
+    if not size > bound:
+        return False
+    scale = bound / size
+    for i in range(W.shape[0]):
+        W[i] = W0[i] + (W[i] - W0[i]) * scale
+    return True

@@ -33,6 +33,8 @@ from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.distance import cdist
 from scipy.stats import qmc
 
+from coord_nn_control import law
+
 __all__ = ["RBFInputError", "LAYOUTS", "CONVENTIONS", "PAPER_VARIANCE", "grid_axis_counts",
            "grid_centres", "qmc_centres", "centres", "box_samples", "RBFFamily", "FitReport",
            "fit_weights"]
@@ -254,11 +256,11 @@ class RBFFamily:
 
     def xi(self, z: np.ndarray) -> np.ndarray:
         """:meth:`activations` of one float input (d,) without input checks: the control
-        loop's fast path, for inputs its caller has checked."""
-        arg = self._b @ z
-        arg += self._a
-        arg -= self._inv_scale * (z @ z)
-        return np.exp(np.minimum(arg, 0.0, out=arg), out=arg)
+        loop's fast path, for inputs its caller has checked
+        (:func:`coord_nn_control.law.rbf_activations`)."""
+        xi = np.empty(self._centres.shape[0])
+        law.rbf_activations(self._b, self._a, self._inv_scale, z, xi)
+        return xi
 
     @staticmethod
     def direction(xi: np.ndarray, r: np.ndarray, v: np.ndarray | None = None) -> np.ndarray:

@@ -105,8 +105,7 @@ def tip_jacobian(lengths, q, J):
 @njit(cache=True)
 def grasp_maps(points, theta, pinv_T, P):
     """``(J_o^T)^+ = J_o (J_o^T J_o)^-1`` and ``P = I - (J_o^T)^+ J_o^T`` (eq 9) of the
-    stacked grasp Jacobians at object angle ``theta``
-    (:func:`coord_sim.closed_chain.grasp_maps`); False if J_o^T J_o is singular."""
+    stacked grasp Jacobians at object angle ``theta``; False if J_o^T J_o is singular."""
     m = points.shape[0]
     mn = 3 * m
     J = np.zeros((mn, 3))

@@ -37,11 +37,11 @@ from coord_nn_control.estimators import Weights
 from coord_nn_control.params import controller_params
 from coord_nn_control.safety import FaultKind, TorqueLimiter, condition_numbers, time_scale
 from coord_sim.arm import tip_jacobians
-from coord_sim.closed_chain import grasp_maps
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
 from msg_config.schema import ParameterError
+from numpy_grasp import grasp_maps
 
 SIM = sim_params()
 CHAIN = build_chain(SIM)
