@@ -35,13 +35,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from coord_nn_control import kernels, law
+from coord_nn_control import kernels, law, reference_clock
+from coord_nn_control.hold import HoldTarget, MeasuredState, safe_hold
 from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
                                          Weights, build_families, fit_summary, fit_to_model,
                                          input_boxes)
-from coord_nn_control.params import CONTROLLER_PARAMS, SHARED_NAMES
+from coord_nn_control.params import CONTROLLER_PARAMS, JOINTS, SHARED_NAMES, arm_count
 from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus, SafetyReport,
-                                     Supervisor, TorqueLimiter, condition_numbers, hold_force,
+                                     Supervisor, TorqueLimiter, condition_numbers,
                                      per_joint, time_scale)
 from coord_nn_control.reference_generator import (FeasibilityChecker, FeasibilityReport, Limits,
                                                    ReferenceGenerator,
@@ -141,22 +142,23 @@ class Gains:
         return _finite(*arrays) and self.robustness.finite()
 
     @classmethod
-    def from_params(cls, p: ParamSet, m: int, n: int) -> "Gains":
-        K_I = np.asarray(p.K_I, dtype=float)
-        if K_I.size not in (1, m * n):
-            raise ValueError(f"K_I: expected 1 or {m * n} values, got {K_I.size}")
-        F_Id = np.asarray(p.desired_internal_force, dtype=float)
-        if F_Id.size != m * n:
-            raise ValueError(f"desired_internal_force: expected {m * n} values, got {F_Id.size}")
-        return cls(np.asarray(p.K_D), np.asarray(p.Lambda), p.k_s, p.boundary_layer,
-                   np.broadcast_to(K_I, (m * n,)).copy(), p.internal_force_law,
-                   (p.gamma_D, p.gamma_C, p.gamma_G), p.adapt, F_Id.reshape(m, n),
-                   p.object_state_source == "measured",
-                   np.asarray(p.hold_K_p, dtype=float), np.asarray(p.hold_K_d, dtype=float),
-                   p.hold_joint_damping, p.hold_gravity == "initial",
-                   Robustness(p.adaptation_robustness, p.sigma, p.e_modification_gain,
-                              tuple(np.broadcast_to(np.asarray(p.weight_bound, dtype=float),
-                                                    (3,)).tolist()), p.dead_zone))
+    def from_params(cls, p: ParamSet) -> "Gains":
+        """The gains of the controller parameters ``p`` (their sizes are the table's rules:
+        :data:`~coord_nn_control.params.CONTROLLER_RULES`)."""
+        m, n = arm_count(p), JOINTS
+        return cls(
+            K_D=np.asarray(p.K_D), Lambda=np.asarray(p.Lambda), k_s=p.k_s,
+            boundary_layer=p.boundary_layer,
+            K_I=np.broadcast_to(np.asarray(p.K_I, dtype=float), (m * n,)).copy(),
+            law=p.internal_force_law, gammas=(p.gamma_D, p.gamma_C, p.gamma_G), adapt=p.adapt,
+            F_Id=np.asarray(p.desired_internal_force, dtype=float).reshape(m, n),
+            measured_object=p.object_state_source == "measured",
+            hold_K_p=np.asarray(p.hold_K_p, dtype=float),
+            hold_K_d=np.asarray(p.hold_K_d, dtype=float), hold_K_q=p.hold_joint_damping,
+            hold_initial=p.hold_gravity == "initial",
+            robustness=Robustness(p.adaptation_robustness, p.sigma, p.e_modification_gain,
+                                  tuple(np.broadcast_to(np.asarray(p.weight_bound, dtype=float),
+                                                        (3,)).tolist()), p.dead_zone))
 
 
 @dataclass(frozen=True)
@@ -171,32 +173,14 @@ class SafetyConfig:
     latch: bool
 
     @classmethod
-    def from_params(cls, p: ParamSet, m: int, n: int) -> "SafetyConfig":
-        if p.singular_hold > 0 and not p.singular_slowdown < p.singular_hold:
-            raise ValueError(f"singular_slowdown ({p.singular_slowdown}) must be below "
-                             f"singular_hold ({p.singular_hold})")
-        return cls(per_joint(p.torque_limit, m, n, "torque_limit"),
-                   per_joint(p.torque_rate_limit, m, n, "torque_rate_limit"),
-                   p.singular_slowdown, p.singular_hold, p.latch_faults)
-
-
-@dataclass(frozen=True)
-class _Pose:
-    """A usable measured state: joints q, q' (m, n), object pose and velocity (n,)."""
-
-    q: np.ndarray
-    dq: np.ndarray
-    x: np.ndarray
-    dx: np.ndarray
-
-
-@dataclass(frozen=True)
-class _HoldTarget:
-    """Where the hold holds: the last good pose and G^_M estimated there."""
-
-    q: np.ndarray
-    x: np.ndarray
-    G: np.ndarray
+    def from_params(cls, p: ParamSet) -> "SafetyConfig":
+        """The guards of the controller parameters ``p`` (the slowdown below the hold is the
+        table's rule)."""
+        m, n = arm_count(p), JOINTS
+        return cls(torque_limit=per_joint(p.torque_limit, m, n, "torque_limit"),
+                   torque_rate_limit=per_joint(p.torque_rate_limit, m, n, "torque_rate_limit"),
+                   singular_slowdown=p.singular_slowdown, singular_hold=p.singular_hold,
+                   latch=p.latch_faults)
 
 
 @dataclass
@@ -213,9 +197,9 @@ class ControllerState:
     t_last: float | None = None             # time of the last measurement with finite t
     lag: float = 0.0
     speed_prev: float = 1.0
-    last_state: _Pose | None = None
-    last_good: _HoldTarget | None = None
-    hold_target: _HoldTarget | None = None
+    last_state: MeasuredState | None = None
+    last_good: HoldTarget | None = None
+    hold_target: HoldTarget | None = None
     clock_pending: bool = True              # the first usable measurement sets the clock
     start_pending: bool = False             # the next tracking step starts from measured
     restart_clock: float | None = None      # the clock before a restarted source
@@ -267,13 +251,13 @@ class AdaptiveController:
         self.estimator = estimator
         self.kin = kinematics
         self.dt = float(dt)
-        self.gains = Gains.from_params(p, kinematics.m, kinematics.n)
+        self.gains = Gains.from_params(p)
         self.ref_arm = p.reference_arm - 1
         if not 0 <= self.ref_arm < kinematics.m:
             raise ValueError(f"reference_arm {p.reference_arm} is not one of the "
                              f"{kinematics.m} arms")
         self.state = ControllerState.initial(estimator, kinematics.m, kinematics.n)
-        self.safety = SafetyConfig.from_params(p, kinematics.m, kinematics.n)
+        self.safety = SafetyConfig.from_params(p)
         self.limiter = TorqueLimiter(self.safety.torque_limit, self.safety.torque_rate_limit,
                                      self.dt)
         self.faults = FaultMonitor()
@@ -317,14 +301,13 @@ class AdaptiveController:
         state (at t = nan the kernel returns at once)."""
         if self._kernel_args is not None:
             zeros, zero = np.zeros((self.kin.m, self.kin.n)), np.zeros(self.kin.n)
-            pending = self.state.clock_pending, self.state.start_pending
-            # (they wait for real input)
-            self.state.clock_pending = self.state.start_pending = False
+            state = self.state              # the clock and start wait for real input
+            self.state = replace(state, clock_pending=False, start_pending=False)
             try:
                 self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero,
                                                         zero)))
             finally:
-                self.state.clock_pending, self.state.start_pending = pending
+                self.state = state
 
     def set_params(self, **changes) -> None:
         """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes."""
@@ -332,7 +315,7 @@ class AdaptiveController:
         if bad:
             raise ValueError(f"{bad} cannot change while the controller runs")
         p = self.params.replace(**changes)
-        gains = Gains.from_params(p, self.kin.m, self.kin.n)
+        gains = Gains.from_params(p)
         reference = self._changed_reference(p, changes)
         self.gains, self.params, self.reference = gains, p, reference
 
@@ -380,7 +363,7 @@ class AdaptiveController:
         state (:meth:`ReferenceGenerator.start`: the measured pose and velocity, blended into
         the source within the limits), as after every hold."""
         self.faults.clear()
-        self.state.hold_target = None
+        self.state = replace(self.state, hold_target=None)
 
     def new_source(self, restarted: bool) -> None:
         """The measurements come from a new source (the old one was lost, e.g. a restarted
@@ -390,20 +373,18 @@ class AdaptiveController:
         ``reference_start`` and a trajectory, target or hold carries on in the new clock;
         the reference re-enters from the measured state unless the paper starts by its stamp.
         Latched faults stay."""
-        self.state.last_state = self.state.last_good = self.state.hold_target = None
-        if restarted:
-            if not self.state.clock_pending:
-                self.state.restart_clock = self.clock
-            self.state.t_last, self.state.lag, self.state.speed_prev = None, 0.0, 1.0
-            self.state.clock_pending, self.state.tracked = True, False
+        state = replace(self.state, last_state=None, last_good=None, hold_target=None)
+        self.state = reference_clock.restarted(state) if restarted else state
 
     # --- the reference (coord_nn_control.reference_generator, docs/reference.md) -----------
     @property
     def clock(self) -> float:
-        """The reference clock at the last measurement (0 before the clock began)."""
-        if self.state.clock_pending or self.state.t_last is None:
-            return 0.0 if self.state.restart_clock is None else self.state.restart_clock
-        return self.state.t_last - self.state.lag
+        """The reference clock at the last measurement (0 before the clock began;
+        :func:`coord_nn_control.reference_clock.clock`)."""
+        return reference_clock.clock(self.state)
+
+    def _begin_clock(self, t: float, x: np.ndarray) -> None:
+        self.state = reference_clock.begin(self.state, self.params, self.reference, t, x)
 
     def set_trajectory(self, times, poses, vels=None, accs=None) -> FeasibilityReport | None:
         """Follow waypoints: ``times`` in s from now (increasing, > 0), ``poses`` (k, 3), optional
@@ -442,32 +423,6 @@ class AdaptiveController:
             reached = bool(math.hypot(err[0], err[1]) <= tol_t and abs(err[2]) <= tol_r)
         return replace(st, started=self.state.tracked, target_reached=reached)
 
-    def _measured_start(self, t: float, x: np.ndarray) -> bool:
-        """Whether the reference starts from the measured state at a first measurement at
-        ``t`` with the object at ``x`` (``reference_start``; a non-paper source always does)."""
-        mode = self.params.reference_start
-        if self.reference.source != "paper" or mode == "measured":
-            return True
-        if mode == "stamp":
-            return False
-        x0 = self.reference.paper(0.0).x
-        tol_t, tol_r = self.params.reference_start_tolerance
-        return not (t == 0.0 and math.hypot(x[0] - x0[0], x[1] - x0[1]) <= tol_t
-                    and abs(x[2] - x0[2]) <= tol_r)
-
-    def _begin_clock(self, t: float, x: np.ndarray) -> None:
-        """At the first usable measurement (finite ``t``, object pose ``x``): the reference
-        clock starts by ``reference_start`` (measured: 0 now, and the reference starts from
-        the measured state at the next tracking step)."""
-        self.state.clock_pending = False
-        measured = self._measured_start(t, x)
-        if self.state.restart_clock is not None:   # a restarted source: on in the new clock
-            self.reference.shift((0.0 if measured else t) - self.state.restart_clock)
-            self.state.restart_clock = None
-        if measured:
-            self.state.lag = t
-            self.state.start_pending = True
-
     def check_run(self, x0, dx0, duration: float, schedule=(),
                   start: bool = True) -> FeasibilityReport | None:
         """Check the whole desired path of a run from ``x0, dx0`` at t = 0 over ``duration``
@@ -479,7 +434,7 @@ class AdaptiveController:
         evaluates the law at the clock t directly)."""
         gen = copy.copy(self.reference)
         x0, dx0 = np.asarray(x0, dtype=float), np.asarray(dx0, dtype=float)
-        if start and self._measured_start(0.0, x0):
+        if start and reference_clock.measured_start(self.params, gen, 0.0, x0):
             gen.start(0.0, x0, dx0)
         for item in sorted(schedule, key=lambda i: i.at):
             item.apply(gen, max(math.ceil(item.at / self.dt - 1e-9) - 1, 0) * self.dt)
@@ -503,7 +458,8 @@ class AdaptiveController:
                 raise ValueError(f"weights {name}: shape {np.shape(w)}, expected {w0.shape}")
             if not np.isfinite(w).all():
                 raise ValueError(f"weights {name}: non-finite values")
-        self.state.weights = Weights(*(np.array(getattr(weights, k), dtype=float) for k in "DCG"))
+        self.state = replace(self.state, weights=Weights(
+            *(np.array(getattr(weights, k), dtype=float) for k in "DCG")))
 
     # --- the law --------------------------------------------------------------------------
     def _parse(self, meas: Measurement) -> dict[str, np.ndarray]:
@@ -568,7 +524,7 @@ class AdaptiveController:
         u_M, G, rx, rdx, rddx, e, de, r, xr1, xr2 = vectors
         tau, F_Ic, F_I, e_I = arms
         est = Estimate(D, C, G, (xi_D, xi_C, xi_D if xi_G.size == 0 else xi_G))
-        state = _Pose(f["q"], f["dq"], f["x_o"], f["dx_o"])
+        state = MeasuredState(f["q"], f["dq"], f["x_o"], f["dx_o"])
         self.state.last_state = state
         self._commit_tracking(state, F_Ic, G)
         faults: list[Fault] = []
@@ -630,11 +586,11 @@ class AdaptiveController:
         self.state.weights = new
         return "on", projected
 
-    def _commit_tracking(self, state: _Pose, F_Ic: np.ndarray, G: np.ndarray) -> None:
+    def _commit_tracking(self, state: MeasuredState, F_Ic: np.ndarray, G: np.ndarray) -> None:
         """Remember a tracking step: the internal-force filter state and the pose (with G^_M)
         a later hold holds at."""
         self.state.F_Ic_prev = F_Ic
-        self.state.last_good = _HoldTarget(state.q.copy(), state.x.copy(), G.copy())
+        self.state.last_good = HoldTarget(state.q.copy(), state.x.copy(), G.copy())
         self.state.hold_target = None
         self.state.start_pending, self.state.tracked, self.state.x_tracked = False, True, state.x
 
@@ -653,10 +609,11 @@ class AdaptiveController:
         holds instead)."""
         J_e = tip_jacobians(self.kin.lengths, q)
         self.kin.check_singular(J_e)
-        return self._torque(J_e, pinv_T, u_M, F_Ic)
+        return self.joint_torque(J_e, pinv_T, u_M, F_Ic)
 
     @staticmethod
-    def _torque(J_e: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
+    def joint_torque(J_e: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
+        """Torque (32) at tip Jacobians ``J_e`` (:func:`coord_nn_control.law.joint_torque`)."""
         tau = np.empty(F_Ic.shape)
         law.joint_torque(J_e, pinv_T, u_M, np.ascontiguousarray(F_Ic), tau)
         return tau
@@ -731,13 +688,13 @@ class AdaptiveController:
         if "q" not in bad and "dq" not in bad:
             if g.measured_object:
                 if "x_o" not in bad and "dx_o" not in bad:
-                    state = _Pose(q, dq, f["x_o"], f["dx_o"])
+                    state = MeasuredState(q, dq, f["x_o"], f["dx_o"])
             else:
                 try:
                     x, dx = kin.object_state_from_arm(self.ref_arm, q[self.ref_arm],
                                                       dq[self.ref_arm])
                     if _finite(x, dx):
-                        state = _Pose(q, dq, x, dx)
+                        state = MeasuredState(q, dq, x, dx)
                     else:
                         faults.append(Fault(FaultKind.INVALID_STATE, t_f, "the object state "
                                             "from the joints is non-finite"))
@@ -807,7 +764,7 @@ class AdaptiveController:
             return math.inf
         return float(condition_numbers(tip_jacobians(self.kin.lengths, q))[0].max())
 
-    def _track(self, t_ref: float, t_f: float, state: _Pose, F_e, J_e, speed: float,
+    def _track(self, t_ref: float, t_f: float, state: MeasuredState, F_e, J_e, speed: float,
                dspeed: float):
         """The control law at a usable state: the output's parts (with the weight rates) or
         the fault that stops it."""
@@ -822,7 +779,7 @@ class AdaptiveController:
         pinv_T, P = self.grasp_maps(state.x)
         F_I = (P @ F_e.ravel()).reshape(F_e.shape)
         F_Ic, e_I = self.internal_force_command(P, F_I)
-        tau = self._torque(J_e, pinv_T, u_M, F_Ic)
+        tau = self.joint_torque(J_e, pinv_T, u_M, F_Ic)
         if not _finite(tau, u_M, F_Ic, est.G, ref.x, ref.dx, ref.ddx):
             # one check on the fast path; the cause is looked for only when it fails (a
             # non-finite weight always shows here: every activation is positive)
@@ -838,80 +795,11 @@ class AdaptiveController:
         return dict(tau=tau, u_M=u_M, F_Ic=F_Ic, x=state.x, dx=state.dx, ref=ref, e=e, de=de,
                     r=r, F_I=F_I, e_I=e_I, estimate=est, rates=rates), None
 
-    def _hold_gravity(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
-        """G^_M at joints ``q`` and pose ``x`` (at rest), from the weights ``hold_gravity``
-        names (the initial ones unless they are zero) and, if they fail, from the other
-        (e.g. corrupted current weights), else zero."""
-        n, init = self.kin.n, self.estimator.initial
-        if init is None:                                   # a model estimator: no weights
-            candidates = [self.state.weights]
-        else:
-            initial_first = self.gains.hold_initial and init.norm() > 0
-            order = (init, self.state.weights) if initial_first else (self.state.weights, init)
-            candidates = [w for w in order if _finite(w.D, w.C, w.G)]
-        for w in candidates:
-            try:
-                G = self.estimator.estimate(x, np.zeros(n), q[self.ref_arm], np.zeros(n), w).G
-            except (CoordSimError, np.linalg.LinAlgError):
-                continue
-            if _finite(G):
-                return G
-        return np.zeros(n)
-
-    def _hold(self, state: _Pose | None, F_e, faults: list, t_f: float) -> dict:
-        """The safe hold's parts: ``u_M = G^_M(x_hold) + K_hold_p (x_hold - x) - K_hold_d x'``,
-        ``F_Ic = F_Id``, the torque by (32) minus the joint damping ``K_hold_q q'``.
-
-        ``x_hold`` is the pose of the last tracking step (fixed while the hold lasts; the
-        current pose if there was none) with G^_M estimated there from the weights
-        ``hold_gravity`` names (:meth:`_hold_gravity`). ``x, x'`` is the current
-        state if usable, else the last usable measured state at rest (x' = 0: no damping from
-        a velocity that is not known), so the hold is then gravity compensation at the last
-        good pose. With no usable state ever, the torque is zero.
-
-        The joint damping is not in the object-space formula: near a singularity the arms'
-        inertia seen from the object grows like 1/sigma_min^2 and K_hold_d x' cannot stop them
-        (measured: the hold drifted into the singular configuration), while ``K_hold_q q'``
-        grows with it (q' = J_e^-1 J_o x_o')."""
-        g, n, m = self.gains, self.kin.n, self.kin.m
-        zero = np.zeros((m, n))
-        # tracking resumes with the reference from the measured state
-        self.state.start_pending = True
-        current = state or (None if self.state.last_state is None else _Pose(
-            self.state.last_state.q, np.zeros((m, n)), self.state.last_state.x, np.zeros(n)))
-        if self.state.hold_target is None:
-            good = self.state.last_good
-            if good is not None and not g.hold_initial:
-                self.state.hold_target = good                   # G^_M of the last tracking step
-            elif good is not None or current is not None:
-                at = good or current
-                self.state.hold_target = _HoldTarget(at.q.copy(), at.x.copy(),
-                                                self._hold_gravity(at.q, at.x))
-        target = self.state.hold_target
-        if target is None or current is None:
-            faults.append(Fault(FaultKind.NO_HOLD_POSE, t_f,
-                                "no usable state to hold at: zero torque"))
-            x = np.zeros(n) if current is None else current.x
-            return dict(tau=zero, u_M=np.zeros(n), F_Ic=zero, x=x, dx=np.zeros(n),
-                        ref=Reference(x, np.zeros(n), np.zeros(n)), e=np.zeros(n),
-                        de=np.zeros(n), r=np.zeros(n), F_I=zero, e_I=zero,
-                        estimate=Estimate(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n)))
-        x, dx = current.x, current.dx
-        u_M = hold_force(target.G, target.x, x, dx, g.hold_K_p, g.hold_K_d)
-        pinv_T, P = self.grasp_maps(x)
-        F_Id = P @ g.F_Id.ravel()
-        F_Ic = (F_Id if _finite(F_Id) else np.zeros(m * n)).reshape(m, n)
-        tau = self._torque(tip_jacobians(self.kin.lengths, current.q), pinv_T, u_M, F_Ic)
-        tau = tau - np.where(np.isfinite(g.hold_K_q), g.hold_K_q, 0.0) * current.dq
-        if not _finite(tau):
-            tau = zero
-        self.state.F_Ic_prev = F_Ic
-        F_I = (P @ F_e.ravel()).reshape(m, n) if F_e is not None else zero
-        e = target.x - x
-        return dict(tau=tau, u_M=u_M, F_Ic=F_Ic, x=x, dx=dx,
-                    ref=Reference(target.x, np.zeros(n), np.zeros(n)), e=e, de=-dx, r=-dx,
-                    F_I=F_I, e_I=F_Ic - F_I,
-                    estimate=Estimate(np.zeros((n, n)), np.zeros((n, n)), target.G))
+    def _hold(self, state: MeasuredState | None, F_e, faults: list, t_f: float) -> dict:
+        """The safe hold's parts (:func:`coord_nn_control.hold.safe_hold`); the state it
+        returns replaces the controller's."""
+        parts, self.state = safe_hold(self, state, F_e, faults, t_f)
+        return parts
 
     def _finish(self, parts: dict, t_f: float, elapsed: float, speed: float, kappa: float,
                 faults: tuple, holding: bool, adaptation: str, projected: bool,
@@ -921,10 +809,7 @@ class AdaptiveController:
         if holding and not _finite(tau):             # cannot happen; the last line of defence
             tau = np.zeros_like(tau)
         tau, rate_limited, clamped = self.limiter.apply(tau)
-        if speed != 1.0:
-            # the reference clock ran at s (0: stopped)
-            self.state.lag += (1.0 - speed) * elapsed
-        self.state.speed_prev = speed
+        self.state = reference_clock.advanced(self.state, speed, elapsed)   # ran at s
         report = SafetyReport(holding, faults, self.faults.latched, speed, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
         return ControlOutput(tau, parts["u_M"], parts["F_Ic"], parts["x"], parts["dx"],

@@ -78,11 +78,10 @@ def check_duration(duration: Any, time_step: float, what: str = "duration") -> f
 def check_controller(p: ParamSet, sim: ParamSet, label: str = "controller") -> None:
     """What :func:`~coord_nn_control.controller.build_controller` would refuse, found without
     fitting: shapes per arm, the guards, the nominal model's inertias, the fit's budget."""
-    from coord_nn_control.controller import Gains, SafetyConfig
+    from coord_nn_control.controller import SafetyConfig
     m = len(sim.arm_bases) // 2
     try:
-        Gains.from_params(p, m, 3)
-        SafetyConfig.from_params(p, m, 3)
+        SafetyConfig.from_params(p)
         if p.estimator != "gravity" or p.initial_weights == "nominal":
             check_paper_p(per_arm(p, "nominal_p", 9, m), "nominal_p")
     except (ValueError, CoordSimError) as exc:

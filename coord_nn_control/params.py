@@ -24,9 +24,14 @@ SHARED_PARAMS = tuple(p for p in SIM_PARAMS if p.name in SHARED_NAMES)
 JOINTS = 3
 
 
+def arm_count(values: Mapping[str, Any]) -> int:
+    """m, the number of arms of ``arm_bases`` (x, y of each base)."""
+    return len(values["arm_bases"]) // 2
+
+
 def _internal_components(values: Mapping[str, Any]) -> int:
     """m*n, the number of internal-force components, for the arms of ``arm_bases``."""
-    return JOINTS * (len(values["arm_bases"]) // 2)
+    return JOINTS * arm_count(values)
 
 
 def _singular_order(v: Mapping[str, Any]) -> str | None:
