@@ -26,9 +26,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest
 
-# The benchmark suite (minutes; not part of `make test`): table on stdout, JSON in results/.
+# The benchmark suite (minutes; not part of `make test`): table on stdout, JSON in results/,
+# the machine, date and table in docs/benchmarks.md.
 bench: $(STAMP)
-	$(PY) -m benchmarks --out results/bench.json
+	$(PY) -m benchmarks --out results/bench.json --docs docs/benchmarks.md
 
 clean:
 	rm -rf $(VENV) results build install log

@@ -1,10 +1,12 @@
 """Run the benchmark suite, print a table and write JSON.
 
-    python -m benchmarks [--quick] [--out FILE] [--only NAME ...]
+    python -m benchmarks [--quick] [--out FILE] [--only NAME ...] [--docs PAGE]
 
 ``--quick`` runs every benchmark shorter (fewer sizes and repeats, shorter runs) and writes
 to ``results/bench-quick.json`` unless ``--out`` says otherwise; the full suite (``make
-bench``) writes ``results/bench.json``.
+bench``) writes ``results/bench.json``. ``--docs`` writes the run's machine, date and table
+into the generated section of that page (``make bench``: docs/benchmarks.md;
+:mod:`benchmarks.markdown`).
 """
 from __future__ import annotations
 
@@ -117,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                     "results/bench-quick.json with --quick)")
     ap.add_argument("--only", nargs="+", choices=MODULES, metavar="NAME",
                     help=f"run only these benchmarks: {', '.join(MODULES)}")
+    ap.add_argument("--docs", type=Path, metavar="PAGE",
+                    help="write the measured section of this page (docs/benchmarks.md)")
     args = ap.parse_args(argv)
     out = args.out or Path("results/bench-quick.json" if args.quick else "results/bench.json")
     names = [n for n in MODULES if not args.only or n in args.only]
@@ -156,8 +160,12 @@ def main(argv: list[str] | None = None) -> int:
         for t in report["targets"]:
             print(f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: "
                   f"{fmt(t['median'])} {t['unit']}")
+    if args.docs is not None:
+        from benchmarks.markdown import update_docs
+        update_docs(args.docs, report)
     print(f"\n{len(figures)} figures from {len(names)} benchmark(s) in "
-          f"{report['elapsed_s']:.0f} s; JSON: {out}")
+          f"{report['elapsed_s']:.0f} s; JSON: {out}"
+          + (f"; Markdown: {args.docs}" if args.docs is not None else ""))
     return 1 if failed else 0
 
 
