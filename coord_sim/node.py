@@ -1,26 +1,18 @@
 """The simulator node: the closed chain of :mod:`coord_sim` behind the topics of
-:mod:`msg_config.topics`. The numbers come from coord_sim, the decisions from
-:mod:`coord_sim.run`, :mod:`coord_sim.authority` and :mod:`coord_sim.commands`; this module
-creates the publishers, subscriptions and timers and forwards to them.
+:mod:`msg_config.topics` (docs/ros_graph.md, "The simulator node"). The numbers come from
+coord_sim, the decisions from :mod:`coord_sim.run`, :mod:`coord_sim.authority` and
+:mod:`coord_sim.commands`; this module creates the publishers, subscriptions and timers and
+forwards to them.
 
-State k (time ``k * time_step``, every message stamped with it) is published as ``/clock``,
-``object/pose``, ``object/twist``, ``armI/wrench``, every ``marker_period`` steps
-``markers``, and last ``joint_states``; its wrenches and joint efforts are those under the
-torque held over the step that ended in it (zero for state 0). Torques arrive per arm on
-``armI/effort_controller/commands``; malformed ones are rejected, only ``command_authority``
-may command, and what is applied passes the actuators' own limits (:mod:`coord_sim.limits`).
-Events go to ``simulator/status`` as JSON with the counters; the first, ``configured``, names
-the mode, rate and time step. The state topics offer a QoS deadline (``state_deadline``) and
-a liveliness lease (``liveliness_lease``); the topic and joint names and the frame are the
-``INTERFACE_PARAMS`` of :mod:`msg_config.node_params`.
-
-Modes (parameter ``mode``): ``lockstep`` publishes state 0 when
-:class:`~coord_sim.run.LockstepStart` says so and state k+1 once every arm answered state k
-(:func:`~coord_sim.run.lockstep_torque`), as fast as the graph allows; ``realtime`` advances
-one step per tick of a steady-clock timer at ``rate`` Hz (:class:`~coord_sim.run.RealtimeTick`).
-The run ends after ``round(duration / time_step)`` steps with a ``done`` event, or earlier
-with an ``error`` event when the physics fails; ``done`` is then true and :func:`main` exits.
-Invalid parameters make the constructor raise :class:`~msg_config.schema.ParameterError`.
+State k (time ``k * time_step``, every message stamped with it) goes out as ``/clock``, the
+object pose and twist, the arms' wrenches, every ``marker_period`` steps the markers, and last
+``joint_states`` (with the torque held over the step that ended in it). Only
+``command_authority`` may command; what is applied passes the actuators' own limits
+(:mod:`coord_sim.limits`). Events go to ``simulator/status``, the first (``configured``)
+naming the mode. ``lockstep`` steps once every arm answered the last state; ``realtime`` once
+per tick of a steady-clock timer at ``rate`` Hz. The run ends after ``round(duration /
+time_step)`` steps (``done``) or at a physics error (``error``); invalid parameters make the
+constructor raise :class:`~msg_config.schema.ParameterError`.
 """
 from __future__ import annotations
 
@@ -40,8 +32,8 @@ from coord_sim.commands import LockstepAnswers
 from coord_sim.hold import hold_torque
 from coord_sim.params import SIM_PARAMS
 from coord_sim.run import (Counters, Event, LockstepStart, RealtimeTick, StartGraph,
-                           lockstep_offer, lockstep_torque, marker_points, physics_step, rejected,
-                           setup_run, state_events, verdict_event)
+                           configured_event, lockstep_offer, lockstep_torque, marker_points,
+                           physics_step, rejected, setup_run, state_events, verdict_event)
 from msg_config import topics as T
 from msg_config.node_params import INTERFACE_PARAMS, SIMULATOR_NODE_PARAMS
 from msg_config.node_main import ConfiguredNode, run_node
@@ -108,10 +100,7 @@ class SimulatorNode(ConfiguredNode):
             raise ParameterError(f"invalid topic name: {exc}") from None
         self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.OFFERED_QOS)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
-        self._emit(Event("configured", f"{s.mode} simulator of {m} arms, time step {self.dt} s, "
-                         f"commanded by {authority}", fields=dict(
-                             mode=s.mode, rate=s.rate, time_step=self.dt, steps=self.steps,
-                             authority=authority)))
+        self._emit(configured_event(run, s, self.dt))
         try:
             self.command_subscriptions = [self.create_subscription(
                 T.COMMAND_TYPE, topic, lambda msg, i=i: self._on_command(i, msg),

@@ -124,6 +124,14 @@ def physics_step(run: RunSetup, state: ChainState, tau: np.ndarray, step: int, d
                                                    f"{step * dt:.6g} s: {exc}", "error")]
 
 
+def configured_event(run: RunSetup, settings: ParamSet, dt: float) -> Event:
+    """The first event of a run: the mode, rate, time step, length and authority."""
+    return Event("configured", f"{settings.mode} simulator of {run.chain.m} arms, time step "
+                 f"{dt} s, commanded by {run.authority}", fields=dict(
+                     mode=settings.mode, rate=settings.rate, time_step=dt, steps=run.steps,
+                     authority=run.authority))
+
+
 def state_events(step: int, run: RunSetup, mode: str, dt: float) -> list[Event]:
     """What publishing state ``step`` reports: ``started`` (state 0), ``done`` (the last)."""
     events = [Event("started", f"{mode} run of {run.steps} steps of {dt} s with "
