@@ -36,19 +36,19 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from coord_nn_control import kernels, law, reference_clock
-from coord_nn_control.hold import HoldTarget, MeasuredState, safe_hold
 from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
                                          Weights, build_families, fit_summary, fit_to_model,
                                          input_boxes)
+from coord_nn_control.hold import HoldTarget, MeasuredState, safe_hold
 from coord_nn_control.params import CONTROLLER_PARAMS, JOINTS, SHARED_NAMES, arm_count
 from coord_nn_control.safety import (Fault, FaultKind, FaultMonitor, FaultStatus, SafetyReport,
                                      Supervisor, TorqueLimiter, condition_numbers,
                                      per_joint, time_scale)
-from coord_nn_control.reference_generator import (FeasibilityChecker, FeasibilityReport, Limits,
-                                                   ReferenceGenerator,
+from coord_nn_control.reference_generator import (FeasibilityReport,
                                                    ReferenceRejected,  # noqa: F401 (for callers)
                                                    ReferenceStatus, sample_times)
-from coord_nn_control.trajectory import Reference, SinusoidTrajectory
+from coord_nn_control.reference_params import build_reference, changed_reference
+from coord_nn_control.trajectory import Reference
 from coord_sim.arm import tip_jacobians
 from coord_sim.closed_chain import ClosedChain
 from coord_sim.kernels import grasp_maps
@@ -220,25 +220,6 @@ def _finite(*arrays) -> bool:
     return bool(np.isfinite(np.concatenate([a.ravel() for a in arrays])).all())
 
 
-def paper_trajectory(p: ParamSet) -> SinusoidTrajectory:
-    """The sinusoid of the ``trajectory_*`` parameters."""
-    return SinusoidTrajectory(*(np.asarray(v, dtype=float) for v in (
-        p.trajectory_offset, p.trajectory_amplitude, p.trajectory_omega, p.trajectory_phase)))
-
-
-def reference_limits(p: ParamSet) -> Limits:
-    """The reference's speed and acceleration limits of ``p``."""
-    return Limits(tuple(p.reference_velocity_limit), tuple(p.reference_acceleration_limit))
-
-
-def build_reference(p: ParamSet, kinematics: ClosedChain) -> ReferenceGenerator:
-    """The reference generator of parameters ``p`` with its feasibility checker."""
-    limits = reference_limits(p)
-    checker = FeasibilityChecker.of_chain(kinematics, p.reach_margin, p.singular_slowdown,
-                                          limits, (p.box_lower, p.box_upper), p.velocity_box)
-    return ReferenceGenerator(paper_trajectory(p), limits, checker, p.reference_source)
-
-
 class AdaptiveController:
     """The controller of Section 4 around an estimator of D_M, C_M, G_M.
 
@@ -316,35 +297,10 @@ class AdaptiveController:
             raise ValueError(f"{bad} cannot change while the controller runs")
         p = self.params.replace(**changes)
         gains = Gains.from_params(p)
-        reference = self._changed_reference(p, changes)
+        reference = changed_reference(self.reference, p, changes, self.clock,
+                                      not self.state.clock_pending
+                                      or self.state.restart_clock is not None)
         self.gains, self.params, self.reference = gains, p, reference
-
-    def _changed_reference(self, p: ParamSet, changes: dict) -> ReferenceGenerator:
-        """The reference generator after ``changes`` (a copy; the current one untouched if
-        the change is rejected): new limits, a new paper sinusoid (bumpless: blended from the
-        reference's state when paper is active, checked), a new source."""
-        gen = self.reference
-        if not any(k.startswith(("trajectory_", "reference_")) for k in changes):
-            return gen
-        gen = copy.copy(gen)
-        tau = self.clock
-        if "reference_velocity_limit" in changes or "reference_acceleration_limit" in changes:
-            gen.limits = reference_limits(p)
-            if gen.checker is not None:
-                gen.checker = copy.copy(gen.checker)
-                gen.checker.limits = gen.limits
-        if any(k.startswith("trajectory_") for k in changes):
-            if self.state.clock_pending and self.state.restart_clock is None:     # not started yet
-                gen.replace_paper(paper_trajectory(p))
-            else:
-                gen.use_paper(tau, paper_trajectory(p))
-        if "reference_source" in changes:
-            gen._initial = (gen._initial[0], p.reference_source)
-        if changes.get("reference_source") == "hold":
-            gen.hold(tau)
-        elif changes.get("reference_source") == "paper" and gen.source != "paper":
-            gen.use_paper(tau)
-        return gen
 
     def reset(self) -> None:
         """Weights back to their initial values; the internal-force filter, the torque-rate
