@@ -46,7 +46,8 @@ class ControllerNode(ConfiguredNode):
     steps answered), ``dropped`` (Counter of dropped inputs by reason), ``holds``,
     ``qos_events``, ``checkpoints`` (Counters), ``last_output``, ``pairing``, ``gate``,
     ``watch``, ``writer``, ``reference`` (the :mod:`~coord_nn_control.node_logic` objects);
-    ``state_subscriptions``, ``watchdog_timer``."""
+    ``state_subscriptions``, ``watchdog_timer``, ``counters()`` (the fields of every status
+    event)."""
 
     steps = property(lambda self: self.counts.steps)
     dropped = property(lambda self: self.counts.dropped)
@@ -77,8 +78,10 @@ class ControllerNode(ConfiguredNode):
         self.interface = names = T.interface(declare_table(self, INTERFACE_PARAMS), self._m,
                                              self._n)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.pairing = MeasurementPairing(self._required, self._topic, s.max_future_stamp * 1e9,
-                                          s.max_measurement_age * 1e9, self._warn_drop)
+        self.pairing = MeasurementPairing(
+            lambda: required_keys(self._m, self.controller.gains.measured_object),
+            lambda key: topic_of(names, key), s.max_future_stamp * 1e9,
+            s.max_measurement_age * 1e9, self._warn_drop)
         self.counts = NodeCounts(self.pairing.dropped)
         self.writer = CheckpointWriter(checkpoint.save, s.checkpoint_period, self.checkpoints,
                                        lambda exc: self.get_logger().error(
@@ -87,7 +90,8 @@ class ControllerNode(ConfiguredNode):
         self.session = NodeSession(self.controller, s, self.pairing, self.writer, self.counts,
                                    self._publish, self._send, lambda: self._match_timer.cancel(),
                                    lambda: self._match_timer.reset())
-        self._status = StatusReporter(self, T.CONTROLLER_STATUS, self.session.counters)
+        self.counters = self.session.counters       # what every status event carries
+        self._status = StatusReporter(self, T.CONTROLLER_STATUS, self.counters)
         self._send(node_services.start_checkpoints(s, self.controller, self.checkpoints))
         qos = T.state_qos(s.state_deadline, s.liveliness_lease)
 
@@ -140,10 +144,6 @@ class ControllerNode(ConfiguredNode):
             self.counts, self.watch)), clock=self._steady)
         self.get_logger().info(f"ready: {self._m} arms, estimator {params.estimator}")
 
-    def counters(self) -> dict:
-        """What every status event carries."""
-        return self.session.counters()
-
     def _send(self, *reports: Report | None) -> None:
         for r in reports:
             if r is not None:
@@ -157,12 +157,6 @@ class ControllerNode(ConfiguredNode):
         self.get_logger().warning(f"dropped input ({reason}): {text} [{sum(self.dropped.values())}"
                                   f" dropped so far]", throttle_duration_sec=1.0)
 
-    def _required(self) -> set:
-        return required_keys(self._m, self.controller.gains.measured_object)
-
-    def _topic(self, key) -> str:
-        return topic_of(self.interface, key)
-
     def _convert(self, key, msg):
         """A message's arrays; NaN and infinity pass (the core holds on them in this cycle and
         reports the fault); a foreign frame or malformed structure is Dropped."""
@@ -170,7 +164,7 @@ class ControllerNode(ConfiguredNode):
             if key == "joints":
                 return T.joint_state_arrays(msg, self.interface.joint_names, finite=False,
                                             fields=("position", "velocity"))
-            T.check_frame(msg, self.interface.world_frame, self._topic(key))
+            T.check_frame(msg, self.interface.world_frame, self.pairing.name(key))
         except T.MessageError as exc:
             raise Dropped("frame" if key != "joints" else "malformed", str(exc)) from None
         try:
