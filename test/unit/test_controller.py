@@ -9,7 +9,7 @@ from coord_nn_control.estimators import NetworkEstimator, Weights
 from coord_nn_control.params import controller_params
 from coord_nn_control.rbf import RBFFamily
 from coord_sim.params import build_chain, sim_params
-from numpy_grasp import grasp_maps
+from coord_sim.closed_chain import grasp_maps
 
 X0 = np.array([-0.30, 0.55, -0.06])
 

@@ -10,7 +10,7 @@ from coord_nn_control.controller import build_controller
 from coord_nn_control.law import internal_force_solve
 from coord_nn_control.params import controller_params
 from coord_sim.params import build_chain, sim_params
-from numpy_grasp import grasp_maps
+from coord_sim.closed_chain import grasp_maps
 
 SIM = sim_params()
 CHAIN = build_chain(SIM)

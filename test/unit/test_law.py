@@ -6,7 +6,7 @@ import numpy as np
 from coord_nn_control import law
 from coord_sim.kernels import grasp_maps
 from coord_sim.params import build_chain, sim_params
-from numpy_grasp import grasp_maps as numpy_grasp_maps
+from coord_sim.closed_chain import grasp_maps as numpy_grasp_maps
 
 RNG = np.random.default_rng(7)
 

@@ -41,7 +41,7 @@ from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
 from msg_config.schema import ParameterError
-from numpy_grasp import grasp_maps
+from coord_sim.closed_chain import grasp_maps
 
 SIM = sim_params()
 CHAIN = build_chain(SIM)
