@@ -527,25 +527,48 @@ class AdaptiveController:
             out[name] = arr
         return out
 
-    def _fast_step(self, f: dict[str, np.ndarray]) -> ControlOutput | None:
-        """The tracking step in one compiled call (:func:`kernels.control_step`): the same
-        output and state changes as :meth:`_step`, or None when the kernel does not apply
-        (kinematic object state, reference clock slowed down, latched hold) or leaves
-        the step to the checked path (a bad number or a guard threshold in sight)."""
+    def kernel_law(self) -> tuple | None:
+        """The arguments (Chain, Network, Guard, LawGains) of :func:`kernels.control_step`
+        when the compiled step applies now, else None: no kernel, the kinematic object-state
+        source, the reference clock slowed down, a latched hold or a non-finite drift
+        remedy. The fused offline loop (:mod:`coord_nn_control.fused_loop`) uses it too."""
         g = self.gains
         if self._kernel_args is None or not g.measured_object \
                 or 0.0 < self.state.speed_prev < 1.0 \
                 or self.supervisor.blocked:
             return None                 # (the clock's rate does not change after a hold: s 0)
-        update = g.adapt and g.robustness.kind == "none"
         if self._kernel_gains[0] is not g:    # Gains are frozen: their scalars checked once
+            update = g.adapt and g.robustness.kind == "none"
             self._kernel_gains = (g, kernels.LawGains(
                 g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
                 np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas], dtype=float),
                 g.law == "paper", update, self.dt) if g.robustness.finite() else None)
         gains = self._kernel_gains[1]
-        if gains is None:
+        return None if gains is None else (*self._kernel_args, gains)
+
+    def commit_compiled(self, q, dq, x, dx, F_Ic, G, weights: Weights | None, t: float,
+                        tau, rate_limited: int, clamped: int) -> None:
+        """The state changes of a compiled tracking step at ``t`` with the measured ``q, q',
+        x_o, x_o'``: the filter state ``F_Ic``, the hold's pose and ``G`` (G^_M), the new
+        ``weights`` (None: unchanged), the clock and the limited command ``tau`` with its
+        counts."""
+        state = _Pose(q, dq, x, dx)
+        self.state.last_state = state
+        self._commit_tracking(state, F_Ic, G)
+        if weights is not None:
+            self.state.weights = weights
+        self.state.t_last = t
+        self.limiter.record(tau, rate_limited, clamped)
+
+    def _fast_step(self, f: dict[str, np.ndarray]) -> ControlOutput | None:
+        """The tracking step in one compiled call (:func:`kernels.control_step`): the same
+        output and state changes as :meth:`_step`, or None when the kernel does not apply
+        (:meth:`kernel_law`) or leaves the step to the checked path (a bad number or a guard
+        threshold in sight)."""
+        args = self.kernel_law()
+        if args is None:
             return None
+        gains = args[3]
         t, w, prev = float(f["t"]), self.state.weights, self.limiter.previous
         if self.state.clock_pending or self.state.start_pending:
             if not (math.isfinite(t) and _finite(f["q"], f["dq"], f["x_o"], f["dx_o"])):
@@ -560,28 +583,25 @@ class AdaptiveController:
                                 f["dx_o"], self.state.F_Ic_prev,
                                 self.state.F_Ic_prev if prev is None else prev, prev is not None,
                                 w.D, w.C, w.G)
-        status, kappa, kappa_ref, rate_limited, clamped = kernels.control_step(
-            *self._kernel_args, gains, inp, outs)
+        status, kappa, kappa_ref, rate_limited, clamped = kernels.control_step(*args, inp, outs)
         if status != kernels.OK:
             return None
         vectors, arms, (D, C), xi_D, xi_C, xi_G, new_D, new_C, new_G = outs
         u_M, G, rx, rdx, rddx, e, de, r, xr1, xr2 = vectors
         tau, F_Ic, F_I, e_I = arms
         est = Estimate(D, C, G, (xi_D, xi_C, xi_D if xi_G.size == 0 else xi_G))
-        state = _Pose(f["q"], f["dq"], f["x_o"], f["dx_o"])
-        self.state.last_state = state
-        self._commit_tracking(state, F_Ic, G)
         faults: list[Fault] = []
-        if update:
-            self.state.weights, adaptation, projected = Weights(new_D, new_C, new_G), "on", False
+        if gains.update:
+            new, adaptation, projected = Weights(new_D, new_C, new_G), "on", False
         else:
+            new = None
             adaptation, projected = self._adapt(self._rates(est, r, xr1, xr2, w), t, faults)
+        self.commit_compiled(f["q"], f["dq"], f["x_o"], f["dx_o"], F_Ic, G, new, t, tau,
+                             rate_limited, clamped)
         self.supervisor.report(faults)
-        self.state.t_last = t
-        self.limiter.record(tau, rate_limited, clamped)
         report = SafetyReport(False, tuple(faults), self.faults.latched, 1.0, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
-        return ControlOutput(tau, u_M, F_Ic, state.x, state.dx, Reference(rx, rdx, rddx), e,
+        return ControlOutput(tau, u_M, F_Ic, f["x_o"], f["dx_o"], Reference(rx, rdx, rddx), e,
                              de, r, F_I, e_I, est, report)
 
     def motion(self, t: float, x, dx, q, dq, weights: Weights | None, speed: float = 1.0,

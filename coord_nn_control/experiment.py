@@ -4,8 +4,10 @@
         [--params FILE] [--duration S] [--loop sampled|continuous]
         [--reference SEQUENCE.yaml [--path-figure FILE.png]]
 
-``--case all`` runs every case. Writes ``DIR/CASE/*.png`` and ``DIR/CASE/summary.json``, and
-``DIR/summary.json`` and ``DIR/comparison.md`` over the cases run. ``--reference`` runs a
+``--case all`` runs every case; the sampled loop runs in compiled blocks
+(:mod:`coord_nn_control.fused_loop`). Writes ``DIR/CASE/*.png`` and
+``DIR/CASE/summary.json``, and ``DIR/summary.json`` and ``DIR/comparison.md`` over the cases
+run. ``--reference`` runs a
 sequence of trajectories, targets, holds and paper switches (docs/reference.md) in the sampled
 loop and adds ``DIR/CASE/path.png`` (the path in the plane with the arms); ``--path-figure``
 also saves the first case's path figure there. Bad input (the parameter file, the sequence,
@@ -22,6 +24,7 @@ from typing import Any, Mapping
 
 from coord_nn_control.closed_loop import RunLog, run_continuous, run_sampled
 from coord_nn_control.controller import build_controller
+from coord_nn_control.fused_loop import SampledLog, run_fused
 from coord_nn_control.inputs import (EXIT_INTERRUPTED, Interrupted, StopRequest, check_run, fail,
                                      output_directory)
 from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, load_node_parameters
@@ -69,17 +72,20 @@ def load_parameters(path: str | Path | None = None,
 
 def run_case(case: str, sim: ParamSet, ctrl_overrides: Mapping[str, Any], loop: str = "sampled",
              duration: float | None = None, extra: Mapping[str, Any] | None = None,
-             progress: bool = False, schedule=()) -> tuple[RunLog, dict[str, Any]]:
+             progress: bool = False, schedule=(),
+             fused: bool = True) -> tuple[RunLog | SampledLog, dict[str, Any]]:
     """Run one case; returns its log and its summary (figures of merit and parameters).
-    ``schedule``: reference items (sampled loop only). Raises ReferenceRejected when the
-    desired path cannot be followed (checked before the loop)."""
+    ``schedule``: reference items (sampled loop only); ``fused``: the sampled loop in
+    compiled blocks (:func:`~coord_nn_control.fused_loop.run_fused`), else the reference loop
+    :func:`~coord_nn_control.closed_loop.run_sampled` (the same run). Raises ReferenceRejected
+    when the desired path cannot be followed (checked before the loop)."""
     chain = build_chain(sim)
     p = controller_params({**ctrl_overrides, **CASES[case], **(extra or {})})
     ctrl, info = build_controller(p, sim, true_chain=chain if case == "exact-model" else None)
     T = sim.duration if duration is None else duration
     if loop == "sampled":
-        log = run_sampled(chain, ctrl, sim.initial_pose, sim.initial_velocity, T, case,
-                          progress, schedule)
+        log = (run_fused if fused else run_sampled)(
+            chain, ctrl, sim.initial_pose, sim.initial_velocity, T, case, progress, schedule)
     elif schedule:
         raise ValueError("a reference sequence needs the sampled loop")
     else:

@@ -682,6 +682,16 @@ class ReferenceGenerator:
             out += blend.at(tau)
         return out
 
+    def plain_paper(self, tau: float) -> SinusoidTrajectory | None:
+        """The paper sinusoid if :meth:`at` is it, unblended, at every clock from ``tau`` on
+        (until the next switch), else None."""
+        entry = self._entries[-1]
+        plan, blend = entry.plan, entry.blend
+        if not tau >= entry.tau or plan.poly is not None or plan.kind != "paper" or \
+                (blend is not None and not tau >= blend.end):
+            return None
+        return plan.paper
+
     def __call__(self, tau: float) -> Reference:
         x = self.at(tau)
         return Reference(x[0], x[1], x[2])
