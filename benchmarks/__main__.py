@@ -23,9 +23,10 @@ from benchmarks import MODULES, Figure
 
 #: The issue's targets: (figure name, "<=" or ">=" or "<", value, text).
 TARGETS = (
-    ("controller_step.vectorised.n200", "<=", 50.0, "controller step at 200 nodes <= 50 us"),
+    ("controller_step.vectorised.n200", "<=", 20.0, "controller step at 200 nodes <= 20 us"),
     ("controller_step.speedup.n200", ">=", 5.0, "controller step >= 5x the per-element one"),
-    ("offline.real_time_factor", ">=", 20.0, "offline real-time factor >= 20"),
+    ("offline.real_time_factor", ">=", 30.0, "offline 10 s adaptive case: real-time factor "
+     ">= 30"),
     ("graph_lockstep.real_time_factor", ">=", 1.0, "lock-step graph real-time factor >= 1"),
     ("graph_realtime.r1000.latency_p99_ms", "<", 1.0, "real time 1 kHz: latency p99 < 1 ms"),
     ("graph_realtime.r1000.miss_percent", "<", 0.1, "real time 1 kHz: < 0.1 % misses"),
@@ -63,8 +64,19 @@ def targets(figures: list[Figure]) -> list[dict]:
             continue
         met = {"<=": f.median <= value, ">=": f.median >= value, "<": f.median < value}[op]
         out.append({"target": text, "figure": name, "median": f.median, "unit": f.unit,
-                    "op": op, "value": value, "met": bool(met)})
+                    "op": op, "value": value, "met": bool(met),
+                    "missed_by": 0.0 if met else abs(f.median - value)})
     return out
+
+
+def target_line(t: dict) -> str:
+    """``met`` / ``NOT MET`` with the figure, and by how much a target is missed."""
+    line = f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: " \
+        f"{fmt(t['median'])} {t['unit']}"
+    if not t["met"] and t["value"]:
+        line += (f" (missed by {fmt(t['missed_by'])} {t['unit']}, "
+                 f"{100 * t['missed_by'] / abs(t['value']):.0f} % of the target)")
+    return line
 
 
 def revision() -> dict:
@@ -154,8 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     if report["targets"]:
         print()
         for t in report["targets"]:
-            print(f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: "
-                  f"{fmt(t['median'])} {t['unit']}")
+            print(target_line(t))
     print(f"\n{len(figures)} figures from {len(names)} benchmark(s) in "
           f"{report['elapsed_s']:.0f} s; JSON: {out}")
     return 1 if failed else 0
