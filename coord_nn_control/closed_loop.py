@@ -36,7 +36,8 @@ class RunLog:
     (D_M, D^_M, C_M, C^_M, G_M, G^_M), whose Frobenius norms :meth:`arrays` gives as
     ``norms``; ``safety`` holds every step's :class:`~coord_nn_control.safety.SafetyReport`
     (the continuous loop has no guards: default reports). ``interrupted``: SIGINT or SIGTERM
-    ended the run early (the log holds the part that ran)."""
+    ended the run early (the log holds the part that ran). ``wall_time_s`` and
+    ``cpu_time_s``: the loop's (the sampled loop's CPU time; 0 for the continuous one)."""
 
     t: list = field(default_factory=list)
     x_o: list = field(default_factory=list)
@@ -53,6 +54,7 @@ class RunLog:
     error: str | None = None
     interrupted: bool = False
     wall_time_s: float = 0.0
+    cpu_time_s: float = 0.0                # the loop's CPU time (this thread)
     warnings: tuple = ()                   # the feasibility checker's warnings
 
     def add(self, chain: ClosedChain, t: float, out, weight_norm: float,
@@ -124,7 +126,7 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
     if check:
         report = ctrl.check_run(x0, dx0, steps * dt, pending)
         log.warnings = report.warnings if report is not None else ()
-    tick, start = _Progress(label, steps, progress), time.perf_counter()
+    tick, start, cpu = _Progress(label, steps, progress), time.perf_counter(), time.thread_time()
     s = chain.state(x0, dx0)
     F_e, model = chain.forward_dynamics(s, np.zeros((chain.m, chain.n))).F_e, None
     try:
@@ -149,7 +151,7 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
         log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
     except KeyboardInterrupt:
         log.interrupted = True
-    log.wall_time_s = time.perf_counter() - start
+    log.wall_time_s, log.cpu_time_s = time.perf_counter() - start, time.thread_time() - cpu
     return log
 
 

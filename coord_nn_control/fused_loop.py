@@ -68,7 +68,7 @@ class SampledLog:
         self.diverged_at: float | None = None
         self.error: str | None = None
         self.interrupted = False
-        self.wall_time_s = 0.0
+        self.wall_time_s = self.cpu_time_s = 0.0
         self.warnings: tuple = ()
 
     @property
@@ -164,7 +164,7 @@ def run_fused(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: f
     if check:
         report = ctrl.check_run(x0, dx0, steps * dt, pending)
         log.warnings = report.warnings if report is not None else ()
-    tick, start = _Progress(label, steps, progress), time.perf_counter()
+    tick, start, cpu = _Progress(label, steps, progress), time.perf_counter(), time.thread_time()
     s = chain.state(x0, dx0)
     zero = np.zeros((chain.m, chain.n))
     st = _Plant(chain)
@@ -210,7 +210,7 @@ def run_fused(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: f
         log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
     except KeyboardInterrupt:
         log.interrupted = True
-    log.wall_time_s = time.perf_counter() - start
+    log.wall_time_s, log.cpu_time_s = time.perf_counter() - start, time.thread_time() - cpu
     return log
 
 
