@@ -2,7 +2,7 @@
 sampled loop (:func:`coord_nn_control.closed_loop.run_sampled`): the same run, every logged
 quantity and the controller's state afterwards to 1e-12, in the Section 5 cases and where
 steps leave the compiled blocks for the checked path (slowdown and hold near a singularity),
-with torque limits acting and with a reference sequence."""
+with torque limits acting, with a reference sequence and at a divergence."""
 import copy
 import math
 
@@ -125,3 +125,13 @@ def test_reference_sequence_target_then_paper():
                 ReferenceItem(0.4, "paper"))
     fused, _, _ = compare(build(SMALL), 0.6, schedule=schedule)
     assert np.abs(np.diff(fused.arrays()["x_d"][:, 0])).max() > 0
+
+
+def test_divergence_stops_the_block_at_the_same_step():
+    """The paper's law (33) at K_I = 5 without torque guards diverges within 0.1 s."""
+    fused, ref, ctrl = compare(build({**SMALL, "internal_force_law": "paper", "K_I": [5.0],
+                                      "torque_limit": [0.0], "torque_rate_limit": [0.0]}),
+                               0.2)
+    assert fused.diverged_at is not None and fused.diverged_at < 0.1
+    assert fused.rows == len(ref.t) == round(fused.diverged_at / 1e-3) + 1
+    assert ctrl.python_steps == 1                      # found inside the block
