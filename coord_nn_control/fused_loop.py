@@ -177,8 +177,12 @@ def run_fused(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: f
             while pending and pending[0].at <= k * dt + 1e-9:
                 pending.pop(0).apply(ctrl)
             end = steps + 1
-            if pending:
-                end = min(end, max(math.ceil(pending[0].at / dt - 1e-9), k + 1))
+            if pending:                # the first step the next item applies before
+                at = pending[0].at
+                nxt = max(k + 1, math.floor((at - 1e-9) / dt) - 1)
+                while not at <= nxt * dt + 1e-9:
+                    nxt += 1
+                end = min(end, nxt)
             args = ctrl.kernel_law() if compiled else None
             if args is not None and not (ctrl.state.clock_pending or ctrl.state.start_pending) \
                     and (args[3].update or not (ctrl.gains.adapt and ctrl.estimator.adaptive)):
