@@ -1,14 +1,15 @@
 """Plain Python launcher: the Section 5 experiment through the ROS 2 node graph.
 
     python -m coord_nn_control.launcher [--case CASE ...] [--out DIR] [--params FILE]
-        [--duration S] [--mode lockstep|realtime] [--namespace NS]
+        [--duration S] [--mode lockstep|realtime] [--namespace NS] [--compose]
     ros2 run coord_nn_control launcher ...                       # the same, installed
 
 For each case it writes ``DIR/CASE/params.yaml`` (the parameter file both nodes get), starts
 the simulator and controller nodes as processes from it, records every topic of the graph to
 ``DIR/CASE/run.mcap`` (rosbag2's MCAP layout), waits until the simulator finishes, stops the
 controller, and from the recording writes the same figures and ``summary.json`` as the offline
-runner; ``DIR/comparison.md`` and ``DIR/summary.json`` cover the cases.
+runner; ``DIR/comparison.md`` and ``DIR/summary.json`` cover the cases. With ``--compose`` the
+two nodes run in one process (:mod:`coord_nn_control.composed`), from the same file.
 
 Several systems run on one machine (one DDS domain) without cross-talk, each under a namespace
 of its own (``--namespace /pair1``): every node gets ``-r __ns:=/pair1``, which moves the
@@ -148,13 +149,15 @@ def namespace_arguments(namespace: str | None) -> list[str]:
 def start_node(name: str, params_file: Path, out: Path, namespace: str | None = None,
                args: Sequence[str] = (), ros_args: Sequence[str] = (),
                wrapper: Sequence[str] = ()):
-    """Start node ``name`` (of NODES, or ``fault_relay``) as a process from ``params_file``
+    """Start node ``name`` (of NODES, ``composed`` or ``fault_relay``) as a process from
+    ``params_file``
     with command-line ``args`` and ROS arguments ``ros_args`` (after the file's, e.g.
     ``-p name:=value``), under ``namespace`` if given, through the command ``wrapper`` if
     given (e.g. ``ip netns exec NS``); its output goes to ``out/NAME.log``. Returns the
     process and the open log file."""
     log = open(out / f"{name}.log", "w")
-    module = {**NODES, "fault_relay": "coord_nn_control.tools.fault_relay"}[name]
+    module = {**NODES, "fault_relay": "coord_nn_control.tools.fault_relay",
+              "composed": "coord_nn_control.composed"}[name]
     # SIGINT blocked in the child until the node module installs its handler
     # (msg_config.quiet_start unblocks it): one while the interpreter starts (Ctrl-C reaches
     # the launcher's whole process group) would end it with 'Fatal Python error:
@@ -215,9 +218,10 @@ def _check_stop(stop: StopRequest | None) -> None:
 def run_graph(params_file: Path, out: Path, m: int, timeout: float,
               namespace: str | None = None,
               wrappers: dict[str, Sequence[str]] | None = None,
-              stop: StopRequest | None = None) -> dict[str, Any]:
+              stop: StopRequest | None = None, compose: bool = False) -> dict[str, Any]:
     """Start both nodes from ``params_file`` (under ``namespace`` if given; node NAME through
-    the command ``wrappers[NAME]`` if given, see :func:`start_node`), record the graph to
+    the command ``wrappers[NAME]`` if given, see :func:`start_node`; with ``compose`` both
+    in one process, ``composed``, whose end is the simulator's), record the graph to
     ``out/run.mcap`` until the simulator exits; returns the wall time (with start-up) and
     the run time (from the first state), exit codes and the recording's summary. With
     ``stop``, a signal ends the run between two spins (Interrupted, after the nodes are
@@ -245,6 +249,10 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
                "simulator": [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST,
                              *(T.wrench_topic(i) for i in range(1, m + 1))]}
     ros_args = {"controller": [], "simulator": ["-p", "start_subscribers:=2"]}
+    if compose:
+        outputs = {"composed": [topic for topics in outputs.values() for topic in topics]}
+        ros_args = {"composed": ["-p", "simulator:start_subscribers:=2"]}
+    plant = "composed" if compose else "simulator"
     try:
         for name, topics in outputs.items():
             procs[name], logs[name] = start_node(name, params_file, out, namespace,
@@ -258,14 +266,14 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
                                       node_failure(name, out, procs[name].poll()))
         first_state = None
         states = recorder_node.resolve_topic_name(T.JOINT_STATES)
-        while procs["simulator"].poll() is None:
+        while procs[plant].poll() is None:
             executor.spin_once(timeout_sec=0.05)
             _check_stop(stop)
             if first_state is None and recorder.counts.get(states):
                 first_state = time.perf_counter()
             if time.perf_counter() - start > timeout:
                 raise TimeoutError(f"the run did not finish within {timeout} s")
-            if procs["controller"].poll() is not None:
+            if not compose and procs["controller"].poll() is not None:
                 raise NodeFailure("controller", procs["controller"].returncode,
                                   node_failure("controller", out,
                                                procs["controller"].returncode))
@@ -280,9 +288,8 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
         executor.shutdown()
         recorder_node.destroy_node()
         rclpy.try_shutdown(context=context)
-    if codes["simulator"] != 0:
-        raise NodeFailure("simulator", codes["simulator"],
-                          node_failure("simulator", out, codes["simulator"]))
+    if codes[plant] != 0:
+        raise NodeFailure(plant, codes[plant], node_failure(plant, out, codes[plant]))
     return {"wall_time_s": end - start, "run_time_s": end - (first_state or start),
             "exit_codes": codes, "recording": recording_summary(out / "run.mcap")}
 
@@ -467,6 +474,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, help="override the run length (s)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--namespace", help="run the graph under this namespace (its /clock too)")
+    ap.add_argument("--compose", action="store_true", help="run the simulator and the "
+                    "controller in one process (coord_nn_control.composed)")
     ap.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per case")
     ap.add_argument("--discovery-wait", type=float, default=1.0,
                     help="seconds to look for foreign nodes on the graph's topics before "
@@ -520,7 +529,7 @@ def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
         interrupted, info = False, {}
         try:
             info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout,
-                             args.namespace, stop=stop)
+                             args.namespace, stop=stop, compose=args.compose)
         except Interrupted:
             interrupted = True
         except NodeFailure as exc:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import signal
 import sys
-from typing import Callable
+from typing import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -43,18 +43,30 @@ class ConfiguredNode(Node):
 
 def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """Build the node and spin it until it is ``done`` (a node may have that property) or
-    the process gets SIGINT or SIGTERM or is shut down. Returns the exit status: the node's
-    ``finish()`` if it has one, else 0; 2 for invalid parameters (the message names the
-    parameter) or for a network it must not start on (discovery or security settings,
-    :func:`msg_config.network.prepare_network`). The node logs its domain id, discovery range
-    and static peers first.
+    the process gets SIGINT or SIGTERM or is shut down (see :func:`run_nodes`). Returns the
+    exit status: the node's ``finish()`` if it has one, else 0."""
+    return run_nodes(label, [make_node], args,
+                     lambda nodes, spin: nodes[0].finish() if hasattr(nodes[0], "finish") else 0)
+
+
+def run_nodes(label: str, makers: Sequence[Callable[[], Node]], args: list[str] | None,
+              finish: Callable[[list[Node], Callable[[], bool]], int]) -> int:
+    """Build the nodes of ``makers`` in order, in one process on one executor, and spin them
+    until one is ``done`` (a node may have that property) or the process gets SIGINT or
+    SIGTERM or is shut down. Returns ``finish(nodes, spin)`` once a node is done or a signal
+    came (``spin()`` runs one round of callbacks and returns True; False at once after a
+    signal); 2 for
+    invalid parameters (the message names the parameter) or for a network it must not start
+    on (discovery or security settings, :func:`msg_config.network.prepare_network`). The
+    process logs its domain id, discovery range and static peers first. The nodes are
+    destroyed in the reverse order of their making.
 
     rclpy's own signal handlers are not installed: they shut the context down under the
     callbacks, which then fail ('[FATAL] Exception in callback'). Here a signal while the
-    node spins only asks the loop to stop, between callbacks, and the node is destroyed in
-    order (its shutdown checkpoint included); a signal while the node is being built raises
+    nodes spin only asks the loop to stop, between callbacks, and the nodes are destroyed in
+    order (a shutdown checkpoint included); a signal while a node is being built raises
     KeyboardInterrupt (nothing runs yet), and if that is swallowed (numba compiling through
-    a ctypes callback) the request is still seen once the node is built."""
+    a ctypes callback) the request is still seen once the nodes are built."""
     try:
         security_warning = prepare_network(sys.argv if args is None else args)
     except NetworkError as exc:
@@ -74,15 +86,25 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
             raise KeyboardInterrupt
     for s in (signal.SIGINT, signal.SIGTERM):    # kept to the exit: a late signal is ignored
         signal.signal(s, request_stop)
-    node = executor = None
+    nodes: list[Node] = []
+    executor = None
+
+    def spin() -> bool:
+        if not rclpy.ok() or requests:
+            return False
+        executor.spin_once(timeout_sec=0.1)
+        return True
     try:
-        node = make_node()
+        for make in makers:
+            nodes.append(make())
         building[0] = False
         executor = EventsExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not requests and not getattr(node, "done", False):
+        for node in nodes:
+            executor.add_node(node)
+        while rclpy.ok() and not requests and not any(getattr(n, "done", False)
+                                                      for n in nodes):
             executor.spin_once(timeout_sec=0.1)
-        return node.finish() if hasattr(node, "finish") else 0
+        return finish(nodes, spin)
     except ParameterError as exc:
         print(f"{label}: invalid parameters: {exc}", file=sys.stderr)
         return 2
@@ -98,6 +120,6 @@ def run_node(label: str, make_node: Callable[[], Node], args: list[str] | None =
         building[0] = False
         if executor is not None:
             executor.shutdown()
-        if node is not None:
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()

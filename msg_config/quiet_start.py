@@ -2,14 +2,15 @@
 starting (the launcher blocks SIGINT until here) or still loading its imports (seconds on a
 loaded machine) ends it quietly with status 0, not with a KeyboardInterrupt traceback in its
 log. Only in a node process (the node module run
-as ``__main__``, or an installed node script); :func:`msg_config.node_main.run_node` then
+as ``__main__``, or an installed node script); `msg_config.node_main.run_nodes` then
 installs the handlers of the running node."""
 import os
 import signal
 import sys
 
-NODE_MODULES = ("coord_sim.node", "coord_nn_control.node", "coord_nn_control.tools.fault_relay")
-NODE_SCRIPTS = ("simulator", "controller", "fault_relay")
+NODE_MODULES = ("coord_sim.node", "coord_nn_control.node", "coord_nn_control.composed",
+                "coord_nn_control.tools.fault_relay")
+NODE_SCRIPTS = ("simulator", "controller", "composed", "fault_relay")
 
 
 def _quit(signum, frame) -> None:

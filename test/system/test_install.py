@@ -59,7 +59,7 @@ def test_layout(prefix):
     assert (share / "params/section5.yaml").read_text() == \
         (ROOT / "msg_config/params/section5.yaml").read_text()
     scripts = sorted(p.name for p in (ROOT / "scripts").iterdir())
-    assert "simulator" in scripts
+    assert {"simulator", "controller", "composed"} <= set(scripts)
     for name in scripts:
         exe = prefix / "lib" / PACKAGE / name
         assert exe.is_file() and os.access(exe, os.X_OK), exe
@@ -126,6 +126,15 @@ def test_installed_controller_runs_until_interrupted(prefix):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_installed_composed_graph_runs_and_exits_when_done(prefix):
+    params = prefix / "share" / PACKAGE / "params/section5.yaml"
+    for exe in (prefix / "lib" / PACKAGE / "composed", prefix / "bin" / "composed"):
+        out = run_installed(prefix, str(exe), "--ros-args", "--params-file", str(params),
+                            "-p", "simulator:duration:=0.0")
+        assert out.returncode == 0, out.stderr
+        assert "run complete" in out.stderr and "ready: 2 arms" in out.stderr
 
 
 def test_installed_launcher_shows_its_usage(prefix):

@@ -15,7 +15,8 @@ import msg_config
 
 ROOT = Path(__file__).resolve().parents[2]
 #: The ROS 2 adapters and tools around the cores: they may import rclpy.
-ADAPTERS = ("coord_sim.node", "coord_nn_control.node", "coord_nn_control.launcher")
+ADAPTERS = ("coord_sim.node", "coord_nn_control.node", "coord_nn_control.composed",
+            "coord_nn_control.launcher")
 TOOLS = "coord_nn_control.tools"
 CORES = ("coord_sim", "coord_nn_control")
 

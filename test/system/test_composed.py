@@ -1,0 +1,74 @@
+"""The composed graph (coord_nn_control.composed): the launcher's ``--compose`` run equals the
+offline sampled-data loop as the two processes do, and SIGINT ends both nodes of the one
+process in order (the controller's shutdown checkpoint written, exit status 0)."""
+import os
+import signal
+
+import pytest
+import yaml
+from rclpy.node import Node
+
+from coord_nn_control.experiment import load_parameters
+from coord_nn_control.launcher import case_parameter_file, main, start_node, stop_process
+from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
+from coord_nn_control.tools.recording import summary
+from msg_config import topics as T
+
+from conftest import next_domain_id, offline_parity
+
+UP_TIMEOUT = 120.0       # the controller fits its networks first, on loaded cores
+
+
+@pytest.fixture(scope="module")
+def composed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("composed")
+    os.environ["ROS_DOMAIN_ID"] = str(next_domain_id())
+    try:
+        assert main(["--compose", "--case", "adaptive", "--duration", "0.3", "--out",
+                     str(out)]) == 0
+    finally:
+        os.environ.pop("ROS_DOMAIN_ID")
+    return out / "adaptive"
+
+
+def test_composed_run_records_every_state_and_answer(composed):
+    counts = {topic: t["count"] for topic, t in summary(composed / "run.mcap")["topics"].items()}
+    for topic in ("/joint_states", "/arm2/wrench", "/controller/diagnostics",
+                  "/arm1/effort_controller/commands", "/arm2/effort_controller/commands"):
+        assert counts[topic] == 301, topic
+    assert (composed / "composed.log").is_file()
+    assert not (composed / "simulator.log").exists()
+
+
+def test_composed_run_equals_the_offline_sampled_loop(composed):
+    offline_parity(composed / "params.yaml", composed / "run.mcap")
+
+
+def test_sigint_ends_both_composed_nodes(graph, monkeypatch, tmp_path):
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(graph.domain_id))
+    sim, _ = load_parameters(DEFAULT_PARAMETER_FILE)
+    params = case_parameter_file(DEFAULT_PARAMETER_FILE, "adaptive", sim, tmp_path, 60.0,
+                                 "realtime")
+    weights = tmp_path / "weights.npz"
+    data = yaml.safe_load(params.read_text())
+    data["controller"]["ros__parameters"]["weights_file"] = str(weights)
+    params.write_text(yaml.safe_dump(data))
+    probe = graph.add(Node("probe", context=graph.context))
+    proc, log = start_node("composed", params, tmp_path)
+    try:
+        graph.spin_until(lambda: probe.count_publishers(T.CONTROLLER_DIAGNOSTICS) > 0
+                         and probe.count_publishers(T.JOINT_STATES) > 0
+                         or proc.poll() is not None, UP_TIMEOUT, "the composed graph")
+        graph.spin_until(lambda: weights.exists() or proc.poll() is not None, UP_TIMEOUT,
+                         "the first periodic checkpoint (the controller answers)")
+        assert proc.poll() is None, (tmp_path / "composed.log").read_text()
+        before = weights.stat().st_mtime_ns
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=30)
+    finally:
+        stop_process(proc)
+        log.close()
+    text = (tmp_path / "composed.log").read_text()
+    assert code == 0, text
+    assert "Traceback" not in text and "FATAL" not in text
+    assert weights.stat().st_mtime_ns > before          # the controller's shutdown checkpoint
