@@ -36,6 +36,7 @@ from msg_config.node_params import CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
+from msg_config.step_messages import DECODERS, ControllerMessages
 
 #: Seconds between checks whether the command publishers are matched while an instant waits.
 MATCH_POLL = 0.005
@@ -96,6 +97,7 @@ class ControllerNode(ConfiguredNode):
                     self.controller.set_weights(weights)
                 self._report(event, text, level, **fields)
         qos = T.state_qos(s.state_deadline, s.liveliness_lease)
+        self._out = ControllerMessages(self._m, self._n)
 
         def state_sub(msg_type, topic: str, key):
             events = SubscriptionEventCallbacks(
@@ -103,8 +105,9 @@ class ControllerNode(ConfiguredNode):
                 liveliness=self._on_liveliness if key == "joints" else None,
                 incompatible_qos=lambda info: self._on_incompatible(topic, info))
             try:
-                return self.create_subscription(msg_type, topic, lambda msg: self._on(key, msg),
-                                                qos, event_callbacks=events)
+                return self.create_subscription(
+                    msg_type, topic, lambda data: self._on_raw(key, DECODERS[msg_type], data),
+                    qos, event_callbacks=events, raw=True)
             except InvalidTopicNameException as exc:
                 raise ParameterError(f"invalid topic name {topic!r}: {exc}") from None
         # pose and twist always: object_state_source may change to 'measured' at run time
@@ -200,6 +203,16 @@ class ControllerNode(ConfiguredNode):
         except T.MessageError as exc:
             raise Dropped("malformed", str(exc)) from None
 
+    def _on_raw(self, key, decode, data: bytes) -> None:
+        """A state message as CDR bytes (a raw subscription): decoded, or dropped as
+        malformed."""
+        try:
+            msg = decode(data)
+        except T.MessageError as exc:
+            self.pairing.drop("malformed", f"{self._topic(key)}: {exc}")
+            return
+        self._on(key, msg)
+
     def _on(self, key, msg) -> None:
         # the node clock: under use_sim_time the simulation's (0 before the first /clock)
         instant = self.pairing.offer(key, T.time_nanoseconds(msg.header.stamp),
@@ -271,18 +284,17 @@ class ControllerNode(ConfiguredNode):
         """The command and the diagnostics of ``out``, the output for measurement time ``t``
         computed with ``weights`` (default: the current ones)."""
         for pub, tau in zip(self._cmd_pubs, out.tau):
-            pub.publish(T.command_msg(tau))
+            pub.publish(self._out.command(tau))
         est, safety = out.estimate, out.safety
         weights = weights if weights is not None else self.controller.weights
-        self._diag_pub.publish(T.diagnostics_msg({
+        self._diag_pub.publish(self._out.diagnostics({
             "t": t, "e_o": out.e_o, "de_o": out.de_o, "r_o": out.r_o, "u_M": out.u_M,
             "F_I": out.F_I, "e_I": out.e_I, "F_Ic": out.F_Ic,
             "norm_D_hat": np.linalg.norm(est.D), "norm_C_hat": np.linalg.norm(est.C),
             "norm_G_hat": np.linalg.norm(est.G),
             "norm_weights": weights.norm() if weights is not None else 0.0,
             "holding": safety.holding, "latched": safety.latched, "speed": safety.speed,
-            "clamped": safety.clamped, "rate_limited": safety.rate_limited, "x_od": out.ref.x},
-            self._m, self._n))
+            "clamped": safety.clamped, "rate_limited": safety.rate_limited, "x_od": out.ref.x}))
         self.last_output = out
 
     # --- watching the inputs (node_logic.SourceWatch) ---------------------------------------

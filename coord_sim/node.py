@@ -48,6 +48,7 @@ from msg_config.node_main import ConfiguredNode, run_node
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
+from msg_config.step_messages import DECODERS, StateMessages
 
 __all__ = ["SimulatorNode", "hold_torque", "main"]
 
@@ -108,15 +109,16 @@ class SimulatorNode(ConfiguredNode):
             raise ParameterError(f"invalid topic name: {exc}") from None
         self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.OFFERED_QOS)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
+        self._out = StateMessages(names.joint_names, names.world_frame)
         self._emit(Event("configured", f"{s.mode} simulator of {m} arms, time step {self.dt} s, "
                          f"commanded by {authority}", fields=dict(
                              mode=s.mode, rate=s.rate, time_step=self.dt, steps=self.steps,
                              authority=authority)))
         try:
             self.command_subscriptions = [self.create_subscription(
-                T.COMMAND_TYPE, topic, lambda msg, i=i: self._on_command(i, msg),
+                T.COMMAND_TYPE, topic, lambda data, i=i: self._on_command(i, data),
                 T.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks(
-                    matched=lambda _, i=i: self._judge(i, force=True)))
+                    matched=lambda _, i=i: self._judge(i, force=True)), raw=True)
                 for i, topic in enumerate(names.commands)]
         except InvalidTopicNameException as exc:
             raise ParameterError(f"invalid command topic name: {exc}") from None
@@ -189,13 +191,14 @@ class SimulatorNode(ConfiguredNode):
         elif waiting is not None:
             self._emit(waiting)
 
-    def _on_command(self, i: int, msg) -> None:
+    def _on_command(self, i: int, data: bytes) -> None:
+        """Arm ``i``'s command, as CDR bytes (a raw subscription)."""
         self._judge(i)
         if not self.gate.message(i, self._now()):
             self.counters.foreign_commands += 1
             return
         try:
-            tau_i = T.command_array(msg, self.chain.n)
+            tau_i = T.command_array(DECODERS[T.COMMAND_TYPE](data), self.chain.n)
         except T.MessageError as exc:
             self._emit(rejected(i, str(exc)))
             return
@@ -234,17 +237,16 @@ class SimulatorNode(ConfiguredNode):
     def _publish_state(self) -> None:
         self.step += 1
         self.gate.tainted.clear()
-        stamp, s = T.time_msg(self.step * Fraction(self.dt)), self.state
-        frame = self.interface.world_frame
-        self._clock_pub.publish(T.clock_msg(stamp))
-        self._pose_pub.publish(T.pose_msg(s.x_o, stamp, frame))
-        self._twist_pub.publish(T.twist_msg(s.dx_o, stamp, frame))
+        ns, s, out = T.to_nanoseconds(self.step * Fraction(self.dt)), self.state, self._out
+        self._clock_pub.publish(out.clock(ns))
+        self._pose_pub.publish(out.pose(ns, s.x_o))
+        self._twist_pub.publish(out.twist(ns, s.dx_o))
         for pub, F in zip(self._wrench_pubs, self.wrenches):
-            pub.publish(T.wrench_msg(F, stamp, frame))
+            pub.publish(out.wrench(ns, F))
         if self.settings.publish_markers and self.step % self.settings.marker_period == 0:
-            self._marker_pub.publish(T.markers_msg(*marker_points(self.chain, s), stamp, frame))
-        self._joint_pub.publish(T.joint_state_msg(self.interface.joint_names, s.q, s.dq,
-                                                  self.tau, stamp))
+            self._marker_pub.publish(T.markers_msg(*marker_points(self.chain, s), T.time_msg(
+                self.step * Fraction(self.dt)), self.interface.world_frame))
+        self._joint_pub.publish(out.joint_state(ns, s.q, s.dq, self.tau))
         self._emit(*state_events(self.step, self._run, self.settings.mode, self.dt))
 
     def finish(self) -> int:

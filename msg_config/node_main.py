@@ -11,6 +11,7 @@ info)``); the nodes' callbacks take the message only.
 """
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 from typing import Callable, Sequence
@@ -58,8 +59,9 @@ def run_nodes(label: str, makers: Sequence[Callable[[], Node]], args: list[str] 
     signal); 2 for
     invalid parameters (the message names the parameter) or for a network it must not start
     on (discovery or security settings, :func:`msg_config.network.prepare_network`). The
-    process logs its domain id, discovery range and static peers first. The nodes are
-    destroyed in the reverse order of their making.
+    process logs its domain id, discovery range and static peers first. What the start-up
+    allocated is frozen out of the garbage collector (``gc.freeze``). The nodes are destroyed
+    in the reverse order of their making.
 
     rclpy's own signal handlers are not installed: they shut the context down under the
     callbacks, which then fail ('[FATAL] Exception in callback'). Here a signal while the
@@ -98,6 +100,8 @@ def run_nodes(label: str, makers: Sequence[Callable[[], Node]], args: list[str] 
         for make in makers:
             nodes.append(make())
         building[0] = False
+        gc.collect()
+        gc.freeze()          # what start-up built is never scanned again by the collector
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
