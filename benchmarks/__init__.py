@@ -174,9 +174,9 @@ def recorded_measurements(sim, ctrl_overrides: dict, steps: int = 200):
 
 
 def domain_id() -> int:
-    """A ROS domain id for this benchmark process, apart from the test suite's (91, 93,
-    100-199, 200-229)."""
-    return 40 + os.getpid() % 40
+    """The ROS domain id of this benchmark process: ROS_DOMAIN_ID if set, else one apart from
+    the test suite's (91, 93, 100-199, 200-229)."""
+    return int(os.environ.get("ROS_DOMAIN_ID") or 40 + os.getpid() % 40)
 
 
 def ros_environment() -> dict[str, str]:

@@ -1,6 +1,6 @@
 """Run the benchmark suite, print a table and write JSON.
 
-    python -m benchmarks [--quick] [--out FILE] [--only NAME ...]
+    python -m benchmarks [--quick] [--out FILE] [--only NAME ...] [--soak-seconds S]
 
 ``--quick`` runs every benchmark shorter (fewer sizes and repeats, shorter runs) and writes
 to ``results/bench-quick.json`` unless ``--out`` says otherwise; the full suite (``make
@@ -26,10 +26,24 @@ TARGETS = (
     ("controller_step.vectorised.n200", "<=", 50.0, "controller step at 200 nodes <= 50 us"),
     ("controller_step.speedup.n200", ">=", 5.0, "controller step >= 5x the per-element one"),
     ("offline.real_time_factor", ">=", 20.0, "offline real-time factor >= 20"),
-    ("graph_lockstep.real_time_factor", ">=", 1.0, "lock-step graph real-time factor >= 1"),
-    ("graph_realtime.r1000.latency_p99_ms", "<", 1.0, "real time 1 kHz: latency p99 < 1 ms"),
-    ("graph_realtime.r1000.miss_percent", "<", 0.1, "real time 1 kHz: < 0.1 % misses"),
+    ("graph_lockstep.real_time_factor", ">=", 1.0, "lock-step, two processes: RTF >= 1"),
+    ("graph_lockstep.composed.real_time_factor", ">=", 3.0, "lock-step, composed: RTF >= 3"),
+    *((f"graph_realtime.{v}.r1000.latency_p99_ms", "<", 1.0,
+       f"real time 1 kHz, {what}: latency p99 < 1 ms") for v, what in
+      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"))),
+    *((f"graph_realtime.{v}.r1000.miss_percent", "<", 0.1,
+       f"real time 1 kHz, {what}: < 0.1 % misses") for v, what in
+      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"))),
+    ("graph_realtime.r500.miss_percent", "<", 1.0, "real time 500 Hz, two processes: < 1 % "
+     "misses"),
+    ("graph_realtime.r500.latency_p99_ms", "<", 2.0, "real time 500 Hz, two processes: "
+     "latency p99 < 2 ms"),
+    ("soak.miss_percent", "<", 0.1, "soak, composed 1 kHz: < 0.1 % misses"),
+    ("soak.weight_norm_growth", "<=", 2.0, "soak: weight norm bounded (largest <= 2x first)"),
+    ("soak.latched", "<", 0.5, "soak: no fault latched"),
 )
+#: Benchmarks run only when named (``--only``), not by the full suite.
+ON_REQUEST = ("soak",)
 
 
 def fmt(v: float) -> str:
@@ -115,11 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="shorter runs, fewer repeats")
     ap.add_argument("--out", type=Path, help="JSON output (default results/bench.json, "
                     "results/bench-quick.json with --quick)")
-    ap.add_argument("--only", nargs="+", choices=MODULES, metavar="NAME",
-                    help=f"run only these benchmarks: {', '.join(MODULES)}")
+    ap.add_argument("--only", nargs="+", choices=MODULES + ON_REQUEST, metavar="NAME",
+                    help=f"run only these benchmarks: {', '.join(MODULES + ON_REQUEST)}")
+    ap.add_argument("--soak-seconds", type=float, help="length of the soak (default 600 s)")
     args = ap.parse_args(argv)
     out = args.out or Path("results/bench-quick.json" if args.quick else "results/bench.json")
-    names = [n for n in MODULES if not args.only or n in args.only]
+    names = [n for n in MODULES + ON_REQUEST if n in (args.only or MODULES)]
     figures: list[Figure] = []
     report = {"quick": args.quick, "argv": sys.argv[1:] if argv is None else argv,
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine(),
@@ -129,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     failed = []
     for name in names:
         module = importlib.import_module(f"benchmarks.{name}")
+        if name == "soak" and args.soak_seconds is not None:
+            module.SECONDS = args.soak_seconds
         print(f"[bench] {name}: {module.DESCRIPTION} ...", file=sys.stderr, flush=True)
         start = time.perf_counter()
         try:
@@ -154,8 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     if report["targets"]:
         print()
         for t in report["targets"]:
+            by = "" if t["met"] else f" (off by {fmt(abs(t['median'] - t['value']))} " \
+                f"{t['unit']}, {fmt(t['median'] / t['value'])}x the target)"
             print(f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: "
-                  f"{fmt(t['median'])} {t['unit']}")
+                  f"{fmt(t['median'])} {t['unit']}{by}")
     print(f"\n{len(figures)} figures from {len(names)} benchmark(s) in "
           f"{report['elapsed_s']:.0f} s; JSON: {out}")
     return 1 if failed else 0

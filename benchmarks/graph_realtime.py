@@ -1,7 +1,9 @@
 """ROS graph in real time: the simulator (``mode: realtime``, ``rate`` R, ``time_step`` 1/R) and
-the controller (the ``adaptive`` case) as processes started like the launcher starts them (one
-parameter file, ``use_sim_time``), for 30 s at R = 1000 Hz and at R = 500 Hz (3 s with
-``--quick``), observed by a probe node in this process that adds nothing to the nodes.
+the controller (the ``adaptive`` case) started like the launcher starts them (one parameter
+file, ``use_sim_time``) for 30 s (3 s with ``--quick``): composed in one process at R = 1000 Hz
+without and with a recorder of every topic in this process, and as two processes at R = 1000
+and 500 Hz (:data:`VARIANTS`), observed by a probe node in this process that adds nothing to
+the nodes.
 
 The real-time simulator runs from its start, and DDS discovery can take a second or more
 before the controller's first answer; against the Section 5 sinusoid, whose reference is then
@@ -68,14 +70,29 @@ def parameter_file(out: Path, rate: float, duration: float) -> Path:
     return path
 
 
-def run_once(rate: float, duration: float, out: Path) -> dict:
-    """One real-time run; returns the raw timestamps and the per-run figures."""
+def rss_mb(pid: int) -> float:
+    """The resident memory of process ``pid`` (MB; nan once it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return math.nan
+
+
+def run_once(rate: float, duration: float, out: Path, compose: bool = False,
+             record: bool = False) -> dict:
+    """One real-time run (``compose``: both nodes in one process; ``record``: a
+    :class:`~coord_nn_control.tools.recording.TopicRecorder` of every topic in this process
+    besides the probe); returns the raw timestamps and the per-run figures."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from coord_nn_control.launcher import start_node, stop_processes
+    from coord_nn_control.launcher import graph_topics, start_node, stop_processes
+    from coord_nn_control.tools.recording import TopicRecorder
     from msg_config import topics as T
 
     out.mkdir(parents=True, exist_ok=True)
@@ -89,6 +106,8 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
     answers: dict[int, tuple[int, int]] = {}
     events: list[dict] = []
     diag_t = [None]                                 # offset of the 't' segment
+    health = {"norm_weights_first": math.nan, "norm_weights_max": 0.0,
+              "norm_weights_final": math.nan, "latched": 0.0}
 
     def on_state(msg, info):
         states[T.time_nanoseconds(msg.header.stamp)] = (info["received_timestamp"],
@@ -99,13 +118,25 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
             diag_t[0] = next(d.stride for d in msg.layout.dim if d.label == "t")
         answers.setdefault(T.to_nanoseconds(msg.data[diag_t[0]]),
                            (info["received_timestamp"], info["source_timestamp"]))
+        if len(answers) % 100 == 1:
+            d = T.diagnostics_arrays(msg)
+            health["norm_weights_final"] = float(d["norm_weights"][0])
+            if math.isnan(health["norm_weights_first"]):
+                health["norm_weights_first"] = health["norm_weights_final"]
+            health["norm_weights_max"] = max(health["norm_weights_max"],
+                                             health["norm_weights_final"])
+            health["latched"] = max(health["latched"], float(d["latched"][0]))
 
     probe.create_subscription(T.JOINT_STATE_TYPE, T.JOINT_STATES, on_state, T.STATE_QOS)
     probe.create_subscription(T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS, on_diag,
                               T.STATE_QOS)
     probe.create_subscription(T.STATUS_TYPE, T.SIMULATOR_STATUS,
                               lambda msg: events.append(T.status_fields(msg)), T.STATUS_QOS)
-    procs, logs, codes = {}, {}, {}
+    recorder = TopicRecorder(probe, out / "run.mcap", graph_topics(2), T.RECORDER_QOS,
+                             qos_overrides={T.CLOCK: T.CLOCK_QOS, T.SIMULATOR_STATUS:
+                                            T.STATUS_QOS, T.CONTROLLER_STATUS: T.STATUS_QOS}) \
+        if record else None
+    procs, logs, codes, rss = {}, {}, {}, {}
     start = time.perf_counter()
 
     def spin_until(cond, what):
@@ -114,33 +145,44 @@ def run_once(rate: float, duration: float, out: Path) -> dict:
             for name, proc in procs.items():
                 if proc.poll() is not None and name == "controller":
                     raise RuntimeError(f"the controller exited: {out / 'controller.log'}")
+            if "start" not in rss and states and procs:
+                rss["start"] = rss_mb(next(iter(procs.values())).pid)
             if time.perf_counter() - start > START_TIMEOUT + duration * 3:
                 raise TimeoutError(f"timed out waiting for {what}")
 
     def launch(name):
         procs[name], logs[name] = start_node(name, params, out)
 
+    plant = "composed" if compose else "simulator"
     try:
-        # controller first (its weight fit takes seconds): the simulator's clock starts at once
-        launch("controller")
-        m = 2
-        spin_until(lambda: all(probe.count_publishers(T.command_topic(i)) for i in
-                               range(1, m + 1)) and probe.count_subscribers(T.JOINT_STATES) > 1,
-                   "the controller")
-        launch("simulator")
+        if compose:
+            launch("composed")
+        else:
+            # controller first (its weight fit takes seconds): the simulator's clock starts
+            # at once
+            launch("controller")
+            m = 2
+            spin_until(lambda: all(probe.count_publishers(T.command_topic(i)) for i in
+                                   range(1, m + 1))
+                       and probe.count_subscribers(T.JOINT_STATES) > 1, "the controller")
+            launch("simulator")
         spin_until(lambda: any(e.get("event") in ("done", "error") for e in events)
-                   or procs["simulator"].poll() is not None, "the end of the run")
+                   or procs[plant].poll() is not None, "the end of the run")
+        rss["end"] = rss_mb(procs[plant].pid)
         settle = time.perf_counter()                      # the last answers in flight, and
         while time.perf_counter() - settle < 0.5 or (    # the simulator's own exit
-                procs["simulator"].poll() is None and time.perf_counter() - settle < 10.0):
+                procs[plant].poll() is None and time.perf_counter() - settle < 10.0):
             executor.spin_once(timeout_sec=0.01)
     finally:
         codes = stop_processes(procs, logs.values())
+        if recorder is not None:
+            recorder.close()
         executor.shutdown()
         probe.destroy_node()
         rclpy.try_shutdown(context=context)
     final = next((e for e in events if e.get("event") in ("done", "error")), {})
-    return analyse(rate, states, answers, final, codes)
+    return {**analyse(rate, states, answers, final, codes), **health,
+            "rss_start_mb": rss.get("start", math.nan), "rss_end_mb": rss.get("end", math.nan)}
 
 
 def analyse(rate: float, states: dict, answers: dict, final: dict, codes: dict) -> dict:
@@ -183,13 +225,14 @@ def analyse(rate: float, states: dict, answers: dict, final: dict, codes: dict) 
         "first_answered_s": first / 1e9, "receive_span_s": (recv[-1] - recv[0]) / 1e9}
 
 
-def attempt(rate: float, duration: float, tries: int = 3) -> dict:
-    """One run; repeated (up to ``tries`` times) when the physics failed or nothing was
-    received. Failed attempts are kept in ``failed_attempts``."""
+def attempt(rate: float, duration: float, tries: int = 3, **variant) -> dict:
+    """One run (``variant``: the options of :func:`run_once`); repeated (up to ``tries``
+    times) when the physics failed or nothing was received. Failed attempts are kept in
+    ``failed_attempts``."""
     failed = []
     for _ in range(tries):
         with tempfile.TemporaryDirectory(prefix="bench_realtime_") as tmp:
-            r = run_once(rate, duration, Path(tmp))
+            r = run_once(rate, duration, Path(tmp), **variant)
         if r["sim_event"] == "done":
             break
         failed.append(r)
@@ -208,21 +251,27 @@ FIGURES = (("sim_rate", "simulator steps per second", "1/s"),
            ("miss_percent", "  deadline misses (later than 1 period, or unanswered)", "%"))
 
 
+#: (figure prefix, rate, run_once options, what runs): the composed graph at 1 kHz without and
+#: with a recorder (in the benchmark's process), the two processes at 1 kHz and 500 Hz.
+VARIANTS = (("composed.r1000", 1000.0, {"compose": True}, "composed process"),
+            ("composed_recorded.r1000", 1000.0, {"compose": True, "record": True},
+             "composed process, recorder in the benchmark's process"),
+            ("r1000", 1000.0, {}, "separate processes for simulator and controller"),
+            ("r500", 500.0, {}, "separate processes for simulator and controller"))
+
+
 def run(quick: bool) -> list[Figure]:
     env = ros_environment()
     duration, repeats = (3.0, 1) if quick else (30.0, 3)
     out = []
-    for rate in RATES:
-        runs = []
-        for _ in range(repeats):
-            runs.append(attempt(rate, duration))
-        label = f"{rate:g} Hz"
+    for prefix, rate, options, what_runs in VARIANTS:
+        runs = [attempt(rate, duration, **options) for _ in range(repeats)]
         for key, what, unit in FIGURES:
             first = key == "sim_rate"
-            out.append(figure(f"{NAME}.r{rate:g}.{key}",
-                              f"real time at {label}, {duration:g} s: {what.strip()}"
-                              if first else what, unit, [r[key] for r in runs],
-                              **({"duration_s": duration, "probe": "in-process node, separate "
-                                  "processes for simulator and controller", **env,
-                                  "runs": runs} if first else {})))
+            out.append(figure(f"{NAME}.{prefix}.{key}",
+                              f"real time at {rate:g} Hz, {what_runs}, {duration:g} s: "
+                              f"{what.strip()}" if first else what, unit,
+                              [r[key] for r in runs],
+                              **({"duration_s": duration, "probe": "in-process node, "
+                                  + what_runs, **env, "runs": runs} if first else {})))
     return out

@@ -8,7 +8,10 @@ Sections (figure names ``rclpy_overhead.SECTION.CASE``):
 * ``build``, ``publish``, ``take``, ``take_raw``: per message of each graph type, us. The
   message is built by :mod:`msg_config.topics` from Section 5 sized arrays; ``publish`` is
   ``Publisher.publish`` with one matched subscriber in this process; ``take`` is the
-  subscription's ``take_message`` (deserialised), ``take_raw`` the same as bytes.
+  subscription's ``take_message`` (deserialised), ``take_raw`` the same as bytes. The lean
+  path of :mod:`msg_config.step_messages` beside them (per-step types): ``encode`` (the CDR
+  bytes from the same arrays), ``publish_raw`` (publishing those bytes), ``take_decode``
+  (``take_raw`` and the codec's view of the bytes).
 * ``burst``: a burst of joint states already delivered, handled by ``spin_once`` callbacks of
   SingleThreadedExecutor (``single``), ``rclpy.experimental.EventsExecutor`` (``events``) and
   MultiThreadedExecutor (``multi``, 2 threads): us per callback (take included).
@@ -106,6 +109,25 @@ class Session:
         rclpy.try_shutdown(context=self.context)
 
 
+def lean() -> dict[str, tuple[Callable[[], bytes], Callable[[bytes], object]]]:
+    """The codec's encoder (from the arrays of :func:`messages`) and decoder per per-step
+    type."""
+    from msg_config import codec
+    from msg_config import topics as T
+    from msg_config.step_messages import ControllerMessages, StateMessages
+    m, n = 2, 3
+    state, ctrl = StateMessages(T.joint_names(m, n), T.WORLD_FRAME), ControllerMessages(m, n)
+    z, ns = np.zeros((m, n)), 1_250_000_000
+    diag = {d.label: np.zeros(d.size) for d in T.diagnostics_layout(m, n).dim}
+    return {"clock": (lambda: state.clock(ns), codec.clock),
+            "pose": (lambda: state.pose(ns, np.zeros(3)), codec.pose),
+            "twist": (lambda: state.twist(ns, np.zeros(3)), codec.twist),
+            "wrench": (lambda: state.wrench(ns, np.zeros(3)), codec.wrench),
+            "joint_states": (lambda: state.joint_state(ns, z, z, z), codec.joint_state),
+            "command": (lambda: ctrl.command(np.zeros(n)), codec.multi_array),
+            "diagnostics": (lambda: ctrl.diagnostics(diag), codec.multi_array)}
+
+
 def deep_qos():
     from rclpy.qos import QoSProfile
     from msg_config import topics as T
@@ -116,9 +138,11 @@ def per_message(repeats: int) -> list[Figure]:
     """build, publish, take and take_raw per message type (SingleThreadedExecutor session)."""
     out = []
     s = Session()
+    codecs = lean()
     try:
         pub_node, sub_node = s.node("bench_pub"), s.node("bench_sub")
         for key, (msg_type, build) in messages().items():
+            encode, decode = codecs.get(key, (None, None))
             topic = f"bench/{key}"
             pub = pub_node.create_publisher(msg_type, topic, deep_qos())
             sub = sub_node.create_subscription(msg_type, topic, lambda msg: None, deep_qos())
@@ -126,8 +150,9 @@ def per_message(repeats: int) -> list[Figure]:
                                                raw=True)
             s.spin_until(lambda: pub.get_subscription_count() == 2)
             msg = build()
-            samples: dict[str, list[float]] = {"build": [], "publish": [], "take": [],
-                                               "take_raw": []}
+            names = ["build", "publish", "take", "take_raw"]
+            names += ["encode", "publish_raw", "take_decode"] if encode else []
+            samples: dict[str, list[float]] = {name: [] for name in names}
             for _ in range(repeats):
                 t0 = time.perf_counter()
                 for _ in range(BURST):
@@ -140,11 +165,21 @@ def per_message(repeats: int) -> list[Figure]:
                 samples["publish"].append((t2 - t1) / BURST)
                 time.sleep(0.02)                            # delivered
                 for name, handle, is_raw in (("take", sub, False), ("take_raw", raw, True)):
-                    t0, got = time.perf_counter(), 0
-                    with handle.handle:
-                        while handle.handle.take_message(msg_type, is_raw) is not None:
-                            got += 1
-                    samples[name].append((time.perf_counter() - t0) / max(got, 1))
+                    samples[name].append(take_all(handle, msg_type, is_raw))
+                if encode is None:
+                    continue
+                t0 = time.perf_counter()
+                for _ in range(BURST):
+                    encode()
+                t1 = time.perf_counter()
+                data = encode()
+                for _ in range(BURST):
+                    pub.publish(data)
+                samples["encode"].append((t1 - t0) / BURST)
+                samples["publish_raw"].append((time.perf_counter() - t1) / BURST)
+                time.sleep(0.02)
+                take_all(sub, msg_type, False)
+                samples["take_decode"].append(take_all(raw, msg_type, True, decode))
             for name, x in samples.items():
                 out.append(figure(f"{NAME}.{name}.{key}", f"{name} {key}", "us", x, 1e6))
             pub_node.destroy_publisher(pub)
@@ -153,6 +188,17 @@ def per_message(repeats: int) -> list[Figure]:
     finally:
         s.close()
     return out
+
+
+def take_all(handle, msg_type: type, raw: bool, decode: Callable | None = None) -> float:
+    """Seconds per message to take (and ``decode``) every waiting message of a subscription."""
+    t0, got = time.perf_counter(), 0
+    with handle.handle:
+        while (data := handle.handle.take_message(msg_type, raw)) is not None:
+            if decode is not None:
+                decode(data[0])
+            got += 1
+    return (time.perf_counter() - t0) / max(got, 1)
 
 
 def burst(kind: str, repeats: int) -> Figure:
