@@ -250,8 +250,13 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
                              *(T.wrench_topic(i) for i in range(1, m + 1))]}
     ros_args = {"controller": [], "simulator": ["-p", "start_subscribers:=2"]}
     if compose:
+        # a '-p' would reach the controller too, and '-p node:name:=value' names no node
+        # under a namespace: the simulator's start_subscribers from a file of its own
+        start_file = out / "composed.yaml"
+        start_file.write_text(yaml.safe_dump({node_section("simulator", namespace): {
+            "ros__parameters": {"start_subscribers": 2}}}))
         outputs = {"composed": [topic for topics in outputs.values() for topic in topics]}
-        ros_args = {"composed": ["-p", "simulator:start_subscribers:=2"]}
+        ros_args = {"composed": ["--params-file", str(start_file)]}
     plant = "composed" if compose else "simulator"
     try:
         for name, topics in outputs.items():

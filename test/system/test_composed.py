@@ -1,6 +1,7 @@
-"""The composed graph (coord_nn_control.composed): the launcher's ``--compose`` run equals the
-offline sampled-data loop as the two processes do, and SIGINT ends both nodes of the one
-process in order (the controller's shutdown checkpoint written, exit status 0)."""
+"""The composed graph (coord_nn_control.composed): the launcher's ``--compose`` run under a
+namespace equals the offline sampled-data loop as the two processes do, and SIGINT ends both
+nodes of the one process in order (the controller's shutdown checkpoint written, exit status
+0)."""
 import os
 import signal
 
@@ -17,6 +18,7 @@ from msg_config import topics as T
 from conftest import next_domain_id, offline_parity
 
 UP_TIMEOUT = 120.0       # the controller fits its networks first, on loaded cores
+NAMESPACE = "/composed"
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +26,8 @@ def composed(tmp_path_factory):
     out = tmp_path_factory.mktemp("composed")
     os.environ["ROS_DOMAIN_ID"] = str(next_domain_id())
     try:
-        assert main(["--compose", "--case", "adaptive", "--duration", "0.3", "--out",
-                     str(out)]) == 0
+        assert main(["--compose", "--namespace", NAMESPACE, "--case", "adaptive",
+                     "--duration", "0.3", "--out", str(out)]) == 0
     finally:
         os.environ.pop("ROS_DOMAIN_ID")
     return out / "adaptive"
@@ -33,15 +35,15 @@ def composed(tmp_path_factory):
 
 def test_composed_run_records_every_state_and_answer(composed):
     counts = {topic: t["count"] for topic, t in summary(composed / "run.mcap")["topics"].items()}
-    for topic in ("/joint_states", "/arm2/wrench", "/controller/diagnostics",
-                  "/arm1/effort_controller/commands", "/arm2/effort_controller/commands"):
-        assert counts[topic] == 301, topic
+    for topic in ("joint_states", "arm2/wrench", "controller/diagnostics",
+                  "arm1/effort_controller/commands", "arm2/effort_controller/commands"):
+        assert counts[f"{NAMESPACE}/{topic}"] == 301, topic
     assert (composed / "composed.log").is_file()
     assert not (composed / "simulator.log").exists()
 
 
 def test_composed_run_equals_the_offline_sampled_loop(composed):
-    offline_parity(composed / "params.yaml", composed / "run.mcap")
+    offline_parity(composed / "params.yaml", composed / "run.mcap", NAMESPACE)
 
 
 def test_sigint_ends_both_composed_nodes(graph, monkeypatch, tmp_path):
