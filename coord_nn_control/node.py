@@ -33,6 +33,7 @@ from msg_config.node_params import CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
+from msg_config.step_messages import DECODERS, ControllerMessages
 
 #: Seconds between checks whether the command publishers are matched while an instant waits.
 MATCH_POLL = 0.005
@@ -94,6 +95,7 @@ class ControllerNode(ConfiguredNode):
         self._status = StatusReporter(self, T.CONTROLLER_STATUS, self.counters)
         self._send(node_services.start_checkpoints(s, self.controller, self.checkpoints))
         qos = T.state_qos(s.state_deadline, s.liveliness_lease)
+        self._out = ControllerMessages(self._m, self._n)
 
         def state_sub(msg_type, topic: str, key):
             events = SubscriptionEventCallbacks(
@@ -104,8 +106,9 @@ class ControllerNode(ConfiguredNode):
                 if key == "joints" else None,
                 incompatible_qos=lambda info: self._on_incompatible(topic, info))
             try:
-                return self.create_subscription(msg_type, topic, lambda msg: self._on(key, msg),
-                                                qos, event_callbacks=events)
+                return self.create_subscription(
+                    msg_type, topic, lambda data: self._on_raw(key, DECODERS[msg_type], data),
+                    qos, event_callbacks=events, raw=True)
             except InvalidTopicNameException as exc:
                 raise ParameterError(f"invalid topic name {topic!r}: {exc}") from None
         # pose and twist always: object_state_source may change to 'measured' at run time
@@ -173,6 +176,16 @@ class ControllerNode(ConfiguredNode):
         except T.MessageError as exc:
             raise Dropped("malformed", str(exc)) from None
 
+    def _on_raw(self, key, decode, data: bytes) -> None:
+        """A state message as CDR bytes (a raw subscription): decoded, or dropped as
+        malformed."""
+        try:
+            msg = decode(data)
+        except T.MessageError as exc:
+            self.pairing.drop("malformed", f"{self._topic(key)}: {exc}")
+            return
+        self._on(key, msg)
+
     def _on(self, key, msg) -> None:
         # the node clock: under use_sim_time the simulation's (0 before the first /clock)
         self.session.offer(key, T.time_nanoseconds(msg.header.stamp),
@@ -190,10 +203,9 @@ class ControllerNode(ConfiguredNode):
         """The command and the diagnostics of ``out``, the output for measurement time ``t``
         computed with ``weights`` (default: the current ones)."""
         for pub, tau in zip(self._cmd_pubs, out.tau):
-            pub.publish(T.command_msg(tau))
+            pub.publish(self._out.command(tau))
         weights = weights if weights is not None else self.controller.weights
-        self._diag_pub.publish(T.diagnostics_msg(diagnostics(out, t, weights), self._m,
-                                                 self._n))
+        self._diag_pub.publish(self._out.diagnostics(diagnostics(out, t, weights)))
 
     def _on_plant_status(self, msg) -> None:
         try:
