@@ -40,7 +40,6 @@ CASES = {
     "pd-gravity": "K_D r_o, the sliding term and the nominal G_M only",
     "adaptive-zero": "RBF networks from zero weights, adaptation on",
 }
-NOMINAL_BOX, NOMINAL_LINKS = 0.8, 1.1
 
 
 @dataclass(frozen=True)
@@ -63,8 +62,7 @@ class SpatialGains:
 
 @dataclass(frozen=True)
 class BoxTrajectory:
-    """``x_od(t) = x_0 + a (1 - cos(w t)) / 2`` per coordinate: starts at rest at ``x_0``;
-    the default moves the box 8 cm along x, 6 cm along z and tilts it 0.2 rad in pitch."""
+    """``x_od(t) = x_0 + a (1 - cos(w t)) / 2`` per coordinate: starts at rest at ``x_0``."""
 
     x0: tuple[float, ...]
     amplitude: tuple[float, ...] = (0.08, 0.0, 0.06, 0.0, 0.2, 0.0)
@@ -75,6 +73,28 @@ class BoxTrajectory:
         a, w = np.array(self.amplitude), self.omega
         return np.array([np.array(self.x0) + a * (1.0 - np.cos(w * t)) / 2.0,
                          a * w * np.sin(w * t) / 2.0, a * w * w * np.cos(w * t) / 2.0])
+
+
+@dataclass(frozen=True)
+class SpatialScenario:
+    """The settings of the spatial Section 5 in one place: the box trajectory (``amplitude``
+    per pose coordinate, m and rad, and ``period``, s, of :class:`BoxTrajectory`: 8 cm along
+    x, 6 cm along z, 0.2 rad of pitch over 4 s), the nominal model's errors (box mass times
+    ``nominal_box``, every link's mass and inertia times ``nominal_links``), the gains with
+    the squeeze ``F_Id``, the nodes per network and the run length (s)."""
+
+    amplitude: tuple[float, ...] = BoxTrajectory.amplitude
+    period: float = 4.0
+    nominal_box: float = 0.8
+    nominal_links: float = 1.1
+    gains: SpatialGains = SpatialGains()
+    nodes: int = 200
+    duration: float = 6.0
+
+    def trajectory(self, x0) -> BoxTrajectory:
+        """The box trajectory from ``x0``."""
+        return BoxTrajectory(tuple(float(v) for v in x0), tuple(self.amplitude),
+                             2.0 * np.pi / self.period)
 
 
 def families(x0, nodes: int = 200, variance: float = 1.0) -> tuple[RBFFamily, ...]:
@@ -89,16 +109,16 @@ def families(x0, nodes: int = 200, variance: float = 1.0) -> tuple[RBFFamily, ..
             RBFFamily.from_box(lo, hi, nodes, 6, layout="sobol", variance=variance, seed=2))
 
 
-def nominal_chain(cell: SpatialCell):
-    """The nominal model: box mass times :data:`NOMINAL_BOX`, every link's mass and inertia
-    times :data:`NOMINAL_LINKS`."""
+def nominal_chain(cell: SpatialCell, scenario: SpatialScenario = SpatialScenario()):
+    """The nominal model: box mass times ``scenario.nominal_box``, every link's mass and
+    inertia times ``scenario.nominal_links``."""
     from coord_sim.spatial.pinocchio_chain import PinocchioChain
 
-    box = Box(NOMINAL_BOX * cell.box.mass, cell.box.half)
-    return PinocchioChain(replace(cell, box=box), link_scale=NOMINAL_LINKS)
+    box = Box(scenario.nominal_box * cell.box.mass, cell.box.half)
+    return PinocchioChain(replace(cell, box=box), link_scale=scenario.nominal_links)
 
 
-def fitted_weights(fams: tuple[RBFFamily, ...], model, traj: "BoxTrajectory",
+def fitted_weights(fams: tuple[RBFFamily, ...], model, traj: BoxTrajectory,
                    samples: int = 400) -> tuple[list[np.ndarray], list[float]]:
     """Weights of the D, C, G families fitted (ridge least squares, ``rbf.fit_weights``) to
     ``model``'s D_M, C_M, G_M over a box around the trajectory: its range of x_o and x_o'
@@ -137,89 +157,152 @@ def squeeze_force(cell: SpatialCell, x_o: np.ndarray, force: float) -> np.ndarra
     return out.reshape(-1)
 
 
-def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
-        gains: SpatialGains = SpatialGains()) -> dict[str, np.ndarray]:
-    """Run one case of :data:`CASES`; returns the sampled log."""
-    from coord_sim.spatial.mujoco_plant import MujocoPlant
-    from coord_sim.spatial.pinocchio_chain import PinocchioChain
+class SpatialLaw:
+    """One sampled step of the law per hold for one case of :data:`CASES` on ``cell``:
+    ``step(t, q, dq, F_e)`` returns the joint torques (m, 6) and keeps the step's signals
+    (``x``, ``dx``, ``ref``, ``F_I``, ``F_Id``, ``est``) for the log."""
 
-    if case not in CASES:
-        raise ValueError(f"case must be one of {sorted(CASES)}, got {case!r}")
-    cell = cell or ur5_pair()
-    chain = PinocchioChain(cell)
-    model = {"exact-model": chain}.get(case)
-    if case in ("nominal-model", "pd-gravity", "adaptive", "non-adaptive"):
-        model = nominal_chain(cell)
-    arms, points = chain.arms, chain.points
-    x0 = np.array(cell.x_o0)
-    plant = MujocoPlant(cell)
-    plant.reset(chain.joint_positions(x0), x0)
-    traj = BoxTrajectory(tuple(x0))
-    fam_D, fam_C, fam_G = families(x0)
-    W = [fam.zeros() for fam in (fam_D, fam_C, fam_G)]
-    fit_errors = [0.0, 0.0, 0.0]
-    if case in ("adaptive", "non-adaptive"):
-        (W, fit_errors), model = fitted_weights((fam_D, fam_C, fam_G), model, traj), None
-    adapt = case in ("adaptive", "adaptive-zero")
-    Lambda, K_D = np.array(gains.Lambda), np.array(gains.K_D)
-    K_I = np.full(6 * cell.m, gains.K_I)
-    xi = [np.empty(f.n_nodes) for f in (fam_D, fam_C, fam_G)]
-    est = [np.empty((6, 6)), np.empty((6, 6)), np.empty(6)]
-    sig, u_M, tau = np.empty((5, 6)), np.empty(6), np.empty((cell.m, 6))
-    F_Ic, e_I, F_prev = np.empty(6 * cell.m), np.empty(6 * cell.m), np.zeros(6 * cell.m)
-    steps = int(round(duration / plant.hold))
-    log = {k: [] for k in ("t", "x_o", "x_od", "F_I", "F_Id", "tau")}
-    start = time.perf_counter()
-    for k in range(steps):
-        t = k * plant.hold
-        q, dq = plant.q, plant.dq
-        J_e = np.array([arm.jacobian(qi) for arm, qi in zip(arms, q)])
-        x = arms[0].object_pose(q[0])
-        J_o = np.array([rigid_body.grasp_jacobian(x, r) for r in points])
+    def __init__(self, case: str, cell: SpatialCell, scenario: "SpatialScenario",
+                 chain=None) -> None:
+        from coord_sim.spatial.pinocchio_chain import PinocchioChain
+
+        if case not in CASES:
+            raise ValueError(f"case must be one of {sorted(CASES)}, got {case!r}")
+        self.case, self.cell, self.gains = case, cell, scenario.gains
+        self.chain = chain or PinocchioChain(cell)
+        model = {"exact-model": self.chain}.get(case)
+        if case in ("nominal-model", "pd-gravity", "adaptive", "non-adaptive"):
+            model = nominal_chain(cell, scenario)
+        self.arms, self.points = self.chain.arms, self.chain.points
+        x0 = np.array(cell.x_o0)
+        self.traj = scenario.trajectory(x0)
+        self.families = families(x0, scenario.nodes)
+        self.W = [fam.zeros() for fam in self.families]
+        self.fit_errors = [0.0, 0.0, 0.0]
+        if case in ("adaptive", "non-adaptive"):
+            (self.W, self.fit_errors), model = fitted_weights(self.families, model,
+                                                              self.traj), None
+        self.model = model
+        self.adapt = case in ("adaptive", "adaptive-zero")
+        g, m = self.gains, cell.m
+        self.Lambda, self.K_D = np.array(g.Lambda), np.array(g.K_D)
+        self.K_I = np.full(6 * m, g.K_I)
+        self.xi = [np.empty(f.n_nodes) for f in self.families]
+        self.est = [np.empty((6, 6)), np.empty((6, 6)), np.empty(6)]
+        self.sig, self.u_M, self.tau = np.empty((5, 6)), np.empty(6), np.empty((m, 6))
+        self.F_Ic, self.e_I = np.empty(6 * m), np.empty(6 * m)
+        self.F_prev = np.zeros(6 * m)
+
+    def weight_norm(self) -> float:
+        """Frobenius norm of the D, C, G weights together."""
+        return float(np.sqrt(sum(float(np.vdot(w, w)) for w in self.W)))
+
+    def step(self, t: float, q: np.ndarray, dq: np.ndarray, F_e: np.ndarray,
+             hold: float) -> np.ndarray:
+        """Torques (m, 6) of one step at time ``t`` from joint angles and rates (m, 6) and
+        the measured wrenches ``F_e`` (m, 6); the weights take one Euler step of ``hold``."""
+        g, sig = self.gains, self.sig
+        J_e = np.array([arm.jacobian(qi) for arm, qi in zip(self.arms, q)])
+        x = self.arms[0].object_pose(q[0])
+        J_o = np.array([rigid_body.grasp_jacobian(x, r) for r in self.points])
         dx = np.linalg.solve(J_o[0], J_e[0] @ dq[0])
         pinv_T, P = grasp_maps(J_o.reshape(-1, 6))
-        ref = traj(t)
-        law.reference_signals(ref, x, dx, Lambda, sig)
-        if model is None:
-            for fam, z, w, a, o in zip((fam_D, fam_C, fam_G), (x, np.r_[x, dx], x), W, xi, est):
+        ref = self.traj(t)
+        law.reference_signals(ref, x, dx, self.Lambda, sig)
+        if self.model is None:
+            for fam, z, w, a, o in zip(self.families, (x, np.r_[x, dx], x), self.W, self.xi,
+                                       self.est):
                 law.rbf_activations(*fam.coefficients, z, a)
                 (law.gl_matrix if o.ndim == 2 else law.matvec)(w, a, o)
         else:
-            M = model.model(model.state(x, dx, q))
-            est = [M.D_M, M.C_M, M.G_M]
-            if case == "pd-gravity":
-                est = [np.zeros((6, 6)), np.zeros((6, 6)), M.G_M]
-        law.motion_force(est[0], est[1], est[2], sig, K_D, gains.k_s, gains.boundary_layer,
-                         u_M)
-        F_Id = squeeze_force(cell, x, gains.squeeze)
-        F_I = P @ plant.wrenches().reshape(-1)
-        law.internal_force_command(P, F_I, F_Id, K_I, F_prev, False, F_Ic, e_I)
-        F_prev = F_Ic.copy()
-        law.joint_torque(J_e, pinv_T, u_M, F_Ic.reshape(cell.m, 6), tau)
-        if adapt:
+            M = self.model.model(self.model.state(x, dx, q))
+            self.est = [M.D_M, M.C_M, M.G_M]
+            if self.case == "pd-gravity":
+                self.est = [np.zeros((6, 6)), np.zeros((6, 6)), M.G_M]
+        law.motion_force(self.est[0], self.est[1], self.est[2], sig, self.K_D, g.k_s,
+                         g.boundary_layer, self.u_M)
+        F_Id = squeeze_force(self.cell, x, g.squeeze)
+        F_I = P @ np.asarray(F_e).reshape(-1)
+        law.internal_force_command(P, F_I, F_Id, self.K_I, self.F_prev, False, self.F_Ic,
+                                   self.e_I)
+        self.F_prev = self.F_Ic.copy()
+        law.joint_torque(J_e, pinv_T, self.u_M, self.F_Ic.reshape(self.cell.m, 6), self.tau)
+        if self.adapt:
             r = sig[law.R]
-            for w, a, g, v in zip(W, xi, (gains.gamma_D, gains.gamma_C, gains.gamma_G),
-                                  (sig[law.XR2], sig[law.XR1], None)):
+            for w, a, gamma, v in zip(self.W, self.xi, (g.gamma_D, g.gamma_C, g.gamma_G),
+                                      (sig[law.XR2], sig[law.XR1], None)):
                 new = np.empty_like(w)
-                ok = (law.weight_step_vector(w, plant.hold, g, r, a, new) if v is None
-                      else law.weight_step_matrix(w, plant.hold, g, r, v, a, new))
+                ok = (law.weight_step_vector(w, hold, gamma, r, a, new) if v is None
+                      else law.weight_step_matrix(w, hold, gamma, r, v, a, new))
                 if not ok:
                     raise FloatingPointError(f"non-finite weights at t = {t:.3f} s")
                 w[...] = new
-        plant.step(tau)
-        for key, value in (("t", t), ("x_o", x), ("x_od", ref[0]), ("F_I", F_I),
-                           ("F_Id", P @ F_Id), ("tau", tau.copy())):
-            log[key].append(value)
-    out = {k: np.array(v) for k, v in log.items()}
+        self.x, self.dx, self.ref, self.F_I, self.F_Id = x, dx, ref, F_I, P @ F_Id
+        return self.tau
+
+
+def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
+        scenario: SpatialScenario | None = None, models: bool = False,
+        progress=None) -> dict[str, np.ndarray]:
+    """Run one case of :data:`CASES`; returns the sampled log (``models``: also the norms of
+    the true and estimated D_M, C_M, G_M per step, ``norms``; ``progress(k, steps)`` is
+    called every step). A non-finite weight or an interrupt ends the run early with
+    ``error`` or ``interrupted`` in the log (the steps so far kept)."""
+    from coord_sim.spatial.mujoco_plant import MujocoPlant
+
+    cell = cell or ur5_pair()
+    scenario = scenario or SpatialScenario()
+    ctrl = SpatialLaw(case, cell, scenario)
+    chain = ctrl.chain
+    x0 = np.array(cell.x_o0)
+    plant = MujocoPlant(cell)
+    plant.reset(chain.joint_positions(x0), x0)
+    limit = np.array([plant.model.jnt_actfrcrange[j, 1] for j in
+                      [plant.model.actuator_trnid[a, 0] for a in plant.actuators.ravel()]]
+                     ).reshape(plant.actuators.shape)
+    steps = int(round(duration / plant.hold))
+    keys = ("t", "x_o", "dx_o", "x_d", "dx_d", "F_I", "F_Id", "tau", "weight_norm",
+            "clamped", "norms")
+    log: dict[str, list] = {k: [] for k in keys}
+    error, interrupted = None, False
+    start = time.perf_counter()
+    try:
+        for k in range(steps):
+            t = k * plant.hold
+            q, dq = plant.q, plant.dq
+            used = ctrl.weight_norm()
+            tau = ctrl.step(t, q, dq, plant.wrenches(), plant.hold)
+            norms = np.zeros(6)
+            if models:
+                M = chain.model(chain.state(ctrl.x, ctrl.dx, q))
+                norms = np.array([np.linalg.norm(v) for v in
+                                  (M.D_M, ctrl.est[0], M.C_M, ctrl.est[1], M.G_M,
+                                   ctrl.est[2])])
+            plant.step(tau)
+            for key, value in (("t", t), ("x_o", ctrl.x), ("dx_o", ctrl.dx),
+                               ("x_d", ctrl.ref[0]), ("dx_d", ctrl.ref[1]), ("F_I", ctrl.F_I),
+                               ("F_Id", ctrl.F_Id), ("tau", tau.copy()),
+                               ("weight_norm", used),
+                               ("clamped", int(np.count_nonzero(np.abs(tau) > limit))),
+                               ("norms", norms)):
+                log[key].append(value)
+            if progress is not None:
+                progress(k, steps)
+    except FloatingPointError as exc:
+        error = str(exc)
+    except KeyboardInterrupt:
+        interrupted = True
+    out = {k: np.array(v, dtype=float) for k, v in log.items()}
     out["seconds"] = np.array(time.perf_counter() - start)
-    out["fit_errors"] = np.array(fit_errors)
+    out["fit_errors"] = np.array(ctrl.fit_errors)
+    out["error"], out["interrupted"] = error, interrupted
     return out
 
 
 def summary(log: dict[str, np.ndarray], tail: float = 2.0) -> dict[str, float | list[float]]:
     """Tail (last ``tail`` s) and overall position and orientation errors, internal force
     error, largest torque, wall time and the networks' fit errors (0 when not fitted)."""
-    e = log["x_od"] - log["x_o"]
+    e = log["x_d"] - log["x_o"]
     late = log["t"] >= log["t"][-1] - tail
     eF = log["F_Id"] - log["F_I"]
     return {"tail_position_error_m": float(np.abs(e[late, :3]).max()),
@@ -240,7 +323,7 @@ def plot(logs: dict[str, dict[str, np.ndarray]], out: Path) -> None:
 
     fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     for case, log in logs.items():
-        e = log["x_od"] - log["x_o"]
+        e = log["x_d"] - log["x_o"]
         ax[0].semilogy(log["t"], np.linalg.norm(e[:, :3], axis=1) + 1e-12, label=case)
         ax[1].semilogy(log["t"], np.linalg.norm(e[:, 3:], axis=1) + 1e-12, label=case)
     ax[0].set_ylabel("|position error| (m)")
