@@ -3,6 +3,8 @@
     python -m coord_nn_control.experiment --case CASE [--case CASE ...] --out DIR
         [--params FILE] [--duration S] [--loop sampled|continuous]
         [--reference SEQUENCE.yaml [--path-figure FILE.png]]
+    python -m coord_nn_control.experiment --scenario ur5-pair --case CASE --out DIR
+        [--duration S] [--amplitude X Y Z ROLL PITCH YAW]
 
 ``--case all`` runs every case. Writes ``DIR/CASE/*.png`` and ``DIR/CASE/summary.json``, and
 ``DIR/summary.json`` and ``DIR/comparison.md`` over the cases run. ``--reference`` runs a
@@ -12,6 +14,8 @@ also saves the first case's path figure there. Bad input (the parameter file, th
 ``--duration``, ``--out``) and a desired path an arm cannot follow are found before any run:
 one line, exit status 2. SIGINT or SIGTERM stops the running case: the summaries and figures
 of what ran are written (that case with ``status: interrupted``) and the exit status is 130.
+``--scenario ur5-pair`` runs the same cases on the spatial cell
+(:mod:`coord_nn_control.spatial_experiment`, docs/spatial.md); ``planar`` is the default.
 """
 from __future__ import annotations
 
@@ -124,12 +128,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference", type=Path, help="reference sequence YAML (docs/reference.md)")
     ap.add_argument("--path-figure", type=Path, help="with --reference: also save the first "
                     "case's path figure here")
+    ap.add_argument("--scenario", choices=("planar", "ur5-pair"), default="planar",
+                    help="the planar Section 5 (default) or the spatial UR5 pair")
+    ap.add_argument("--amplitude", type=float, nargs=6, metavar="A",
+                    help="ur5-pair: the box trajectory's amplitude (x y z m, roll pitch yaw rad)")
     args = ap.parse_args(argv)
     cases = list(CASES) if "all" in args.case else args.case
     unknown = [c for c in cases if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {unknown}; choose from {list(CASES)}")
     prog = "experiment"
+    if args.scenario == "ur5-pair":
+        from coord_nn_control import spatial_experiment
+        return spatial_experiment.main(args, cases, prog)
+    if args.amplitude is not None:
+        return fail(prog, "--amplitude needs --scenario ur5-pair")
     schedule = ()
     try:
         sim, ctrl = load_parameters(args.params)

@@ -16,6 +16,7 @@ import numpy as np  # noqa: E402
 
 AXES = ("x (m)", "y (m)", "theta (rad)")
 VEL_AXES = ("x' (m/s)", "y' (m/s)", "theta' (rad/s)")
+FORCE_AXES = ("f_x", "f_y", "m_z")
 
 
 def _rms(v: np.ndarray) -> float:
@@ -38,14 +39,23 @@ METRIC_DEFINITIONS = {
 
 def figures_of_merit(a: dict[str, np.ndarray]) -> dict[str, float]:
     """The summary numbers of a run: the errors (:data:`METRIC_DEFINITIONS`) over the run
-    and its second half (rms and max), the torque and weight norms."""
+    and its second half (rms and max), the torque and weight norms. A 6-D pose ``[p, phi]``
+    gives ``e_xy`` and ``e_theta`` as the norms of the position and the angle errors."""
     t = a["t"]
     if not t.size:
         return {"duration_s": 0.0}
     err, derr = a["x_d"] - a["x_o"], a["dx_d"] - a["dx_o"]
-    series = {"e_xy": np.hypot(err[:, 0], err[:, 1]), "e_theta": np.abs(err[:, 2]),
+    if err.shape[1] == 3:
+        parts = {"e_xy": np.hypot(err[:, 0], err[:, 1]), "e_theta": np.abs(err[:, 2]),
+                 "de_xy": np.hypot(derr[:, 0], derr[:, 1]), "de_theta": np.abs(derr[:, 2])}
+    else:
+        parts = {"e_xy": np.linalg.norm(err[:, :3], axis=1),
+                 "e_theta": np.linalg.norm(err[:, 3:], axis=1),
+                 "de_xy": np.linalg.norm(derr[:, :3], axis=1),
+                 "de_theta": np.linalg.norm(derr[:, 3:], axis=1)}
+    series = {"e_xy": parts["e_xy"], "e_theta": parts["e_theta"],
               "e_o": np.linalg.norm(err, axis=1),
-              "de_xy": np.hypot(derr[:, 0], derr[:, 1]), "de_theta": np.abs(derr[:, 2]),
+              "de_xy": parts["de_xy"], "de_theta": parts["de_theta"],
               "de_o": np.linalg.norm(derr, axis=1),
               "e_I": np.linalg.norm(a["e_I"].reshape(len(t), -1), axis=1)}
     tail = t >= t[-1] / 2
@@ -125,26 +135,35 @@ def _save(fig, path: Path) -> None:
     plt.close(fig)
 
 
-def plot_run(a: dict[str, np.ndarray], out: Path, title: str) -> list[str]:
-    """Write the run's PNG figures into ``out``; returns their file names."""
+def plot_run(a: dict[str, np.ndarray], out: Path, title: str, axes: tuple[str, ...] = AXES,
+             vel_axes: tuple[str, ...] = VEL_AXES,
+             force_axes: tuple[str, ...] = FORCE_AXES) -> list[str]:
+    """Write the run's PNG figures into ``out``; returns their file names. ``axes``,
+    ``vel_axes``, ``force_axes``: labels of the pose, rate and wrench components (more than
+    three pose components are drawn in two columns)."""
     out.mkdir(parents=True, exist_ok=True)
     t, names = a["t"], []
 
     def tracking(key, desired, labels, name, what):
-        fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
-        for k, ax in enumerate(axes):
+        cols = 1 if len(labels) <= 3 else 2
+        rows = -(-len(labels) // cols)
+        fig, grid = plt.subplots(rows, cols, figsize=(7 * cols, 6.5), sharex=True,
+                                 squeeze=False)
+        panels = grid.T.ravel()
+        for k, ax in enumerate(panels):
             ax.plot(t, a[desired][:, k], "k--", lw=1.2, label="desired")
             ax.plot(t, a[key][:, k], lw=1.2, label="actual")
             ax.set_ylabel(labels[k])
             ax.grid(alpha=0.3)
-        axes[0].legend(loc="upper right")
-        axes[0].set_title(f"{title}: object {what}")
-        axes[-1].set_xlabel("t (s)")
+        panels[0].legend(loc="upper right")
+        panels[0].set_title(f"{title}: object {what}")
+        for ax in grid[-1]:
+            ax.set_xlabel("t (s)")
         _save(fig, out / name)
         names.append(name)
 
-    tracking("x_o", "x_d", AXES, "position.png", "position tracking (cf. Figs 3, 9)")
-    tracking("dx_o", "dx_d", VEL_AXES, "velocity.png", "velocity tracking (cf. Figs 4, 10)")
+    tracking("x_o", "x_d", axes, "position.png", "position tracking (cf. Figs 3, 9)")
+    tracking("dx_o", "dx_d", vel_axes, "velocity.png", "velocity tracking (cf. Figs 4, 10)")
     m = a["tau"].shape[1]
     for i in range(m):
         for key, unit, name, what in (("tau", "N m", f"torque_arm{i + 1}.png", "joint torques"),
@@ -152,7 +171,7 @@ def plot_run(a: dict[str, np.ndarray], out: Path, title: str) -> list[str]:
                                        "internal force")):
             fig, ax = plt.subplots(figsize=(7, 3.6))
             for j in range(a[key].shape[2]):
-                label = (f"joint {j + 1}" if key == "tau" else ("f_x", "f_y", "m_z")[j])
+                label = f"joint {j + 1}" if key == "tau" else force_axes[j]
                 ax.plot(t, a[key][:, i, j], lw=1.0, label=label)
             ax.set_title(f"{title}: {what}, robot {i + 1}")
             ax.set_xlabel("t (s)")
