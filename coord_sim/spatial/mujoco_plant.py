@@ -22,7 +22,8 @@ import numpy as np
 
 from coord_sim.spatial import rigid_body
 from coord_sim.spatial.cell import SpatialCell
-from coord_sim.spatial.urdf import fixed_frame, urdf_path, without_geometry
+from coord_sim.spatial.urdf import (fixed_frame, urdf_path, with_collision_meshes,
+                                    without_geometry)
 
 
 @dataclass(frozen=True)
@@ -46,11 +47,13 @@ def _quat(R: np.ndarray) -> np.ndarray:
     return q
 
 
-def build_spec(cell: SpatialCell, solver: Solver = Solver()):
-    """The ``mujoco.MjSpec`` of the cell (compile it with ``.compile()``)."""
+def build_spec(cell: SpatialCell, solver: Solver = Solver(), meshes: bool = False):
+    """The ``mujoco.MjSpec`` of the cell (compile it with ``.compile()``); ``meshes`` keeps
+    the URDF's collision meshes as geoms (for a rendering; contacts stay disabled)."""
     import mujoco
 
-    text = without_geometry(urdf_path(cell.urdf).read_text())
+    text = urdf_path(cell.urdf).read_text()
+    text = with_collision_meshes(text) if meshes else without_geometry(text)
     parent, tip_in_parent = fixed_frame(text, cell.tip)
     spec = mujoco.MjSpec()
     spec.modelname = "spatial_cell"

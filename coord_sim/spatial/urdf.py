@@ -1,7 +1,8 @@
 """URDF files of ``example-robot-data`` and the parts of them the engines need.
 
 The UR5's URDF references meshes through ``package://`` URIs; the dynamics need none of them,
-so :func:`without_geometry` strips visuals and collisions before MuJoCo parses the text.
+so :func:`without_geometry` strips visuals and collisions before MuJoCo parses the text;
+:func:`with_collision_meshes` keeps the collision meshes (STL) for a picture.
 """
 from __future__ import annotations
 
@@ -34,6 +35,13 @@ def without_geometry(text: str) -> str:
     """The URDF text with every ``<visual>`` and ``<collision>`` element removed."""
     text = re.sub(r"<visual>.*?</visual>", "", text, flags=re.S)
     return re.sub(r"<collision>.*?</collision>", "", text, flags=re.S)
+
+
+def with_collision_meshes(text: str) -> str:
+    """The URDF text without ``<visual>`` elements and with the collision meshes' ``package://
+    example-robot-data/robots/`` URIs made absolute paths (for a rendering)."""
+    text = re.sub(r"<visual>.*?</visual>", "", text, flags=re.S)
+    return text.replace("package://example-robot-data/robots/", f"{robots_dir()}/")
 
 
 def rpy_matrix(rpy) -> np.ndarray:
