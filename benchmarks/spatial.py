@@ -1,7 +1,13 @@
-"""Spatial cell (docs/spatial.md): seconds per 1 ms hold of the MuJoCo UR5 pair
-(``MujocoPlant.step``: 10 RK4 substeps and ``mj_forward``) and per wrench read-out
-(``MujocoPlant.wrenches``), at the static-hold torque; and the real-time factor of the offline
-closed loop (``spatial_loop.run("adaptive-zero")``, law and plant, 2 s; 0.5 s with ``--quick``).
+"""Spatial cell (docs/spatial.md): seconds per law step of the spatial case
+(``SpatialLaw.step``, adaptive from zero weights, 200 nodes per network: kinematics, the RBF
+estimates, (34), the internal-force law, (32) and the weight update) and, in the same run with
+the batches interleaved, per ``AdaptiveController.step`` of the planar Section 5 at 200 nodes,
+with their ratio; seconds per 1 ms hold of the MuJoCo UR5 pair (``MujocoPlant.step``: 10 RK4
+substeps and ``mj_forward``) and per wrench read-out (``MujocoPlant.wrenches``), at the
+static-hold torque; and the real-time factor of the offline closed loop
+(``spatial_loop.run("adaptive-zero")``, law and plant, 2 s; 0.5 s with ``--quick``). The law
+steps cycle through the measurements of the first 200 steps of that loop (planar: of the
+sampled Section 5 loop).
 """
 from __future__ import annotations
 
@@ -9,35 +15,76 @@ import time
 
 import numpy as np
 
-from benchmarks import Figure, figure, time_interleaved
+from benchmarks import Figure, build, figure, ratio, recorded_measurements, section5, \
+    time_interleaved
 
 NAME = "spatial"
-DESCRIPTION = "MuJoCo UR5 pair: plant hold, wrench read-out, offline closed-loop RTF"
+DESCRIPTION = "UR5 pair: law step (and planar ratio), plant hold, wrench read-out, offline RTF"
+NODES = 200
+
+
+def spatial_measurements(cell, scenario, steps: int = 200) -> list[tuple]:
+    """``(t, q, dq, F_e, hold)`` of the first ``steps`` steps of the adaptive-zero loop."""
+    from coord_nn_control.spatial_loop import SpatialLaw
+    from coord_sim.spatial.mujoco_plant import MujocoPlant
+
+    law = SpatialLaw("adaptive-zero", cell, scenario)
+    x0 = np.array(cell.x_o0)
+    plant = MujocoPlant(cell)
+    plant.reset(law.chain.joint_positions(x0), x0)
+    out = []
+    for k in range(steps):
+        meas = (k * plant.hold, plant.q, plant.dq, plant.wrenches(), plant.hold)
+        out.append(meas)
+        plant.step(law.step(*meas))
+    return out
 
 
 def run(quick: bool) -> list[Figure]:
+    from coord_nn_control.spatial_loop import SpatialLaw, SpatialScenario
     from coord_nn_control.spatial_loop import run as run_loop
     from coord_sim.spatial.cell import ur5_pair
     from coord_sim.spatial.mujoco_plant import MujocoPlant
     from coord_sim.spatial.pinocchio_chain import PinocchioChain
 
-    cell = ur5_pair()
+    cell, scenario = ur5_pair(), SpatialScenario(nodes=NODES)
     chain = PinocchioChain(cell)
     x0 = np.array(cell.x_o0)
     q0 = chain.joint_positions(x0)
     tau = chain.static_torque(x0, q0)
     plant = MujocoPlant(cell)
     plant.reset(q0, x0)
+    spatial_meas = spatial_measurements(cell, scenario)
+    law = SpatialLaw("adaptive-zero", cell, scenario, chain)
+    sim, overrides = section5()
+    planar_meas = [mz for mz, _ in recorded_measurements(sim, overrides)[0]]
+    planar, _ = build(sim, overrides, nodes_D=NODES, nodes_C=NODES, nodes_G=NODES)
     reps, number = (7, 50) if quick else (25, 200)
-    r = time_interleaved({"hold": (lambda i: plant.step(tau), reps, number),
-                          "wrenches": (lambda i: plant.wrenches(), reps, number)})
+    r = time_interleaved({
+        "spatial_step": (lambda i: law.step(*spatial_meas[i % len(spatial_meas)]), reps,
+                         number),
+        "planar_step": (lambda i: planar.step(planar_meas[i % len(planar_meas)]), reps,
+                        number),
+        "hold": (lambda i: plant.step(tau), reps, number),
+        "wrenches": (lambda i: plant.wrenches(), reps, number)})
     duration = 0.5 if quick else 2.0
     rtf = []
     for _ in range(1 if quick else 3):
         start = time.perf_counter()
         run_loop("adaptive-zero", duration)
         rtf.append(duration / (time.perf_counter() - start))
-    return [figure(f"{NAME}.plant_hold", "MujocoPlant.step (1 ms hold, 10 RK4 substeps)", "us",
+    nodes = [f.n_nodes for f in law.families]
+    spatial = figure(f"{NAME}.law_step.n{NODES}",
+                     f"SpatialLaw.step, 3 networks of {NODES} nodes (6x6 D, C; 6 G), n = 6",
+                     "us", r["spatial_step"], 1e6, nodes_D_C_G=nodes)
+    planar_fig = figure(f"{NAME}.planar_step.n{NODES}",
+                        f"  AdaptiveController.step, planar Section 5, {NODES} nodes", "us",
+                        r["planar_step"], 1e6,
+                        nodes_D_C_G=[f.n_nodes for f in planar.estimator.families])
+    return [spatial, planar_fig,
+            ratio(f"{NAME}.law_step_ratio.n{NODES}", "  spatial / planar step", spatial,
+                  planar_fig),
+            figure(f"{NAME}.plant_hold", "MujocoPlant.step (1 ms hold, 10 RK4 substeps)", "us",
                    r["hold"], 1e6),
             figure(f"{NAME}.wrenches", "  MujocoPlant.wrenches (weld rows of efc_force)", "us",
                    r["wrenches"], 1e6),
