@@ -29,5 +29,7 @@ setup(
                       "numba>=0.60,<1", "mcap>=1.1,<2", "mcap-ros2-support>=0.5,<1"],
     # The spatial cell (coord_sim.spatial): MuJoCo plant, Pinocchio arms, the UR5 URDF.
     extras_require={"spatial": ["mujoco>=3.1,<5", "pin>=4.1,<5", "example-robot-data>=6,<7"]},
+    # colcon installs it to lib/coord_nn_control (setup.cfg), as scripts/composed for pip
+    entry_points={"console_scripts": ["composed = coord_nn_control.composed:main"]},
     zip_safe=True,
 )

@@ -1,10 +1,13 @@
 """Run the benchmark suite, print a table and write JSON.
 
-    python -m benchmarks [--quick] [--out FILE] [--only NAME ...]
+    python -m benchmarks [--quick] [--out FILE] [--only NAME ...] [--soak-seconds S]
+                         [--docs PAGE]
 
 ``--quick`` runs every benchmark shorter (fewer sizes and repeats, shorter runs) and writes
 to ``results/bench-quick.json`` unless ``--out`` says otherwise; the full suite (``make
-bench``) writes ``results/bench.json``.
+bench``) writes ``results/bench.json``. ``--docs`` writes the run's machine, date and table
+into the generated section of that page (``make bench``: docs/benchmarks.md;
+:mod:`benchmarks.markdown`).
 """
 from __future__ import annotations
 
@@ -23,13 +26,28 @@ from benchmarks import MODULES, Figure
 
 #: The issue's targets: (figure name, "<=" or ">=" or "<", value, text).
 TARGETS = (
-    ("controller_step.vectorised.n200", "<=", 50.0, "controller step at 200 nodes <= 50 us"),
+    ("controller_step.vectorised.n200", "<=", 20.0, "controller step at 200 nodes <= 20 us"),
     ("controller_step.speedup.n200", ">=", 5.0, "controller step >= 5x the per-element one"),
-    ("offline.real_time_factor", ">=", 20.0, "offline real-time factor >= 20"),
-    ("graph_lockstep.real_time_factor", ">=", 1.0, "lock-step graph real-time factor >= 1"),
-    ("graph_realtime.r1000.latency_p99_ms", "<", 1.0, "real time 1 kHz: latency p99 < 1 ms"),
-    ("graph_realtime.r1000.miss_percent", "<", 0.1, "real time 1 kHz: < 0.1 % misses"),
+    ("offline.real_time_factor", ">=", 30.0, "offline 10 s adaptive case: real-time factor "
+     ">= 30"),
+    ("graph_lockstep.real_time_factor", ">=", 1.0, "lock-step, two processes: RTF >= 1"),
+    ("graph_lockstep.composed.real_time_factor", ">=", 3.0, "lock-step, composed: RTF >= 3"),
+    *((f"graph_realtime.{v}.r1000.latency_p99_ms", "<", 1.0,
+       f"real time 1 kHz, {what}: latency p99 < 1 ms") for v, what in
+      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"))),
+    *((f"graph_realtime.{v}.r1000.miss_percent", "<", 0.1,
+       f"real time 1 kHz, {what}: < 0.1 % misses") for v, what in
+      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"))),
+    ("graph_realtime.r500.miss_percent", "<", 1.0, "real time 500 Hz, two processes: < 1 % "
+     "misses"),
+    ("graph_realtime.r500.latency_p99_ms", "<", 2.0, "real time 500 Hz, two processes: "
+     "latency p99 < 2 ms"),
+    ("soak.miss_percent", "<", 0.1, "soak, composed 1 kHz: < 0.1 % misses"),
+    ("soak.weight_norm_growth", "<=", 2.0, "soak: weight norm bounded (largest <= 2x first)"),
+    ("soak.latched", "<", 0.5, "soak: no fault latched"),
 )
+#: Benchmarks run only when named (``--only``), not by the full suite.
+ON_REQUEST = ("soak",)
 
 
 def fmt(v: float) -> str:
@@ -63,8 +81,19 @@ def targets(figures: list[Figure]) -> list[dict]:
             continue
         met = {"<=": f.median <= value, ">=": f.median >= value, "<": f.median < value}[op]
         out.append({"target": text, "figure": name, "median": f.median, "unit": f.unit,
-                    "op": op, "value": value, "met": bool(met)})
+                    "op": op, "value": value, "met": bool(met),
+                    "missed_by": 0.0 if met else abs(f.median - value)})
     return out
+
+
+def target_line(t: dict) -> str:
+    """``met`` / ``NOT MET`` with the figure, and by how much a target is missed."""
+    line = f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: " \
+        f"{fmt(t['median'])} {t['unit']}"
+    if not t["met"] and t["value"]:
+        line += (f" (missed by {fmt(t['missed_by'])} {t['unit']}, "
+                 f"{100 * t['missed_by'] / abs(t['value']):.0f} % of the target)")
+    return line
 
 
 def revision() -> dict:
@@ -115,11 +144,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="shorter runs, fewer repeats")
     ap.add_argument("--out", type=Path, help="JSON output (default results/bench.json, "
                     "results/bench-quick.json with --quick)")
-    ap.add_argument("--only", nargs="+", choices=MODULES, metavar="NAME",
-                    help=f"run only these benchmarks: {', '.join(MODULES)}")
+    ap.add_argument("--only", nargs="+", choices=MODULES + ON_REQUEST, metavar="NAME",
+                    help=f"run only these benchmarks: {', '.join(MODULES + ON_REQUEST)}")
+    ap.add_argument("--soak-seconds", type=float, help="length of the soak (default 600 s)")
+    ap.add_argument("--docs", type=Path, metavar="PAGE",
+                    help="write the measured section of this page (docs/benchmarks.md)")
     args = ap.parse_args(argv)
     out = args.out or Path("results/bench-quick.json" if args.quick else "results/bench.json")
-    names = [n for n in MODULES if not args.only or n in args.only]
+    names = [n for n in MODULES + ON_REQUEST if n in (args.only or MODULES)]
     figures: list[Figure] = []
     report = {"quick": args.quick, "argv": sys.argv[1:] if argv is None else argv,
               "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "machine": machine(),
@@ -129,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     failed = []
     for name in names:
         module = importlib.import_module(f"benchmarks.{name}")
+        if name == "soak" and args.soak_seconds is not None:
+            module.SECONDS = args.soak_seconds
         print(f"[bench] {name}: {module.DESCRIPTION} ...", file=sys.stderr, flush=True)
         start = time.perf_counter()
         try:
@@ -154,10 +188,13 @@ def main(argv: list[str] | None = None) -> int:
     if report["targets"]:
         print()
         for t in report["targets"]:
-            print(f"{'met    ' if t['met'] else 'NOT MET'}  {t['target']}: "
-                  f"{fmt(t['median'])} {t['unit']}")
+            print(target_line(t))
+    if args.docs is not None:
+        from benchmarks.markdown import update_docs
+        update_docs(args.docs, report)
     print(f"\n{len(figures)} figures from {len(names)} benchmark(s) in "
-          f"{report['elapsed_s']:.0f} s; JSON: {out}")
+          f"{report['elapsed_s']:.0f} s; JSON: {out}"
+          + (f"; Markdown: {args.docs}" if args.docs is not None else ""))
     return 1 if failed else 0
 
 

@@ -1,26 +1,18 @@
 """The simulator node: the closed chain of :mod:`coord_sim` behind the topics of
-:mod:`msg_config.topics`. The numbers come from coord_sim, the decisions from
-:mod:`coord_sim.run`, :mod:`coord_sim.authority` and :mod:`coord_sim.commands`; this module
-creates the publishers, subscriptions and timers and forwards to them.
+:mod:`msg_config.topics` (docs/ros_graph.md, "The simulator node"). The numbers come from
+coord_sim, the decisions from :mod:`coord_sim.run`, :mod:`coord_sim.authority` and
+:mod:`coord_sim.commands`; this module creates the publishers, subscriptions and timers and
+forwards to them.
 
-State k (time ``k * time_step``, every message stamped with it) is published as ``/clock``,
-``object/pose``, ``object/twist``, ``armI/wrench``, every ``marker_period`` steps
-``markers``, and last ``joint_states``; its wrenches and joint efforts are those under the
-torque held over the step that ended in it (zero for state 0). Torques arrive per arm on
-``armI/effort_controller/commands``; malformed ones are rejected, only ``command_authority``
-may command, and what is applied passes the actuators' own limits (:mod:`coord_sim.limits`).
-Events go to ``simulator/status`` as JSON with the counters; the first, ``configured``, names
-the mode, rate and time step. The state topics offer a QoS deadline (``state_deadline``) and
-a liveliness lease (``liveliness_lease``); the topic and joint names and the frame are the
-``INTERFACE_PARAMS`` of :mod:`msg_config.node_params`.
-
-Modes (parameter ``mode``): ``lockstep`` publishes state 0 when
-:class:`~coord_sim.run.LockstepStart` says so and state k+1 once every arm answered state k
-(:func:`~coord_sim.run.lockstep_torque`), as fast as the graph allows; ``realtime`` advances
-one step per tick of a steady-clock timer at ``rate`` Hz (:class:`~coord_sim.run.RealtimeTick`).
-The run ends after ``round(duration / time_step)`` steps with a ``done`` event, or earlier
-with an ``error`` event when the physics fails; ``done`` is then true and :func:`main` exits.
-Invalid parameters make the constructor raise :class:`~msg_config.schema.ParameterError`.
+State k (time ``k * time_step``, every message stamped with it) goes out as ``/clock``, the
+object pose and twist, the arms' wrenches, every ``marker_period`` steps the markers, and last
+``joint_states`` (with the torque held over the step that ended in it). Only
+``command_authority`` may command; what is applied passes the actuators' own limits
+(:mod:`coord_sim.limits`). Events go to ``simulator/status``, the first (``configured``)
+naming the mode. ``lockstep`` steps once every arm answered the last state; ``realtime`` once
+per tick of a steady-clock timer at ``rate`` Hz. The run ends after ``round(duration /
+time_step)`` steps (``done``) or at a physics error (``error``); invalid parameters make the
+constructor raise :class:`~msg_config.schema.ParameterError`.
 """
 from __future__ import annotations
 
@@ -40,14 +32,15 @@ from coord_sim.commands import LockstepAnswers
 from coord_sim.hold import hold_torque
 from coord_sim.params import SIM_PARAMS
 from coord_sim.run import (Counters, Event, LockstepStart, RealtimeTick, StartGraph,
-                           lockstep_offer, lockstep_torque, marker_points, physics_step, rejected,
-                           setup_run, state_events, verdict_event)
+                           configured_event, lockstep_offer, lockstep_torque, marker_points,
+                           physics_step, rejected, setup_run, state_events, verdict_event)
 from msg_config import topics as T
 from msg_config.node_params import INTERFACE_PARAMS, SIMULATOR_NODE_PARAMS
 from msg_config.node_main import ConfiguredNode, run_node
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
+from msg_config.step_messages import DECODERS, StateMessages
 
 __all__ = ["SimulatorNode", "hold_torque", "main"]
 
@@ -108,15 +101,13 @@ class SimulatorNode(ConfiguredNode):
             raise ParameterError(f"invalid topic name: {exc}") from None
         self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.OFFERED_QOS)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
-        self._emit(Event("configured", f"{s.mode} simulator of {m} arms, time step {self.dt} s, "
-                         f"commanded by {authority}", fields=dict(
-                             mode=s.mode, rate=s.rate, time_step=self.dt, steps=self.steps,
-                             authority=authority)))
+        self._out = StateMessages(names.joint_names, names.world_frame)
+        self._emit(configured_event(run, s, self.dt))
         try:
             self.command_subscriptions = [self.create_subscription(
-                T.COMMAND_TYPE, topic, lambda msg, i=i: self._on_command(i, msg),
+                T.COMMAND_TYPE, topic, lambda data, i=i: self._on_command(i, data),
                 T.COMMAND_QOS, event_callbacks=SubscriptionEventCallbacks(
-                    matched=lambda _, i=i: self._judge(i, force=True)))
+                    matched=lambda _, i=i: self._judge(i, force=True)), raw=True)
                 for i, topic in enumerate(names.commands)]
         except InvalidTopicNameException as exc:
             raise ParameterError(f"invalid command topic name: {exc}") from None
@@ -189,13 +180,14 @@ class SimulatorNode(ConfiguredNode):
         elif waiting is not None:
             self._emit(waiting)
 
-    def _on_command(self, i: int, msg) -> None:
+    def _on_command(self, i: int, data: bytes) -> None:
+        """Arm ``i``'s command, as CDR bytes (a raw subscription)."""
         self._judge(i)
         if not self.gate.message(i, self._now()):
             self.counters.foreign_commands += 1
             return
         try:
-            tau_i = T.command_array(msg, self.chain.n)
+            tau_i = T.command_array(DECODERS[T.COMMAND_TYPE](data), self.chain.n)
         except T.MessageError as exc:
             self._emit(rejected(i, str(exc)))
             return
@@ -234,17 +226,16 @@ class SimulatorNode(ConfiguredNode):
     def _publish_state(self) -> None:
         self.step += 1
         self.gate.tainted.clear()
-        stamp, s = T.time_msg(self.step * Fraction(self.dt)), self.state
-        frame = self.interface.world_frame
-        self._clock_pub.publish(T.clock_msg(stamp))
-        self._pose_pub.publish(T.pose_msg(s.x_o, stamp, frame))
-        self._twist_pub.publish(T.twist_msg(s.dx_o, stamp, frame))
+        ns, s, out = T.to_nanoseconds(self.step * Fraction(self.dt)), self.state, self._out
+        self._clock_pub.publish(out.clock(ns))
+        self._pose_pub.publish(out.pose(ns, s.x_o))
+        self._twist_pub.publish(out.twist(ns, s.dx_o))
         for pub, F in zip(self._wrench_pubs, self.wrenches):
-            pub.publish(T.wrench_msg(F, stamp, frame))
+            pub.publish(out.wrench(ns, F))
         if self.settings.publish_markers and self.step % self.settings.marker_period == 0:
-            self._marker_pub.publish(T.markers_msg(*marker_points(self.chain, s), stamp, frame))
-        self._joint_pub.publish(T.joint_state_msg(self.interface.joint_names, s.q, s.dq,
-                                                  self.tau, stamp))
+            self._marker_pub.publish(T.markers_msg(*marker_points(self.chain, s), T.time_msg(
+                self.step * Fraction(self.dt)), self.interface.world_frame))
+        self._joint_pub.publish(out.joint_state(ns, s.q, s.dq, self.tau))
         self._emit(*state_events(self.step, self._run, self.settings.mode, self.dt))
 
     def finish(self) -> int:
