@@ -257,9 +257,7 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
     x0 = np.array(cell.x_o0)
     plant = MujocoPlant(cell)
     plant.reset(chain.joint_positions(x0), x0)
-    limit = np.array([plant.model.jnt_actfrcrange[j, 1] for j in
-                      [plant.model.actuator_trnid[a, 0] for a in plant.actuators.ravel()]]
-                     ).reshape(plant.actuators.shape)
+    limit = plant.model.jnt_actfrcrange[plant.model.actuator_trnid[plant.actuators, 0], 1]
     steps = int(round(duration / plant.hold))
     keys = ("t", "x_o", "dx_o", "x_d", "dx_d", "F_I", "F_Id", "tau", "weight_norm",
             "clamped", "norms")
