@@ -28,7 +28,8 @@ setup(
     install_requires=["numpy>=1.26,<3", "scipy>=1.11,<2", "matplotlib>=3.7,<4", "pyyaml>=6,<7",
                       "numba>=0.60,<1", "mcap>=1.1,<2", "mcap-ros2-support>=0.5,<1"],
     # The spatial cell (coord_sim.spatial): MuJoCo plant, Pinocchio arms, the UR5 URDF.
-    extras_require={"spatial": ["mujoco>=3.1,<5", "pin>=4.1,<5", "example-robot-data>=6,<7"]},
+    extras_require={"spatial": ["mujoco>=3.1,<5", "pin>=4.1,<5", "example-robot-data>=6,<7",
+                               "pillow>=10,<14"]},
     # colcon installs it to lib/coord_nn_control (setup.cfg), as scripts/composed for pip
     entry_points={"console_scripts": ["composed = coord_nn_control.composed:main"]},
     zip_safe=True,

@@ -161,6 +161,8 @@ DECLARED = {
     "numba": ("python3-numba", "numba"), "mcap": ("python3-mcap-pip", "mcap"),
     "mcap_ros2": ("python3-mcap-ros2-support-pip", "mcap-ros2-support"),
 }
+#: Imports of the spatial cell only (imported where used): setup.py's ``spatial`` extra.
+OPTIONAL = {"mujoco": "mujoco", "pinocchio": "pin", "PIL": "pillow"}
 
 
 def _third_party_imports(root: Path) -> dict[str, set[str]]:
@@ -187,6 +189,9 @@ def test_every_import_of_the_installed_package_is_declared(prefix):
     requires = re.findall(r'"([A-Za-z0-9_.-]+)[<>=]', (ROOT / "setup.py").read_text())
     for package in ("coord_sim", "coord_nn_control", "msg_config"):
         for name, files in _third_party_imports(site_packages(prefix) / package).items():
+            if name in OPTIONAL:
+                assert OPTIONAL[name] in requires, f"setup.py's extras lack {OPTIONAL[name]}"
+                continue
             assert name in DECLARED, f"{name} (imported by {sorted(files)}) is not declared"
             ros_key, pip_name = DECLARED[name]
             assert ros_key in exec_depends, f"package.xml lacks {ros_key} for {name}"
