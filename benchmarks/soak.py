@@ -1,6 +1,7 @@
 """Soak of the composed graph: simulator and controller in one process
-(:mod:`coord_nn_control.composed`) in real time at 1 kHz for 10 minutes of wall clock
-(``python -m benchmarks --only soak [--soak-seconds S]``; not in ``make bench``), the
+(:mod:`coord_nn_control.composed`) in real time at 1 kHz for 600 s of simulated time
+(``python -m benchmarks --only soak [--soak-seconds S]``; not in ``make bench``; a graph that
+falls behind real time takes longer on the wall clock), the
 controller holding the object at its start pose as in :mod:`benchmarks.graph_realtime`,
 observed by its probe: deadline misses, state-to-command latency (p99, worst), the composed
 process's resident memory at the start and the end, the weight norm (bounded: its largest
@@ -12,10 +13,10 @@ from benchmarks import Figure, figure, ros_environment
 from benchmarks.graph_realtime import attempt
 
 NAME = "soak"
-DESCRIPTION = "composed graph in real time at 1 kHz for 10 min: misses, worst latency, RSS, " \
-              "weight norm, latch"
+DESCRIPTION = "composed graph in real time at 1 kHz for 600 s simulated: misses, worst latency, " \
+              "RSS, weight norm, latch"
 RATE = 1000.0
-SECONDS = 600.0           #: wall-clock length (``--soak-seconds``)
+SECONDS = 600.0           #: simulated length (``--soak-seconds``)
 
 
 def run(quick: bool) -> list[Figure]:
