@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(PY) -m coord_nn_control.launcher --out $(OUT)
 
 test: $(STAMP)
-	$(PY) -m pytest -n auto --dist loadfile
+	$(PY) -m pytest
 
 # The benchmark suite (minutes; not part of `make test`): table on stdout, JSON in results/,
 # the machine, date and table in docs/benchmarks.md.

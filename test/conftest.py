@@ -23,20 +23,10 @@ _DOMAINS = itertools.count()
 DOMAIN_RANGE = tuple(int(v) for v in os.environ.get("COORD_TEST_DOMAINS", "100:199").split(":"))
 
 
-def _worker_range() -> tuple[int, int]:
-    """This process's share of :data:`DOMAIN_RANGE`: all of it, or under pytest-xdist the
-    worker's own slice, so that parallel workers never share a domain."""
-    first, last = DOMAIN_RANGE
-    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
-    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0")[2:])
-    size = (last - first + 1) // workers
-    return first + worker * size, first + (worker + 1) * size - 1
-
-
 def next_domain_id() -> int:
     """A DDS domain id unused by the other graphs of this process (and, by the process id,
     unlikely to be used by a parallel run in the same range)."""
-    first, last = _worker_range()
+    first, last = DOMAIN_RANGE
     return first + (7 * os.getpid() + next(_DOMAINS)) % (last - first + 1)
 
 
