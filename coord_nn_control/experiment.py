@@ -24,7 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from coord_nn_control.closed_loop import RunLog, run_continuous, run_sampled
 from coord_nn_control.controller import build_controller
@@ -165,36 +165,57 @@ def main(argv: list[str] | None = None) -> int:
         output_directory(args.out)
     except ParameterError as exc:
         return fail(prog, exc)
+    def run_one(case: str):
+        try:
+            log, summary = run_case(case, sim, ctrl, args.loop, duration, progress=True,
+                                    schedule=schedule)
+        except ReferenceRejected as exc:
+            raise ParameterError(f"{case}: the desired path cannot be followed: {exc}") from None
+        return (log, summary), log.interrupted
+
+    def write(case: str, result) -> dict:
+        log, summary = result
+        for warning in log.warnings:
+            print(f"{case}: warning: {warning}", file=sys.stderr)
+        arrays = log.arrays()
+        write_case(args.out / case, arrays, summary, case)
+        if schedule:
+            _path_figures(args, sim, schedule, arrays, summary, case == cases[0])
+        return summary
+    return run_cases(prog, args.out, cases, f"{args.loop} loop", run_one, write)
+
+
+def run_cases(prog: str, out: Path, cases: list[str], loop: str,
+              run_one: Callable[[str], tuple[Any, bool]],
+              write: Callable[[str, Any], dict]) -> int:
+    """Run and write each case in turn (``run_one(case)`` gives its result and whether it
+    was interrupted; ``write(case, result)`` writes it and gives its summary), a console
+    line per case and the comparison of what ran. A ParameterError of a case ends the run
+    with exit status 2; SIGINT or SIGTERM lets the running case's files be written, then
+    ends it with 130."""
     stop = StopRequest()
     summaries: dict[str, dict] = {}
     try:
         for case in cases:
-            print(f"{case}: running {args.loop} loop", file=sys.stderr, flush=True)
+            print(f"{case}: running {loop}", file=sys.stderr, flush=True)
             try:
-                log, summary = run_case(case, sim, ctrl, args.loop, duration, progress=True,
-                                        schedule=schedule)
-            except ReferenceRejected as exc:
-                return fail(prog, f"{case}: the desired path cannot be followed: {exc}")
+                result, interrupted = run_one(case)
+            except ParameterError as exc:
+                return fail(prog, exc)
             stop.hold()                      # the case's files are written whatever comes
-            for warning in log.warnings:
-                print(f"{case}: warning: {warning}", file=sys.stderr)
-            arrays = log.arrays()
-            write_case(args.out / case, arrays, summary, case)
-            if schedule:
-                _path_figures(args, sim, schedule, arrays, summary, case == cases[0])
-            summaries[case] = summary
+            summary = summaries[case] = write(case, result)
             print(case_line(case, summary, f"rms_e_I={summary.get('rms_e_I', float('nan')):.3e} N",
                             f"wall {summary['wall_time_s']:.1f} s"),
                   file=sys.stderr, flush=True)
-            if log.interrupted or stop.requested:
+            if interrupted or stop.requested:
                 raise Interrupted(stop.requested or "SIGINT")
             stop.raise_at_once = True
     except Interrupted:
         stop.hold()
-        print(f"{prog}: interrupted; the summaries of what ran are in {args.out}",
+        print(f"{prog}: interrupted; the summaries of what ran are in {out}",
               file=sys.stderr, flush=True)
     finally:
-        print(write_comparison(args.out, summaries))
+        print(write_comparison(out, summaries))
         stop.restore()
     return EXIT_INTERRUPTED if stop.requested else 0
 

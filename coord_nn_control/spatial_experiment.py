@@ -141,9 +141,8 @@ def main(args, cases: list[str], prog: str = "experiment") -> int:
     """The ``--scenario ur5-pair`` run of the experiment CLI (its parsed ``args``): bad input
     and an infeasible trajectory end in one line and exit status 2, before any case runs;
     SIGINT or SIGTERM writes what ran and returns 130."""
-    from coord_nn_control.inputs import (EXIT_INTERRUPTED, Interrupted, StopRequest,
-                                         check_duration, fail, output_directory)
-    from coord_nn_control.report import case_line, write_comparison
+    from coord_nn_control.experiment import run_cases
+    from coord_nn_control.inputs import check_duration, fail, output_directory
     from coord_nn_control.spatial_feasibility import TrajectoryInfeasible
     from msg_config.schema import ParameterError
 
@@ -168,26 +167,15 @@ def main(args, cases: list[str], prog: str = "experiment") -> int:
         output_directory(args.out)
     except ParameterError as exc:
         return fail(prog, exc)
-    stop = StopRequest()
-    summaries: dict[str, dict] = {}
-    try:
-        for case in cases:
-            print(f"{case}: running the ur5-pair sampled loop", file=sys.stderr, flush=True)
-            a, summary, interrupted = run_case(case, scenario, duration, feasibility, True)
-            stop.hold()
-            write_case(args.out / case, a, summary)
-            summaries[case] = summary
-            print(case_line(case, summary, f"rms_e_I={summary.get('rms_e_I', float('nan')):.3e}"
-                            f" N", f"wall {summary['wall_time_s']:.1f} s"),
-                  file=sys.stderr, flush=True)
-            if interrupted or stop.requested:
-                raise Interrupted(stop.requested or "SIGINT")
-            stop.raise_at_once = True
-    except Interrupted:
-        stop.hold()
-        print(f"{prog}: interrupted; the summaries of what ran are in {args.out}",
-              file=sys.stderr, flush=True)
-    finally:
-        print(write_comparison(args.out, summaries))
-        stop.restore()
-    return EXIT_INTERRUPTED if stop.requested else 0
+    def write(case: str, result) -> dict:
+        write_case(args.out / case, *result)
+        return result[1]
+    return run_cases(prog, args.out, cases, "the ur5-pair sampled loop",
+                     lambda case: _split(run_case(case, scenario, duration, feasibility, True)),
+                     write)
+
+
+def _split(run: tuple) -> tuple[tuple, bool]:
+    """``run_case``'s (arrays, summary, interrupted) as (result, interrupted)."""
+    a, summary, interrupted = run
+    return (a, summary), interrupted
