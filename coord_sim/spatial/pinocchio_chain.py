@@ -14,37 +14,13 @@ integrated joints drift from the grasps.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from coord_sim.closed_chain import ObjectSpaceModel, distribute
+from coord_sim.closed_chain import ChainState, ObjectSpaceModel, distribute
 from coord_sim.spatial import rigid_body
 from coord_sim.spatial.arm_kinematics import PinocchioArm
 from coord_sim.spatial.cell import SpatialCell
 from coord_sim.spatial.urdf import urdf_path
-
-
-@dataclass(frozen=True)
-class SpatialState:
-    """Kinematics at one chain state, stacked per arm: ``J_e, dJ_e, J_o, dJ_o, A, dA``
-    (m, 6, 6), ``dq`` (m, n) from eq (14)."""
-
-    x_o: np.ndarray
-    dx_o: np.ndarray
-    q: np.ndarray
-    dq: np.ndarray
-    J_e: np.ndarray
-    dJ_e: np.ndarray
-    J_o: np.ndarray
-    dJ_o: np.ndarray
-    A: np.ndarray
-    dA: np.ndarray
-
-    @property
-    def J_o_stacked(self) -> np.ndarray:
-        """``J_o = [J_o1; ...; J_om]`` (6m x 6)."""
-        return self.J_o.reshape(-1, 6)
 
 
 class PinocchioChain:
@@ -73,7 +49,7 @@ class PinocchioChain:
         return np.array([arm.inverse_kinematics(T @ arm.grasp, g)
                          for arm, g in zip(self.arms, guess)])
 
-    def state(self, x_o, dx_o, q) -> SpatialState:
+    def state(self, x_o, dx_o, q) -> ChainState:
         """Arm Jacobians at ``q``, grasp Jacobians at ``x_o``, ``q' = A x_o'`` (eq 14) and
         ``A' = J_e^-1 (J_o' - J_e' A)``."""
         x_o, dx_o = np.asarray(x_o, dtype=float), np.asarray(dx_o, dtype=float)
@@ -84,20 +60,20 @@ class PinocchioChain:
         dq = A @ dx_o
         dJ_e = np.array([arm.jacobian_dot(qi, dqi) for arm, qi, dqi in zip(self.arms, q, dq)])
         dA = np.linalg.solve(J_e, dJ_o - dJ_e @ A)
-        return SpatialState(x_o, dx_o, np.asarray(q, dtype=float), dq, J_e, dJ_e, J_o, dJ_o,
+        return ChainState(x_o, dx_o, np.asarray(q, dtype=float), dq, J_e, dJ_e, J_o, dJ_o,
                             A, dA)
 
-    def _arm_terms(self, s: SpatialState):
+    def _arm_terms(self, s: ChainState):
         D = np.array([arm.inertia(qi) for arm, qi in zip(self.arms, s.q)])
         C = np.array([arm.coriolis(qi, dqi) for arm, qi, dqi in zip(self.arms, s.q, s.dq)])
         G = np.array([arm.gravity(qi) for arm, qi in zip(self.arms, s.q)])
         return D, C, G
 
-    def _box(self, s: SpatialState):
+    def _box(self, s: ChainState):
         b = self.cell.box
         return rigid_body.box_dynamics(b.mass, b.inertia, self.cell.gravity, s.x_o, s.dx_o)
 
-    def model(self, s: SpatialState) -> ObjectSpaceModel:
+    def model(self, s: ChainState) -> ObjectSpaceModel:
         """``D_M``, ``C_M``, ``G_M`` of eqs (18)-(20) (6 x 6, 6 x 6, 6)."""
         D, C, G = self._arm_terms(s)
         D_o, C_o, G_o = self._box(s)
@@ -106,11 +82,11 @@ class PinocchioChain:
                                 C_o + (At @ (D @ s.dA + C @ s.A)).sum(axis=0),
                                 G_o + (At @ G[..., None]).sum(axis=0)[:, 0])
 
-    def object_force(self, s: SpatialState, tau) -> np.ndarray:
+    def object_force(self, s: ChainState, tau) -> np.ndarray:
         """``u_M = sum A_i^T tau_i`` (21)."""
         return np.einsum("ikj,ik->j", s.A, np.asarray(tau, dtype=float))
 
-    def forward_dynamics(self, s: SpatialState, tau) -> tuple[np.ndarray, np.ndarray]:
+    def forward_dynamics(self, s: ChainState, tau) -> tuple[np.ndarray, np.ndarray]:
         """``x_o''`` from eq (17) and the wrench each tip exerts on the box, ``F_ei =
         J_ei^-T (tau_i - D_i q_i'' - C_i q_i' - G_i)`` (eq 5) with ``q'' = A x_o'' + A' x_o'``
         (eq 15); world axes at the tip origin, (m, 6)."""
@@ -150,8 +126,8 @@ class PinocchioChain:
         k4 = self.derivative(y + dt * k3, tau)
         return y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
-    def unpack(self, y: np.ndarray) -> SpatialState:
-        """The :class:`SpatialState` of an integration state."""
+    def unpack(self, y: np.ndarray) -> ChainState:
+        """The :class:`ChainState` of an integration state."""
         return self.state(y[:6], y[6:12], y[12:].reshape(self.m, self.n))
 
     def closure_error(self, y: np.ndarray) -> float:
