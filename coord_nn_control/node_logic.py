@@ -12,6 +12,7 @@ from typing import Any, Callable, Hashable
 
 from coord_nn_control import checkpoint
 from coord_nn_control.reference_generator import ReferenceRejected, ReferenceStatus
+from msg_config.node_params import state_qos_request_text
 from msg_config.schema import ParameterError
 
 #: Incomplete instants kept while waiting for their other messages.
@@ -329,15 +330,13 @@ class SourceWatch:
 
 def qos_advice(policy: str, state_deadline: float, liveliness_lease: float) -> str:
     """What to change when a publisher's QoS ``policy`` is incompatible with the request."""
-    return {"DEADLINE": f"the requested state_deadline ({state_deadline} s) is shorter than the "
-                        f"offer: set state_deadline to 0 (none) or at least the publisher's "
-                        f"deadline",
-            "LIVELINESS": f"the requested liveliness_lease ({liveliness_lease} s) is shorter "
-                          f"than the offer: set liveliness_lease to 0 (infinite) or at least "
-                          f"the publisher's lease",
-            "RELIABILITY": "the publisher is best effort: this node needs a reliable "
-                           "publisher"}.get(policy, f"the publisher's {policy} offer is weaker "
-                                                    f"than this node's request")
+    if policy == "DEADLINE":
+        return state_qos_request_text("state_deadline", state_deadline)
+    if policy == "LIVELINESS":
+        return state_qos_request_text("liveliness_lease", liveliness_lease)
+    if policy == "RELIABILITY":
+        return "the publisher is best effort: this node needs a reliable publisher"
+    return f"the publisher's {policy} offer is weaker than this node's request"
 
 
 def restore(path: str, estimator, bound: float, counts: Counter

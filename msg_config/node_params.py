@@ -94,16 +94,31 @@ STATE_QOS_RULE = ("the controller's `state_deadline` and `liveliness_lease` are 
                   "infinite) or at least the simulator's")
 
 
+#: What 0 means for each state QoS setting.
+STATE_QOS_ZERO = {"state_deadline": "none", "liveliness_lease": "infinite"}
+
+
+def state_qos_request_text(name: str, want: float, offer: float | None = None) -> str:
+    """Why a request of ``want`` s for ``name`` (a key of :data:`STATE_QOS_ZERO`) does not
+    match the offer (``offer`` s, 0: none or infinite; None: an offer the caller cannot see)
+    and what to change: the one wording of :data:`STATE_QOS_RULE`."""
+    zero = STATE_QOS_ZERO[name]
+    if offer is None:
+        offer_text = "the publisher's offer"
+    else:
+        offer_text = f"the offered {offer} s" if offer else f"the offered 0 ({zero})"
+    return (f"a requested {name} of {want} s does not match {offer_text}: set {name} to "
+            f"0 ({zero}) or at least the offer")
+
+
 def state_qos_mismatch(offered: Mapping[str, Any], requested: Mapping[str, Any]) -> str | None:
     """Why a subscriber requesting ``requested`` (``state_deadline``, ``liveliness_lease``, s;
     0: none, infinite) does not match a publisher offering ``offered`` (0: none, infinite),
     or None: DDS matches a request of 0, or of at least a non-zero offer."""
-    for name, zero in (("state_deadline", "none"), ("liveliness_lease", "infinite")):
+    for name in STATE_QOS_ZERO:
         want, offer = requested[name], offered[name]
         if want and (not offer or want < offer):
-            offer_text = f"{offer} s" if offer else f"0 ({zero})"
-            return (f"a requested {name} of {want} s does not match the offered {offer_text}: "
-                    f"request 0 ({zero}) or at least the offer")
+            return state_qos_request_text(name, want, offer)
     return None
 
 

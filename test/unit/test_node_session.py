@@ -162,8 +162,8 @@ def test_incompatible_qos_names_the_parameter_and_counts():
     r = qos.incompatible("joint_states", "DEADLINE", 2, ["/b offers reliable"])
     assert counts == Counter(incompatible_qos=2) and r.level == "error"
     assert r.text == "joint_states: a publisher's QoS is incompatible (policy DEADLINE), its " \
-        "messages are not received: the requested state_deadline (0.02 s) is shorter than " \
-        "the offer: set state_deadline to 0 (none) or at least the publisher's deadline. " \
+        "messages are not received: a requested state_deadline of 0.02 s does not match " \
+        "the publisher's offer: set state_deadline to 0 (none) or at least the offer. " \
         "/b offers reliable"
     assert r.fields == {"topic": "joint_states", "policy": "DEADLINE"}
 

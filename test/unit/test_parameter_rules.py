@@ -136,13 +136,17 @@ def test_check_run_enforces_the_rules():
     ((0.02, 0.5), (0.1, 2.0), None),
     ((0.0, 0.0), (0.0, 0.0), None),
     ((0.02, 0.5), (0.01, 0.0), "a requested state_deadline of 0.01 s does not match the "
-                               "offered 0.02 s: request 0 (none) or at least the offer"),
+                               "offered 0.02 s: set state_deadline to 0 (none) or at least "
+                               "the offer"),
     ((0.02, 0.5), (0.0, 0.4), "a requested liveliness_lease of 0.4 s does not match the "
-                              "offered 0.5 s: request 0 (infinite) or at least the offer"),
+                              "offered 0.5 s: set liveliness_lease to 0 (infinite) or at "
+                              "least the offer"),
     ((0.0, 0.5), (0.05, 0.0), "a requested state_deadline of 0.05 s does not match the "
-                              "offered 0 (none): request 0 (none) or at least the offer"),
+                              "offered 0 (none): set state_deadline to 0 (none) or at least "
+                              "the offer"),
     ((0.02, 0.0), (0.0, 3.0), "a requested liveliness_lease of 3.0 s does not match the "
-                              "offered 0 (infinite): request 0 (infinite) or at least the offer"),
+                              "offered 0 (infinite): set liveliness_lease to 0 (infinite) or "
+                              "at least the offer"),
 ])
 def test_state_qos_rule(offered, requested, bad):
     """The controller's request matches the simulator's offer when it is 0 or at least the
@@ -160,8 +164,8 @@ def test_the_file_reader_enforces_the_state_qos_rule(tmp_path):
     with pytest.raises(ParameterError) as info:
         read_parameter_file(path)
     assert str(info.value) == (f"{path}: /controller: a requested state_deadline of 0.05 s does "
-                               f"not match the offered 0.1 s: request 0 (none) or at least the "
-                               f"offer (/simulator)")
+                               f"not match the offered 0.1 s: set state_deadline to 0 (none) "
+                               f"or at least the offer (/simulator)")
 
 
 def test_units_and_rules_are_in_the_docs():
