@@ -1,8 +1,8 @@
-"""The simulator node: the closed chain of :mod:`coord_sim` behind the topics of
-:mod:`msg_config.topics` (docs/ros_graph.md, "The simulator node"). The numbers come from
-coord_sim, the decisions from :mod:`coord_sim.run`, :mod:`coord_sim.authority` and
-:mod:`coord_sim.commands`; this module creates the publishers, subscriptions and timers and
-forwards to them.
+"""The simulator node: the plant of the ``scenario`` parameter (:mod:`coord_sim.backend`:
+the planar closed chain, or the MuJoCo UR5 pair) behind the topics of :mod:`msg_config.topics`
+(docs/ros_graph.md, "The simulator node"). The numbers come from the backend, the decisions
+from :mod:`coord_sim.run`, :mod:`coord_sim.authority` and :mod:`coord_sim.commands`; this
+module creates the publishers, subscriptions and timers and forwards to them.
 
 State k (time ``k * time_step``, every message stamped with it) goes out as ``/clock``, the
 object pose and twist, the arms' wrenches, every ``marker_period`` steps the markers, and last
@@ -28,12 +28,13 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 
 from coord_sim.authority import CommandGate, qualified_name
+from coord_sim.backend import open_backend
 from coord_sim.commands import LockstepAnswers
-from coord_sim.hold import hold_torque
 from coord_sim.params import SIM_PARAMS
 from coord_sim.run import (Counters, Event, LockstepStart, RealtimeTick, StartGraph,
-                           configured_event, lockstep_offer, lockstep_torque, marker_points,
-                           physics_step, rejected, setup_run, state_events, verdict_event)
+                           configured_event, lockstep_offer, lockstep_torque, rejected,
+                           state_events, verdict_event)
+from coord_sim.scenario import SCENARIO_PARAMS
 from msg_config import topics as T
 from msg_config.node_params import INTERFACE_PARAMS, SIMULATOR_NODE_PARAMS
 from msg_config.node_main import ConfiguredNode, run_node
@@ -42,17 +43,18 @@ from msg_config.schema import ParameterError
 from msg_config.status import StatusReporter
 from msg_config.step_messages import DECODERS, StateMessages
 
-__all__ = ["SimulatorNode", "hold_torque", "main"]
+__all__ = ["SimulatorNode", "main"]
 
 
 class SimulatorNode(ConfiguredNode):
     """The simulator as a ROS 2 node (see the module docstring for topics and modes).
 
-    Public attributes: ``params`` (SIM_PARAMS values), ``settings`` (SIMULATOR_NODE_PARAMS
-    values), ``interface`` (the topic and joint names), ``chain``, ``dt``, ``steps`` (run
-    length in steps), ``step`` (index of the last published state, -1 before the first),
-    ``state`` (its ChainState), ``wrenches`` (its F_e, (m, n)), ``tau`` (the torque held over
-    the step into it), ``gate`` (the :class:`~coord_sim.authority.CommandGate`),
+    Public attributes: ``params`` (SIM_PARAMS values), ``scenario`` (SCENARIO_PARAMS values),
+    ``settings`` (SIMULATOR_NODE_PARAMS values), ``interface`` (the topic and joint names),
+    ``backend`` (:mod:`coord_sim.backend`), its ``chain``, ``dt``, ``steps`` (run length in
+    steps), ``step`` (index of the last published state, -1 before the first), ``state`` (its
+    ChainState), ``wrenches`` (its F_e, (m, n) planar, (m, 6) spatial), ``tau`` (the torque
+    held over the step into it), ``gate`` (the :class:`~coord_sim.authority.CommandGate`),
     ``command_subscriptions`` (one per arm), ``counters`` (:class:`~coord_sim.run.Counters`,
     also as ``rejected_commands``, ``ignored_commands``, ``command_timeouts``,
     ``foreign_commands``), ``limited_torques``, ``error`` (text or None) and ``done``.
@@ -62,7 +64,10 @@ class SimulatorNode(ConfiguredNode):
     ignored_commands = property(lambda self: self.counters.ignored_commands)
     command_timeouts = property(lambda self: self.counters.command_timeouts)
     foreign_commands = property(lambda self: self.counters.foreign_commands)
-    limited_torques = property(lambda self: self._run.limits.limited)
+    limited_torques = property(lambda self: self.backend.limits.limited)
+    chain = property(lambda self: self.backend.chain)
+    state = property(lambda self: self.backend.state)
+    wrenches = property(lambda self: self.backend.wrenches)
     done = property(lambda self: self._done,
                     doc="True once the run ended (its last state published, or a physics error).")
 
@@ -71,12 +76,12 @@ class SimulatorNode(ConfiguredNode):
 
     def _configure(self) -> None:
         self.params = declare_table(self, SIM_PARAMS)
+        self.scenario = declare_table(self, SCENARIO_PARAMS)
         self.settings = s = declare_table(self, SIMULATOR_NODE_PARAMS)
         interface = declare_table(self, INTERFACE_PARAMS)
-        self._run = run = setup_run(self.params, s, self.get_namespace())
-        self.chain, self.state, self.wrenches, self.steps = run.chain, run.state, run.wrenches, \
-            run.steps
-        m, n, authority = self.chain.m, self.chain.n, run.authority
+        self.backend = run = open_backend(self.params, self.scenario, s, self.get_namespace())
+        m, n, authority, self.steps = run.m, run.n, run.authority, run.steps
+        self._hold = lambda: run.hold(s.hold_damping)
         self.tau, self.dt = np.zeros((m, n)), self.params.time_step
         realtime = s.mode == "realtime"
         self.gate = CommandGate(m, authority, round(s.resume_quiet * 1e9), not realtime)
@@ -84,10 +89,10 @@ class SimulatorNode(ConfiguredNode):
         self.counters = Counters()
         self.error: str | None = None
         self._done, self._timer = False, None
-        self.interface = names = T.interface(interface, m, n)
+        self.interface = names = T.interface(interface, m, n, run.joint_names)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._status = StatusReporter(self, T.SIMULATOR_STATUS, lambda: self.counters.fields(
-            self.step, self.dt, self._run.limits.limited))
+            self.step, self.dt, run.limits.limited))
 
         qos = T.state_qos(s.state_deadline, s.liveliness_lease, T.OFFERED_QOS)
         self._clock_pub = self.create_publisher(T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS)
@@ -139,13 +144,10 @@ class SimulatorNode(ConfiguredNode):
             self.counters.count(e)
             self._status.report(e.name, e.text, e.level, e.throttle, **e.fields)
 
-    def _hold(self) -> np.ndarray:
-        return hold_torque(self.chain, self.state, self.settings.hold_damping)
-
     def _judge(self, i: int | None = None, force: bool = False) -> None:
         """Judge command topic ``i`` (all if None) again if its match count changed (or
         ``force``: its matched event); report a changed verdict."""
-        for j in range(self.chain.m) if i is None else (i,):
+        for j in range(self.backend.m) if i is None else (i,):
             sub = self.command_subscriptions[j]
             matched = sub.get_publisher_count()
             if not (force or self.gate.stale(j, matched)):
@@ -187,7 +189,7 @@ class SimulatorNode(ConfiguredNode):
             self.counters.foreign_commands += 1
             return
         try:
-            tau_i = T.command_array(DECODERS[T.COMMAND_TYPE](data), self.chain.n)
+            tau_i = T.command_array(DECODERS[T.COMMAND_TYPE](data), self.backend.n)
         except T.MessageError as exc:
             self._emit(rejected(i, str(exc)))
             return
@@ -203,8 +205,7 @@ class SimulatorNode(ConfiguredNode):
         :func:`~coord_sim.run.lockstep_torque`)."""
         if self.done:
             return
-        tau, events = lockstep_torque(self._answers, self.gate, self._now(), self.step,
-                                      self._hold)
+        tau, events = lockstep_torque(self._answers, self.gate, self._now(), self.step, self._hold)
         self._emit(*events)
         if tau is not None:
             self._advance(tau)
@@ -217,26 +218,26 @@ class SimulatorNode(ConfiguredNode):
         self._advance(tau)
 
     def _advance(self, tau: np.ndarray) -> None:
-        out, tau, events = physics_step(self._run, self.state, tau, self.step, self.dt)
+        tau, events = self.backend.advance(tau, self.step)
         self._emit(*events)
-        if out is not None:
-            self.state, self.wrenches, self.tau = out.state, out.dynamics.F_e, tau
+        if tau is not None:
+            self.tau = tau
             self._publish_state()
 
     def _publish_state(self) -> None:
         self.step += 1
         self.gate.tainted.clear()
-        ns, s, out = T.to_nanoseconds(self.step * Fraction(self.dt)), self.state, self._out
+        ns, b, out = T.to_nanoseconds(self.step * Fraction(self.dt)), self.backend, self._out
         self._clock_pub.publish(out.clock(ns))
-        self._pose_pub.publish(out.pose(ns, s.x_o))
-        self._twist_pub.publish(out.twist(ns, s.dx_o))
-        for pub, F in zip(self._wrench_pubs, self.wrenches):
-            pub.publish(out.wrench(ns, F))
+        self._pose_pub.publish(out.pose_quaternion(ns, *b.pose()))
+        self._twist_pub.publish(out.twist6(ns, b.twist()))
+        for pub, F in zip(self._wrench_pubs, b.wrench()):
+            pub.publish(out.wrench6(ns, F))
         if self.settings.publish_markers and self.step % self.settings.marker_period == 0:
-            self._marker_pub.publish(T.markers_msg(*marker_points(self.chain, s), T.time_msg(
+            self._marker_pub.publish(T.markers_msg(*b.markers(), T.time_msg(
                 self.step * Fraction(self.dt)), self.interface.world_frame))
-        self._joint_pub.publish(out.joint_state(ns, s.q, s.dq, self.tau))
-        self._emit(*state_events(self.step, self._run, self.settings.mode, self.dt))
+        self._joint_pub.publish(out.joint_state(ns, b.q, b.dq, self.tau))
+        self._emit(*state_events(self.step, b, self.settings.mode, self.dt))
 
     def finish(self) -> int:
         """Exit status of a run that ended: what was sent is delivered first (if done), then

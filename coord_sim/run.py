@@ -50,17 +50,23 @@ def setup_run(params: ParamSet, settings: ParamSet, namespace: str) -> RunSetup:
     except CoordSimError as exc:
         raise ParameterError(f"the simulator parameters give no valid initial state: "
                              f"{exc}") from None
-    m, n = chain.m, chain.n
+    authority, limits = command_setup(settings, namespace, chain.m, chain.n, params.time_step)
+    return RunSetup(chain, state, wrenches, authority, limits,
+                    round(params.duration / params.time_step))
+
+
+def command_setup(settings: ParamSet, namespace: str, m: int, n: int,
+                  dt: float) -> tuple[str, ActuatorLimits]:
+    """The command authority (fully qualified) and the actuator limits of ``settings``
+    (SIMULATOR_NODE_PARAMS) for m arms of n joints; ParameterError when they give none."""
     try:
         authority = resolve_authority(settings.command_authority, namespace)
         limits = ActuatorLimits(
             per_joint(settings.actuator_torque_limit, m, n, "actuator_torque_limit"),
-            per_joint(settings.actuator_rate_limit, m, n, "actuator_rate_limit"),
-            params.time_step)
+            per_joint(settings.actuator_rate_limit, m, n, "actuator_rate_limit"), dt)
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
-    return RunSetup(chain, state, wrenches, authority, limits,
-                    round(params.duration / params.time_step))
+    return authority, limits
 
 
 @dataclass(frozen=True)

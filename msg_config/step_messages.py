@@ -43,6 +43,18 @@ class StateMessages:
     def wrench(self, stamp: int, F) -> bytes:
         return self._wrench.fill(stamp, (F[0], F[1], 0.0), (0.0, 0.0, F[2]))
 
+    def pose_quaternion(self, stamp: int, position, orientation) -> bytes:
+        """A pose from its position (3) and unit quaternion ``(x, y, z, w)``."""
+        return self._pose.fill(stamp, position, orientation)
+
+    def twist6(self, stamp: int, v) -> bytes:
+        """A twist from ``[linear, angular]`` (6)."""
+        return self._twist.fill(stamp, v[:3], v[3:])
+
+    def wrench6(self, stamp: int, F) -> bytes:
+        """A wrench from ``[force, torque]`` (6)."""
+        return self._wrench.fill(stamp, F[:3], F[3:])
+
     def joint_state(self, stamp: int, q, dq, tau) -> bytes:
         return self._joints.fill(stamp, q, dq, tau)
 

@@ -91,10 +91,11 @@ class Interface:
     world_frame: str
 
 
-def interface(settings: Mapping[str, Any], m: int, n: int) -> Interface:
+def interface(settings: Mapping[str, Any], m: int, n: int,
+              default_joints: Sequence[Sequence[str]] | None = None) -> Interface:
     """The :class:`Interface` of ``settings`` (validated ``INTERFACE_PARAMS`` values) for m
-    arms of n joints; an empty list means today's names (:func:`joint_names`,
-    :func:`wrench_topic`, :func:`command_topic`). Raises ParameterError when a list has not
+    arms of n joints; an empty list means today's names (``default_joints`` if given, else
+    :func:`joint_names`; :func:`wrench_topic`, :func:`command_topic`). Raises ParameterError when a list has not
     one entry per joint or per arm.
 
     >>> interface({"joint_names": (), "joint_states_topic": "joint_states",
@@ -108,7 +109,8 @@ def interface(settings: Mapping[str, Any], m: int, n: int) -> Interface:
         if len(values) != count:
             raise ParameterError(f"{name}: {len(values)} entries, expected {count} ({what})")
         return values
-    flat = listed("joint_names", tuple(j for arm in joint_names(m, n) for j in arm), m * n,
+    defaults = joint_names(m, n) if default_joints is None else default_joints
+    flat = listed("joint_names", tuple(j for arm in defaults for j in arm), m * n,
                   f"{m} arms of {n} joints, arm after arm")
     return Interface(
         joint_names=tuple(flat[i * n:(i + 1) * n] for i in range(m)),
@@ -336,6 +338,31 @@ def wrench_array(msg: WrenchStamped, finite: bool = True) -> np.ndarray:
     return _finite([w.force.x, w.force.y, w.torque.z], "wrench", finite)
 
 
+def pose3_arrays(msg: PoseStamped, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Position (3,) and unit quaternion ``(x, y, z, w)`` (4,) of a 3-D PoseStamped (the
+    spatial scenario's box); MessageError on non-finite values or a quaternion whose norm is
+    not 1 within ``tol``."""
+    p, o = msg.pose.position, msg.pose.orientation
+    quat = _finite([o.x, o.y, o.z, o.w], "pose orientation")
+    if abs(float(np.linalg.norm(quat)) - 1.0) > tol:
+        raise MessageError(f"pose orientation {quat.tolist()} is not a unit quaternion")
+    return _finite([p.x, p.y, p.z], "pose position"), quat
+
+
+def twist6_array(msg: TwistStamped, finite: bool = True) -> np.ndarray:
+    """``[v, omega]`` (6,) of a TwistStamped."""
+    t = msg.twist
+    return _finite([t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y,
+                    t.angular.z], "twist", finite)
+
+
+def wrench6_array(msg: WrenchStamped, finite: bool = True) -> np.ndarray:
+    """``[f, n]`` (6,) of a WrenchStamped."""
+    w = msg.wrench
+    return _finite([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z],
+                   "wrench", finite)
+
+
 # --- object references -----------------------------------------------------------------
 def _yaw(rotation, what: str, tol: float = 1e-6) -> float:
     """The yaw of a quaternion that is a unit rotation about z; MessageError otherwise."""
@@ -462,7 +489,8 @@ _OBJECT_COLOR = ColorRGBA(r=0.9, g=0.5, b=0.1, a=1.0)
 def _line_strip(ns: str, index: int, points, color: ColorRGBA, width: float, stamp: Time,
                 frame_id: str) -> Marker:
     marker = Marker(ns=ns, id=index, type=Marker.LINE_STRIP, action=Marker.ADD, color=color,
-                    points=[Point(x=float(x), y=float(y)) for x, y in points])
+                    points=[Point(x=float(p[0]), y=float(p[1]),
+                                  z=float(p[2]) if len(p) > 2 else 0.0) for p in points])
     marker.header.stamp, marker.header.frame_id = stamp, frame_id
     marker.pose.orientation.w = 1.0
     marker.scale.x = width
@@ -471,8 +499,9 @@ def _line_strip(ns: str, index: int, points, color: ColorRGBA, width: float, sta
 
 def markers_msg(arm_points: Sequence, object_points, stamp: Time,
                 frame_id: str = WORLD_FRAME) -> MarkerArray:
-    """Arms as LINE_STRIPs through their joints and tip (each (k, 2) points in the plane), the
-    object as a closed LINE_STRIP through its grasp points ((m, 2))."""
+    """Arms as LINE_STRIPs through their joints and tip (each (k, 2) points in the plane or
+    (k, 3) in space), the object as a closed LINE_STRIP through its grasp points ((m, 2) or
+    (m, 3))."""
     obj = np.asarray(object_points, dtype=float)
     outline = obj if len(obj) < 3 else np.vstack([obj, obj[:1]])
     return MarkerArray(markers=[
