@@ -133,18 +133,20 @@ class MujocoBackend:
         return hold_torque(self.chain, self.state, damping)
 
     def advance(self, tau: np.ndarray, step: int) -> tuple[np.ndarray | None, list[Event]]:
-        """As :meth:`PlanarBackend.advance`; the physics fails when MuJoCo's state is not
-        finite or it had to reset an unstable step."""
+        """As :meth:`PlanarBackend.advance`; the physics fails when MuJoCo warns of a
+        non-finite position, velocity or acceleration (it then resets the state)."""
         tau, limited = self.limits.apply(tau)
         events = [Event("torque_limited", f"{limited} torque elements limited to the actuator "
                         f"limits in the step from state {step}", "warning", True)] \
             if limited else []
-        d, warn = self.plant.data, self.mujoco.mjtWarning.mjWARN_BADQACC
-        before = int(d.warning[warn].number)
+        d, w = self.plant.data, self.mujoco.mjtWarning
+        bad = [w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC]
+        before = [int(d.warning[k].number) for k in bad]
         try:
             self.plant.step(tau)
-            if int(d.warning[warn].number) != before or not np.isfinite(d.qpos).all():
-                raise CoordSimError("MuJoCo's accelerations are not finite")
+            if [int(d.warning[k].number) for k in bad] != before \
+                    or not np.isfinite(d.qpos).all():
+                raise CoordSimError("MuJoCo's state is not finite (the step was unstable)")
         except CoordSimError as exc:
             return None, [*events, Event("error", f"physics failed in the step from t = "
                                                   f"{step * self.dt:.6g} s: {exc}", "error")]
