@@ -5,8 +5,8 @@ section and name known, every value by its parameter's rules, and the rules span
 parameters (each node's tables' :class:`~msg_config.schema.Rule` entries and the state QoS
 the controller requests against the simulator's offer,
 :func:`~msg_config.node_params.state_qos_mismatch`) on what each node of a namespace
-reads. :data:`DEFAULT_PARAMETER_FILE` holds the Section 5 values (written by
-:mod:`coord_nn_control.tools.parameter_file`).
+reads. :data:`DEFAULT_PARAMETER_FILE` holds the Section 5 values, :data:`SCENARIO_FILES`
+the file of each scenario (both written by :mod:`coord_nn_control.tools.parameter_file`).
 """
 from __future__ import annotations
 
@@ -19,15 +19,19 @@ import yaml
 import msg_config
 from coord_nn_control.params import CONTROLLER_PARAMS
 from coord_sim.params import SIM_PARAMS
+from coord_sim.scenario import SCENARIO_PARAMS
 from msg_config.node_params import (CONTROLLER_NODE_PARAMS, SIMULATOR_NODE_PARAMS,
                                     state_qos_mismatch)
 from msg_config.schema import (Param, ParameterError, ParamSet, integer_for_float,
                                namespace_prefix)
 
-__all__ = ["DEFAULT_PARAMETER_FILE", "FILE_TABLES", "NODE_TABLES", "closest",
+__all__ = ["DEFAULT_PARAMETER_FILE", "FILE_TABLES", "NODE_TABLES", "SCENARIO_FILES", "closest",
            "load_node_parameters", "read_parameter_file"]
 
 DEFAULT_PARAMETER_FILE = Path(msg_config.__file__).with_name("params") / "section5.yaml"
+#: The parameter file of each scenario (``scenario`` of :mod:`coord_sim.scenario`).
+SCENARIO_FILES = {"planar": DEFAULT_PARAMETER_FILE,
+                  "ur5-pair": DEFAULT_PARAMETER_FILE.with_name("ur5_pair.yaml")}
 
 #: Node name -> its full parameter table (shared entries included).
 NODE_TABLES: dict[str, tuple[Param, ...]] = {"simulator": SIM_PARAMS,
@@ -41,13 +45,14 @@ ROS_PARAMS: tuple[Param, ...] = (
 #: and ROS 2's included). A ``/**`` section may set what any of them reads.
 FILE_TABLES: dict[str, dict[str, Param]] = {
     name: {p.name: p for p in table} for name, table in (
-        ("simulator", SIM_PARAMS + SIMULATOR_NODE_PARAMS + ROS_PARAMS),
-        ("controller", CONTROLLER_PARAMS + CONTROLLER_NODE_PARAMS + ROS_PARAMS),
+        ("simulator", SIM_PARAMS + SCENARIO_PARAMS + SIMULATOR_NODE_PARAMS + ROS_PARAMS),
+        ("controller", CONTROLLER_PARAMS + SCENARIO_PARAMS + CONTROLLER_NODE_PARAMS
+         + ROS_PARAMS),
         ("fault_relay", ROS_PARAMS))}
 #: The tables of each node whose rules a file's values must keep.
 RULE_TABLES: dict[str, tuple[tuple[Param, ...], ...]] = {
-    "simulator": (SIM_PARAMS, SIMULATOR_NODE_PARAMS),
-    "controller": (CONTROLLER_PARAMS, CONTROLLER_NODE_PARAMS)}
+    "simulator": (SIM_PARAMS, SCENARIO_PARAMS, SIMULATOR_NODE_PARAMS),
+    "controller": (CONTROLLER_PARAMS, SCENARIO_PARAMS, CONTROLLER_NODE_PARAMS)}
 _WILDCARD = "**"
 
 def closest(name: str, known) -> str:

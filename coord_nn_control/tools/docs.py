@@ -13,6 +13,7 @@ from pathlib import Path
 
 from coord_nn_control.params import CONTROLLER_PARAMS, SHARED_NAMES
 from coord_sim.params import SIM_PARAMS
+from coord_sim.scenario import SCENARIO_PARAMS
 from msg_config.node_params import (CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS, STATE_QOS_RULE,
                                     SIMULATOR_NODE_PARAMS)
 from msg_config.schema import markdown_table, rules_of
@@ -25,6 +26,7 @@ TABLES: dict[str, tuple] = {
     "simulator_node": SIMULATOR_NODE_PARAMS,
     "controller_node": CONTROLLER_NODE_PARAMS,
     "interface": INTERFACE_PARAMS,
+    "scenario": SCENARIO_PARAMS,
 }
 #: Block name -> the rules listed under its table: the tables' own and the one between the
 #: two nodes' state QoS.
@@ -32,6 +34,7 @@ RULES: dict[str, tuple[str, ...]] = {
     "controller": tuple(r.text for r in rules_of(CONTROLLER_PARAMS)),
     "controller_node": tuple(r.text for r in rules_of(CONTROLLER_NODE_PARAMS))
     + (STATE_QOS_RULE,),
+    "scenario": tuple(r.text for r in rules_of(SCENARIO_PARAMS)),
 }
 _BLOCK = re.compile(r"(<!-- table:(\w+) -->\n)(.*?)(<!-- /table -->)", re.S)
 

@@ -184,3 +184,18 @@ def test_realtime_holds_then_follows_commands(graph):
 def test_invalid_scenario_parameters_raise(graph, overrides, match):
     with pytest.raises(ParameterError, match=match):
         graph.simulator(**{"scenario": "ur5-pair", **overrides})
+
+
+def test_ur5_pair_parameter_file_is_read_by_ros(graph):
+    """rcl's YAML parser reads the ur5-pair file into both nodes' scenario parameters."""
+    from coord_nn_control.parameter_file import SCENARIO_FILES
+    from coord_sim.node import SimulatorNode
+    from coord_sim.scenario import SCENARIO_PARAMS, scenario_params
+    from msg_config.ros_parameters import declare_table
+    args = ["--ros-args", "--params-file", str(SCENARIO_FILES["ur5-pair"])]
+    sim = graph.add(SimulatorNode(context=graph.context, cli_args=args))
+    expected = scenario_params({"scenario": "ur5-pair"})
+    assert sim.scenario == expected and sim.backend.scenario == "ur5-pair"
+    assert sim.steps == 6000 and sim.interface.joint_names == NAMES
+    controller = graph.add(Node("controller", context=graph.context, cli_args=args))
+    assert declare_table(controller, SCENARIO_PARAMS) == expected

@@ -145,3 +145,40 @@ def test_malformed_buffers_are_rejected():
                       .replace(b"\x7f\x00", b"\xff\x00"))
     with pytest.raises(T.MessageError):
         C.pose_template("world").fill(0, [1.0, 2.0], [0.0, 0.0, 0.0, 1.0])
+
+
+def test_spatial_state_messages_serialise_as_rclpy_does():
+    """The ur5-pair simulator's messages: 12 joints with URDF names, a 3-D pose with a
+    general unit quaternion, full twists and wrenches."""
+    from msg_config.step_messages import StateMessages
+    urdf = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+            "wrist_2_joint", "wrist_3_joint")
+    names = [[f"arm{i}_{j}" for j in urdf] for i in (1, 2)]
+    out, stamp = StateMessages(names, "world"), 1_234_000_000
+    t = T.time_msg(1.234)
+    q, dq, tau = (np.linspace(-1.0, 1.0, 12) * s for s in (1.0, 2.0, 30.0))
+    js = T.joint_state_msg(names, q.reshape(2, 6), dq.reshape(2, 6), tau.reshape(2, 6), t)
+    same_bytes(out.joint_state(stamp, q, dq, tau), serialize_message(js), out._joints)
+    quat = np.array([0.1, -0.2, 0.3, 0.9])
+    quat /= np.linalg.norm(quat)
+    pose = T.POSE_TYPE()
+    pose.header.stamp, pose.header.frame_id = t, "world"
+    p, o = pose.pose.position, pose.pose.orientation
+    p.x, p.y, p.z = 0.1, -0.2, 0.35
+    o.x, o.y, o.z, o.w = (float(v) for v in quat)
+    ours = out.pose_quaternion(stamp, (0.1, -0.2, 0.35), quat)
+    same_bytes(ours, serialize_message(pose), out._pose)
+    assert np.array_equal(T.pose3_arrays(C.pose(ours))[1], quat)
+    v = np.array([1.0, -2.0, 3.0, 0.4, -0.5, 0.6])
+    for kind, fill, template in (("twist", out.twist6, out._twist),
+                                 ("wrench", out.wrench6, out._wrench)):
+        msg = (T.TWIST_TYPE if kind == "twist" else T.WRENCH_TYPE)()
+        msg.header.stamp, msg.header.frame_id = t, "world"
+        first, second = vars_of(msg.twist if kind == "twist" else msg.wrench)
+        for part, values in ((first, v[:3]), (second, v[3:])):
+            part.x, part.y, part.z = (float(x) for x in values)
+        ours = fill(stamp, v)
+        same_bytes(ours, serialize_message(msg), template)
+        back = T.twist6_array(C.twist(ours)) if kind == "twist" else \
+            T.wrench6_array(C.wrench(ours))
+        assert np.array_equal(back, v)

@@ -220,3 +220,55 @@ def test_target_pose_is_read_in_the_world_frame_only():
     msg.pose.position.z = 0.2
     with pytest.raises(T.MessageError, match="plane z = 0"):
         T.target_array(msg)
+
+
+def test_ur5_pair_parameter_file_configures_both_nodes(tmp_path):
+    """The committed ur5-pair file is what the tables generate and gives both nodes the same
+    scenario (the cell's defaults), the time step and gravity."""
+    from coord_nn_control.parameter_file import SCENARIO_FILES
+    from coord_nn_control.tools.parameter_file import (ur5_pair_parameters,
+                                                       write_ur5_pair_parameter_file)
+    from coord_sim.scenario import SCENARIO_PARAMS, scenario_params
+    path = SCENARIO_FILES["ur5-pair"]
+    assert yaml.safe_load(path.read_text()) == ur5_pair_parameters()
+    assert write_ur5_pair_parameter_file(tmp_path / "u.yaml").read_text() == path.read_text()
+    names = {p.name for p in SCENARIO_PARAMS}
+    expected = scenario_params({"scenario": "ur5-pair"})
+    for node in ("simulator", "controller"):
+        values = load_node_parameters(path, node)
+        assert scenario_params({k: v for k, v in values.items() if k in names}) == expected
+        assert values["time_step"] == 1e-3 and values["gravity"] == 9.81
+    assert load_node_parameters(path, "simulator")["duration"] == 6.0
+
+
+def test_scenario_rules_hold_in_parameter_files(tmp_path):
+    path = tmp_path / "p.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    scenario: ur5-pair\n"
+                    "    base_poses: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]\n")
+    with pytest.raises(ParameterError, match="simulator: base_poses: 6 values"):
+        read_parameter_file(path)
+    path.write_text("controller:\n  ros__parameters:\n    scenario: spatial\n")
+    with pytest.raises(ParameterError, match="scenario: 'spatial' is not one of"):
+        read_parameter_file(path)
+
+
+def test_spatial_pose_twist_and_wrench_conversions():
+    stamp = T.time_msg(0.5)
+    msg = T.pose_msg([0.0, 0.0, 0.0], stamp)
+    msg.pose.position.z = 0.35
+    msg.pose.orientation.x, msg.pose.orientation.w = math.sin(0.1), math.cos(0.1)
+    position, quat = T.pose3_arrays(msg)
+    assert np.array_equal(position, [0.0, 0.0, 0.35])
+    assert np.array_equal(quat, [math.sin(0.1), 0.0, 0.0, math.cos(0.1)])
+    msg.pose.orientation.w = 2.0
+    with pytest.raises(T.MessageError, match="unit quaternion"):
+        T.pose3_arrays(msg)
+    w = T.wrench_msg([1.0, 2.0, 3.0], stamp)
+    w.wrench.force.z, w.wrench.torque.x, w.wrench.torque.y = 4.0, 5.0, 6.0
+    assert np.array_equal(T.wrench6_array(w), [1.0, 2.0, 4.0, 5.0, 6.0, 3.0])
+    t = T.twist_msg([1.0, 2.0, 3.0], stamp)
+    t.twist.linear.z = 7.0
+    assert np.array_equal(T.twist6_array(t), [1.0, 2.0, 7.0, 0.0, 0.0, 3.0])
+    w.wrench.force.x = math.nan
+    with pytest.raises(T.MessageError, match="wrench"):
+        T.wrench6_array(w)
