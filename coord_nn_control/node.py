@@ -20,6 +20,7 @@ from rclpy.exceptions import InvalidTopicNameException
 from std_srvs.srv import Trigger
 
 from coord_nn_control import checkpoint, node_services
+from coord_nn_control import controller as controller_module
 from coord_nn_control.controller import ControlOutput, build_controller
 from coord_nn_control.estimators import Weights
 from coord_nn_control.node_logic import CheckpointWriter, Dropped, MeasurementPairing
@@ -27,6 +28,7 @@ from coord_nn_control.node_session import NodeSession, required_keys, topic_of
 from coord_nn_control.node_status import NodeCounts, Report, diagnostics, status_report
 from coord_nn_control.params import CONTROLLER_PARAMS
 from coord_sim.errors import CoordSimError
+from coord_sim.scenario import SCENARIO_PARAMS
 from msg_config import topics as T
 from msg_config.node_main import ConfiguredNode, run_node
 from msg_config.node_params import CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS
@@ -41,6 +43,11 @@ MATCH_POLL = 0.005
 
 class ControllerNode(ConfiguredNode):
     """The adaptive controller as a ROS 2 node (docs/ros_graph.md).
+
+    ``scenario`` (SCENARIO_PARAMS values) picks the core: ``planar`` builds it with
+    :func:`~coord_nn_control.controller.build_controller`; another scenario needs
+    ``controller.build_spatial_controller(params, scenario)``, and without it the node refuses
+    its parameters (ParameterError).
 
     Public attributes: ``controller`` (the core), ``fit`` (weight-fit errors), ``session``
     (the :class:`~coord_nn_control.node_session.NodeSession`) and its ``steps`` (control
@@ -68,9 +75,18 @@ class ControllerNode(ConfiguredNode):
 
     def _configure(self) -> None:
         params = declare_table(self, CONTROLLER_PARAMS)
+        self.scenario = scenario = declare_table(self, SCENARIO_PARAMS)
         self.settings = s = declare_table(self, CONTROLLER_NODE_PARAMS)
+        build = build_controller
+        if scenario.scenario != "planar":
+            spatial = getattr(controller_module, "build_spatial_controller", None)
+            if spatial is None:
+                raise ParameterError(f"scenario {scenario.scenario!r}: this controller has no "
+                                     "spatial controller yet (coord_nn_control.controller."
+                                     "build_spatial_controller); only 'planar' runs here")
+            build = lambda p: spatial(p, scenario)  # noqa: E731
         try:
-            self.controller, info = build_controller(params)
+            self.controller, info = build(params)
         except (CoordSimError, ValueError) as exc:
             raise ParameterError(f"the controller parameters are invalid: {exc}") from None
         self.controller.warm_up()            # not in the first control cycle

@@ -199,3 +199,11 @@ def test_ur5_pair_parameter_file_is_read_by_ros(graph):
     assert sim.steps == 6000 and sim.interface.joint_names == NAMES
     controller = graph.add(Node("controller", context=graph.context, cli_args=args))
     assert declare_table(controller, SCENARIO_PARAMS) == expected
+
+
+def test_controller_refuses_ur5_pair_without_a_spatial_builder(graph, monkeypatch):
+    import coord_nn_control.controller as controller_module
+    monkeypatch.delattr(controller_module, "build_spatial_controller", raising=False)
+    with pytest.raises(ParameterError, match="scenario 'ur5-pair': this controller has no "
+                                             "spatial controller yet"):
+        graph.controller(scenario="ur5-pair")
