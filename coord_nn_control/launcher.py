@@ -1,7 +1,8 @@
 """Plain Python launcher: the Section 5 experiment through the ROS 2 node graph.
 
     python -m coord_nn_control.launcher [--case CASE ...] [--out DIR] [--params FILE]
-        [--duration S] [--mode lockstep|realtime] [--namespace NS] [--compose]
+        [--scenario planar|ur5-pair] [--duration S] [--mode lockstep|realtime]
+        [--namespace NS] [--compose]
     ros2 run coord_nn_control launcher ...                       # the same, installed
 
 For each case it writes ``DIR/CASE/params.yaml`` (the parameter file both nodes get), starts
@@ -10,6 +11,12 @@ the simulator and controller nodes as processes from it, records every topic of 
 controller, and from the recording writes the same figures and ``summary.json`` as the offline
 runner; ``DIR/comparison.md`` and ``DIR/summary.json`` cover the cases. With ``--compose`` the
 two nodes run in one process (:mod:`coord_nn_control.composed`), from the same file.
+
+``--scenario`` (default: the file's, else ``planar``) gives both nodes the ``scenario``
+parameter (:mod:`coord_sim.scenario`) in the case file's ``/**`` section; ``--scenario
+ur5-pair`` reads ``msg_config/params/ur5_pair.yaml`` unless ``--params`` names another file
+(which must not set another scenario). Its case summary holds the run's times and the
+recording's summary; the figures of merit from a spatial recording are not written yet.
 
 Several systems run on one machine (one DDS domain) without cross-talk, each under a namespace
 of its own (``--namespace /pair1``): every node gets ``-r __ns:=/pair1``, which moves the
@@ -54,13 +61,15 @@ from rclpy.signals import SignalHandlerOptions
 
 from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
 from coord_nn_control.inputs import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Interrupted, StopRequest,
-                                     check_run, fail, output_directory)
-from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
+                                     check_duration, check_run, fail, output_directory)
+from coord_nn_control.parameter_file import (SCENARIO_FILES, load_node_parameters,
+                                             read_parameter_file)
 from coord_nn_control.report import (METRIC_DEFINITIONS, case_line, figures_of_merit, run_status,
-                                     safety_summary, write_case, write_comparison)
+                                     safety_summary, write_case, write_comparison, write_json)
 from coord_nn_control.tools.recording import TopicRecorder, read_messages
 from coord_nn_control.tools.recording import summary as recording_summary
 from coord_sim.params import build_chain
+from coord_sim.scenario import SCENARIO_PARAMS, scenario_params
 from msg_config import topics as T
 from msg_config.network import NetworkError, check_security, confine_discovery
 from msg_config.schema import ParameterError, ParamSet, namespace_prefix, node_section
@@ -111,14 +120,30 @@ def case_overrides(case: str, sim: ParamSet) -> dict[str, Any]:
     return overrides
 
 
+def file_scenario(path: Path, scenario: str | None = None,
+                  namespace: str | None = None) -> ParamSet:
+    """The scenario parameters the simulator (under ``namespace``) reads from ``path``, their
+    ``scenario`` set to ``scenario`` if given; ParameterError when the file sets another."""
+    names = {p.name for p in SCENARIO_PARAMS}
+    own = {k: v for k, v in load_node_parameters(path, "simulator", namespace).items()
+           if k in names}
+    if scenario is not None and own.setdefault("scenario", scenario) != scenario:
+        raise ParameterError(f"--scenario {scenario}: {path} sets scenario {own['scenario']!r}")
+    return scenario_params(own)
+
+
 def case_parameter_file(base: Path, case: str, sim: ParamSet, out: Path,
-                        duration: float | None, mode: str, namespace: str | None = None) -> Path:
+                        duration: float | None, mode: str, namespace: str | None = None,
+                        scenario: str = "planar") -> Path:
     """The base file with the case's controller overrides, the run length and mode, and
-    ``use_sim_time`` for every node; under ``namespace`` the node sections are keyed by the
-    nodes' fully qualified names (a plain ``simulator:`` section is only ``/simulator``'s)."""
+    ``use_sim_time`` (and a ``scenario`` other than planar) for every node; under
+    ``namespace`` the node sections are keyed by the nodes' fully qualified names (a plain
+    ``simulator:`` section is only ``/simulator``'s)."""
     data = {node_section(key, namespace) if key in NODES else key: {"ros__parameters": values}
             for key, values in read_parameter_file(base).items()}
     data.setdefault("/**", {}).setdefault("ros__parameters", {})["use_sim_time"] = True
+    if scenario != "planar":
+        data["/**"]["ros__parameters"]["scenario"] = scenario
     sim_section = data.setdefault(node_section("simulator", namespace), {}).setdefault(
         "ros__parameters", {})
     sim_section["mode"] = mode
@@ -475,7 +500,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--case", action="append", help=f"one of {', '.join(CASES)} or 'all' "
                     "(repeatable; default: adaptive and non-adaptive, the paper's two runs)")
     ap.add_argument("--out", type=Path, default=Path("results/graph"))
-    ap.add_argument("--params", type=Path, default=DEFAULT_PARAMETER_FILE)
+    ap.add_argument("--params", type=Path, help="the parameter file (default: the "
+                    "scenario's, msg_config/params/section5.yaml or ur5_pair.yaml)")
+    ap.add_argument("--scenario", choices=tuple(SCENARIO_FILES), help="the plant of both "
+                    "nodes (default: the parameter file's, else planar)")
     ap.add_argument("--duration", type=float, help="override the run length (s)")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--namespace", help="run the graph under this namespace (its /clock too)")
@@ -494,16 +522,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.discovery_wait < 0:
         ap.error(f"--discovery-wait must be >= 0, not {args.discovery_wait}")
     stop = StopRequest(raise_at_once=False)
+    args.params = args.params or SCENARIO_FILES[args.scenario or "planar"]
     try:
         try:
+            args.scenario = file_scenario(args.params, args.scenario).scenario
             sim, ctrl = load_parameters(args.params)
-            check_run(sim, ctrl, {c: case_overrides(c, sim) for c in cases}, args.duration)
+            if args.scenario == "planar":
+                check_run(sim, ctrl, {c: case_overrides(c, sim) for c in cases}, args.duration)
+            else:
+                check_duration(sim.duration if args.duration is None else args.duration,
+                               sim.time_step, "duration" if args.duration is None
+                               else "--duration")
             output_directory(args.out)
         except ParameterError as exc:
             return fail("launcher", exc)
         try:
-            lock = check_before_start(args.out, len(sim.arm_bases) // 2, args.namespace,
-                                      args.discovery_wait)
+            lock = check_before_start(args.out, arms(args.params, args.scenario),
+                                      args.namespace, args.discovery_wait)
         except LaunchRefused as exc:
             print(f"launcher: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
@@ -511,6 +546,14 @@ def main(argv: list[str] | None = None) -> int:
             return _run_cases(args, cases, sim, stop)
     finally:
         stop.restore()
+
+
+def arms(path: Path, scenario: str, namespace: str | None = None) -> int:
+    """The number of arms the simulator (under ``namespace``) reads from ``path`` in
+    ``scenario``."""
+    if scenario == "planar":
+        return len(load_parameters(path, namespace)[0].arm_bases) // 2
+    return len(file_scenario(path, scenario, namespace).base_poses) // 6
 
 
 def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
@@ -529,12 +572,12 @@ def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
         print(f"{case}: running through the ROS graph ({args.mode})", file=sys.stderr,
               flush=True)
         params_file = case_parameter_file(args.params, case, sim, out, args.duration,
-                                          args.mode, args.namespace)
+                                          args.mode, args.namespace, args.scenario)
         run_sim, _ = load_parameters(params_file, args.namespace)
         interrupted, info = False, {}
         try:
-            info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout,
-                             args.namespace, stop=stop, compose=args.compose)
+            info = run_graph(params_file, out, arms(params_file, args.scenario, args.namespace),
+                             args.timeout, args.namespace, stop=stop, compose=args.compose)
         except Interrupted:
             interrupted = True
         except NodeFailure as exc:
@@ -543,7 +586,11 @@ def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
                 return fail("launcher", exc)
             info, code = {"failure": str(exc)}, 1
         stop.hold()
-        if (out / "run.mcap").exists():
+        if args.scenario != "planar" and (out / "run.mcap").exists():
+            summaries[case] = {"case": case, "scenario": args.scenario, "status": (
+                "interrupted" if interrupted or stop.requested else "recorded"), **info}
+            write_json(out / "summary.json", summaries[case])
+        elif (out / "run.mcap").exists():
             summary = graph_summary(case, out, run_sim, args.mode, info, params_file,
                                     args.namespace, interrupted or stop.requested is not None)
             summaries[case] = summary
