@@ -39,7 +39,7 @@ from msg_config.schema import ParameterError
 WORLD_FRAME = "world"
 
 JOINT_STATES = "joint_states"            #: sensor_msgs/JointState, every joint of every arm
-OBJECT_POSE = "object/pose"              #: geometry_msgs/PoseStamped, planar yaw as quaternion
+OBJECT_POSE = "object/pose"              #: geometry_msgs/PoseStamped (planar: yaw only)
 OBJECT_TWIST = "object/twist"            #: geometry_msgs/TwistStamped, world frame
 CLOCK = "/clock"                         #: rosgraph_msgs/Clock, the simulation time
 MARKERS = "markers"                      #: visualization_msgs/MarkerArray

@@ -207,3 +207,31 @@ def test_controller_refuses_ur5_pair_without_a_spatial_builder(graph, monkeypatc
     with pytest.raises(ParameterError, match="scenario 'ur5-pair': this controller has no "
                                              "spatial controller yet"):
         graph.controller(scenario="ur5-pair")
+
+
+def test_lockstep_with_the_spatial_law_equals_the_offline_loop(graph):
+    """The parity harness of the spatial graph: the test answers each state with the law of
+    coord_nn_control.spatial_loop (adaptive from zero weights) computed from the messages it
+    received, and the run equals spatial_loop.run to 1e-9 (the controller node takes the
+    test's place once a spatial controller exists)."""
+    from coord_nn_control.spatial_loop import SpatialLaw, SpatialScenario, run
+    steps, case = 60, "adaptive-zero"
+    probe, sim = start(graph, duration=steps * 1e-3, actuator_torque_limit=[0.0],
+                       actuator_rate_limit=[0.0])
+    law = SpatialLaw(case, ur5_pair(), SpatialScenario())
+    log = {key: [] for key in ("x_o", "tau", "F_I", "weight_norm")}
+    for k in range(steps):
+        q, dq, _, _, _, _, F = published(probe, k)
+        used = law.weight_norm()
+        tau = law.step(k * 1e-3, q, dq, F, 1e-3).copy()
+        for key, value in (("x_o", law.x), ("tau", tau), ("F_I", law.F_I),
+                           ("weight_norm", used)):
+            log[key].append(value)
+        probe.send_all(tau)
+        graph.spin_until(lambda: probe.has_state(k + 1), what=f"state {k + 1}")
+    offline = run(case, duration=steps * 1e-3)
+    worst = {key: float(np.abs(np.array(log[key]) - offline[key]).max()) for key in log}
+    PARITY.update({f"law {key}": v for key, v in worst.items()})
+    print("law parity (max abs deviation):", worst)
+    assert max(worst.values()) <= 1e-9, worst
+    assert offline["weight_norm"][-1] > 0 and sim.done and sim.error is None
