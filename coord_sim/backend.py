@@ -11,9 +11,11 @@ rotation. The spatial pose is the box frame (centre of mass, principal axes); th
 coordinates the spatial controller uses are its position and roll-pitch-yaw angles
 (:func:`coord_sim.spatial.rigid_body.pose_coordinates`, as in
 :mod:`coord_nn_control.spatial_loop`); the spatial wrench acts at the arm's tip-frame origin
-(:meth:`MujocoPlant.wrenches`, from MuJoCo's weld constraint forces). Attributes: ``m``,
-``n``, ``joint_names`` (the default names, (m, n); None: the interface's), ``chain`` (the model, with ``m``),
-``authority``, ``limits``, ``steps`` (run length) and ``state`` (a ChainState).
+(:meth:`MujocoPlant.wrenches`, from MuJoCo's weld constraint forces).
+
+Attributes: ``m``, ``n``, ``joint_names`` (the default names, (m, n); None: the interface's),
+``chain`` (the model, with ``m``), ``authority``, ``limits``, ``steps`` (run length) and
+``state`` (a ChainState).
 """
 from __future__ import annotations
 

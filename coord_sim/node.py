@@ -1,8 +1,7 @@
-"""The simulator node: the plant of the ``scenario`` parameter (:mod:`coord_sim.backend`:
-the planar closed chain, or the MuJoCo UR5 pair) behind the topics of :mod:`msg_config.topics`
-(docs/ros_graph.md, "The simulator node"). The numbers come from the backend, the decisions
-from :mod:`coord_sim.run`, :mod:`coord_sim.authority` and :mod:`coord_sim.commands`; this
-module creates the publishers, subscriptions and timers and forwards to them.
+"""The simulator node: the plant of the ``scenario`` parameter (:mod:`coord_sim.backend`)
+behind the topics of :mod:`msg_config.topics` (docs/ros_graph.md, "The simulator node"). The
+decisions come from :mod:`coord_sim.run`, :mod:`coord_sim.authority` and
+:mod:`coord_sim.commands`; this module creates the publishers, subscriptions and timers.
 
 State k (time ``k * time_step``, every message stamped with it) goes out as ``/clock``, the
 object pose and twist, the arms' wrenches, every ``marker_period`` steps the markers, and last
@@ -85,8 +84,7 @@ class SimulatorNode(ConfiguredNode):
         self.tau, self.dt = np.zeros((m, n)), self.params.time_step
         realtime = s.mode == "realtime"
         self.gate = CommandGate(m, authority, round(s.resume_quiet * 1e9), not realtime)
-        self.step = -1
-        self.counters = Counters()
+        self.step, self.counters = -1, Counters()
         self.error: str | None = None
         self._done, self._timer = False, None
         self.interface = names = T.interface(interface, m, n, run.joint_names)

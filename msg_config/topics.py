@@ -95,8 +95,8 @@ def interface(settings: Mapping[str, Any], m: int, n: int,
               default_joints: Sequence[Sequence[str]] | None = None) -> Interface:
     """The :class:`Interface` of ``settings`` (validated ``INTERFACE_PARAMS`` values) for m
     arms of n joints; an empty list means today's names (``default_joints`` if given, else
-    :func:`joint_names`; :func:`wrench_topic`, :func:`command_topic`). Raises ParameterError when a list has not
-    one entry per joint or per arm.
+    :func:`joint_names`; :func:`wrench_topic`, :func:`command_topic`). Raises ParameterError
+    when a list has not one entry per joint or per arm.
 
     >>> interface({"joint_names": (), "joint_states_topic": "joint_states",
     ...            "wrench_topics": ("l/wrench", "r/wrench"), "command_topics": (),
