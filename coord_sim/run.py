@@ -131,11 +131,12 @@ def physics_step(run: RunSetup, state: ChainState, tau: np.ndarray, step: int, d
 
 
 def configured_event(run: RunSetup, settings: ParamSet, dt: float) -> Event:
-    """The first event of a run: the mode, rate, time step, length and authority."""
+    """The first event of a run: the mode, rate, time step, length, authority and scenario
+    (``run.scenario``, planar without it)."""
     return Event("configured", f"{settings.mode} simulator of {run.chain.m} arms, time step "
                  f"{dt} s, commanded by {run.authority}", fields=dict(
                      mode=settings.mode, rate=settings.rate, time_step=dt, steps=run.steps,
-                     authority=run.authority))
+                     authority=run.authority, scenario=getattr(run, "scenario", "planar")))
 
 
 def state_events(step: int, run: RunSetup, mode: str, dt: float) -> list[Event]:

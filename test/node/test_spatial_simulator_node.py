@@ -118,7 +118,8 @@ def test_state_0_messages(graph):
     assert len(arms) == 3 and any(abs(p.z) > 0.1 for p in arms[0].points)
     graph.spin_until(lambda: probe.events("started"), what="started")
     (configured,) = probe.events("configured")
-    assert configured["steps"] == 10_000 and sim.step == 0
+    assert configured["steps"] == 10_000 and configured["scenario"] == "ur5-pair"
+    assert sim.step == 0
 
 
 def test_lockstep_equals_offline_mujoco_plant(graph):
