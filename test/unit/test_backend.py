@@ -109,7 +109,8 @@ def test_mujoco_backend_steps_as_the_offline_plant():
     assert [a.shape[1] for a in arms] == [3, 3] and grasps.shape == (2, 3)
 
 
-def test_mujoco_backend_limits_and_physics_failure():
+def test_mujoco_backend_limits_and_physics_failure(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)                  # MuJoCo logs the warning to MUJOCO_LOG.TXT
     b = spatial()
     applied, (event,) = b.advance(np.full((2, 6), 1e3), 0)
     assert event.name == "torque_limited" and np.abs(applied).max() == 600.0
