@@ -9,8 +9,9 @@ and a unit quaternion ``(x, y, z, w)``, its twist ``[v, omega]`` and each arm's 
 n]`` on the object, in world axes. The planar pose ``(x, y, theta)`` is ``z = 0`` and a yaw
 rotation. The spatial pose is the box frame (centre of mass, principal axes); the pose
 coordinates the spatial controller uses are its position and roll-pitch-yaw angles
-(:func:`coord_sim.spatial.rigid_body.pose_coordinates`, as in
-:mod:`coord_nn_control.spatial_loop`); the spatial wrench acts at the arm's tip-frame origin
+(:func:`coord_sim.spatial.rigid_body.pose_coordinates`; :mod:`coord_nn_control.spatial_loop`
+derives the same coordinates from arm 1's joints through its grasp, Remark 4.1); the spatial
+wrench acts at the arm's tip-frame origin
 (:meth:`MujocoPlant.wrenches`, from MuJoCo's weld constraint forces).
 
 Attributes: ``m``, ``n``, ``joint_names`` (the default names, (m, n); None: the interface's),
