@@ -11,8 +11,8 @@ rotation. The spatial pose is the box frame (centre of mass, principal axes); th
 coordinates the spatial controller uses are its position and roll-pitch-yaw angles
 (:func:`coord_sim.spatial.rigid_body.pose_coordinates`; :mod:`coord_nn_control.spatial_loop`
 derives the same coordinates from arm 1's joints through its grasp, Remark 4.1); the spatial
-wrench acts at the arm's tip-frame origin
-(:meth:`MujocoPlant.wrenches`, from MuJoCo's weld constraint forces).
+wrench acts at the arm's tip-frame origin (:meth:`MujocoPlant.wrenches`, from MuJoCo's weld
+constraint forces).
 
 Attributes: ``m``, ``n``, ``joint_names`` (the default names, (m, n); None: the interface's),
 ``chain`` (the model, with ``m``), ``authority``, ``limits``, ``steps`` (run length) and
