@@ -28,7 +28,7 @@ from coord_nn_control.node_session import NodeSession, required_keys, topic_of
 from coord_nn_control.node_status import NodeCounts, Report, diagnostics, status_report
 from coord_nn_control.params import CONTROLLER_PARAMS
 from coord_sim.errors import CoordSimError
-from coord_sim.scenario import SCENARIO_PARAMS
+from coord_sim.scenario import SCENARIO_PARAMS, joint_names
 from msg_config import topics as T
 from msg_config.node_main import ConfiguredNode, run_node
 from msg_config.node_params import CONTROLLER_NODE_PARAMS, INTERFACE_PARAMS
@@ -93,7 +93,7 @@ class ControllerNode(ConfiguredNode):
         self.fit = info.get("fit")
         self._m, self._n = self.controller.kin.m, self.controller.kin.n
         self.interface = names = T.interface(declare_table(self, INTERFACE_PARAMS), self._m,
-                                             self._n)
+                                             self._n, joint_names(scenario))
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.pairing = MeasurementPairing(
             lambda: required_keys(self._m, self.controller.gains.measured_object),

@@ -85,8 +85,7 @@ class SimulatorNode(ConfiguredNode):
         realtime = s.mode == "realtime"
         self.gate = CommandGate(m, authority, round(s.resume_quiet * 1e9), not realtime)
         self.step, self.counters = -1, Counters()
-        self.error: str | None = None
-        self._done, self._timer = False, None
+        self.error, self._done, self._timer = None, False, None
         self.interface = names = T.interface(interface, m, n, run.joint_names)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._status = StatusReporter(self, T.SIMULATOR_STATUS, lambda: self.counters.fields(

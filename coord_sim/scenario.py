@@ -14,7 +14,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from coord_sim.spatial.cell import BOX_HALF, Box, SpatialCell, pose, ur5_pair
-from coord_sim.spatial.urdf import UR5
+from coord_sim.spatial.urdf import UR5, movable_joints, urdf_path
 from msg_config.schema import Param, ParamSet, Rule, Table
 
 SCENARIOS = ("planar", "ur5-pair")
@@ -72,3 +72,14 @@ def spatial_cell(p: ParamSet, gravity: float = 9.81) -> SpatialCell:
         grasps=tuple(pose(g[:3], g[3:]) for g in grasps),
         x_o0=tuple(float(v) for v in p.box_initial_pose),
         q_guess=(guess,) * len(bases), urdf=p.urdf, tip=p.tip_frame, gravity=float(gravity))
+
+
+def joint_names(p: ParamSet) -> tuple[tuple[str, ...], ...] | None:
+    """The default joint names of scenario parameters ``p``: None for planar (the interface's
+    ``armI_jointJ``), else ``armI_<URDF joint>`` per arm, the URDF's movable joints in its
+    order (the simulator's MuJoCo joints)."""
+    if p.scenario == "planar":
+        return None
+    names = movable_joints(urdf_path(p.urdf).read_text())
+    return tuple(tuple(f"arm{i}_{name}" for name in names)
+                 for i in range(1, len(p.base_poses) // 6 + 1))

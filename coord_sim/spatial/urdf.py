@@ -65,3 +65,9 @@ def fixed_frame(text: str, child: str) -> tuple[str, np.ndarray]:
                 T[:3, 3] = [float(v) for v in origin.get("xyz", "0 0 0").split()]
             return joint.find("parent").get("link"), T
     raise ValueError(f"no fixed joint with child link {child!r}")
+
+
+def movable_joints(text: str) -> list[str]:
+    """The names of the URDF's joints that are not fixed, in document order."""
+    return [j.get("name") for j in ET.fromstring(text).iter("joint")
+            if j.get("type") not in ("fixed", None)]

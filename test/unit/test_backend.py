@@ -9,7 +9,7 @@ from coord_sim.backend import MujocoBackend, PlanarBackend, open_backend
 from coord_sim.hold import hold_torque
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
-from coord_sim.scenario import SCENARIO_PARAMS, scenario_params, spatial_cell
+from coord_sim.scenario import SCENARIO_PARAMS, joint_names, scenario_params, spatial_cell
 from coord_sim.spatial.cell import ur5_pair
 from coord_sim.spatial.mujoco_plant import MujocoPlant
 from coord_sim.spatial.pinocchio_chain import PinocchioChain
@@ -84,6 +84,8 @@ def test_mujoco_backend_steps_as_the_offline_plant():
     b = spatial()
     assert isinstance(b, MujocoBackend) and (b.m, b.n, b.steps) == (2, 6, 10_000)
     assert b.joint_names[1][0] == "arm2_shoulder_pan_joint" and len(b.joint_names[0]) == 6
+    assert joint_names(scenario_params({"scenario": "ur5-pair"})) == b.joint_names
+    assert joint_names(scenario_params()) is None
     cell = ur5_pair()
     chain = PinocchioChain(cell)
     x0 = np.array(cell.x_o0)
