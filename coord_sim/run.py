@@ -50,17 +50,23 @@ def setup_run(params: ParamSet, settings: ParamSet, namespace: str) -> RunSetup:
     except CoordSimError as exc:
         raise ParameterError(f"the simulator parameters give no valid initial state: "
                              f"{exc}") from None
-    m, n = chain.m, chain.n
+    authority, limits = command_setup(settings, namespace, chain.m, chain.n, params.time_step)
+    return RunSetup(chain, state, wrenches, authority, limits,
+                    round(params.duration / params.time_step))
+
+
+def command_setup(settings: ParamSet, namespace: str, m: int, n: int,
+                  dt: float) -> tuple[str, ActuatorLimits]:
+    """The command authority (fully qualified) and the actuator limits of ``settings``
+    (SIMULATOR_NODE_PARAMS) for m arms of n joints; ParameterError when they give none."""
     try:
         authority = resolve_authority(settings.command_authority, namespace)
         limits = ActuatorLimits(
             per_joint(settings.actuator_torque_limit, m, n, "actuator_torque_limit"),
-            per_joint(settings.actuator_rate_limit, m, n, "actuator_rate_limit"),
-            params.time_step)
+            per_joint(settings.actuator_rate_limit, m, n, "actuator_rate_limit"), dt)
     except ValueError as exc:
         raise ParameterError(str(exc)) from None
-    return RunSetup(chain, state, wrenches, authority, limits,
-                    round(params.duration / params.time_step))
+    return authority, limits
 
 
 @dataclass(frozen=True)
@@ -125,11 +131,12 @@ def physics_step(run: RunSetup, state: ChainState, tau: np.ndarray, step: int, d
 
 
 def configured_event(run: RunSetup, settings: ParamSet, dt: float) -> Event:
-    """The first event of a run: the mode, rate, time step, length and authority."""
+    """The first event of a run: the mode, rate, time step, length, authority and scenario
+    (``run.scenario``, planar without it)."""
     return Event("configured", f"{settings.mode} simulator of {run.chain.m} arms, time step "
                  f"{dt} s, commanded by {run.authority}", fields=dict(
                      mode=settings.mode, rate=settings.rate, time_step=dt, steps=run.steps,
-                     authority=run.authority))
+                     authority=run.authority, scenario=getattr(run, "scenario", "planar")))
 
 
 def state_events(step: int, run: RunSetup, mode: str, dt: float) -> list[Event]:
