@@ -183,10 +183,11 @@ class SafetyConfig:
                    latch=p.latch_faults)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ControllerState:
     """What the controller carries from one step to the next (besides the reference
-    generator, the torque limiter's last command and the fault monitor): the weights, the
+    generator, the torque limiter's last command and the fault monitor), immutable: every
+    step builds the next one (:meth:`AdaptiveController.advance`). The weights, the
     internal-force filter's F_Ic(k-1), the reference clock (``lag`` = t minus the clock, the
     clock's rate ``speed_prev`` in the last step, whether it waits for its first measurement
     or a restart), the last usable measured state, the last tracking step's pose (and G^_M)
@@ -225,6 +226,10 @@ class AdaptiveController:
 
     ``kinematics`` is a closed chain whose kinematics (lengths, bases, grasps) the controller
     knows (Assumption 3.3); its dynamics is not used. ``dt`` is the control period.
+
+    ``compiled`` (default True) lets a step take the compiled path when it applies
+    (:meth:`kernel_law`); False keeps every step on the checked numpy path.
+    ``compiled_steps`` counts the steps the compiled path took.
     """
 
     def __init__(self, p: ParamSet, estimator, kinematics: ClosedChain, dt: float):
@@ -244,6 +249,8 @@ class AdaptiveController:
         self.faults = FaultMonitor()
         self.supervisor = Supervisor(self.faults, self.safety.latch,
                                      kinematics.min_singular_value, self.safety.singular_hold)
+        self.compiled = True
+        self.compiled_steps = 0
         self._kernel_args = self._kernel_constants()
         self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
         self.reference = build_reference(p, kinematics)
@@ -273,7 +280,7 @@ class AdaptiveController:
 
     @weights.setter
     def weights(self, weights: Weights | None) -> None:
-        self.state.weights = weights
+        self.state = replace(self.state, weights=weights)
 
     # --- runtime changes ------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -282,13 +289,9 @@ class AdaptiveController:
         state (at t = nan the kernel returns at once)."""
         if self._kernel_args is not None:
             zeros, zero = np.zeros((self.kin.m, self.kin.n)), np.zeros(self.kin.n)
-            state = self.state              # the clock and start wait for real input
-            self.state = replace(state, clock_pending=False, start_pending=False)
-            try:
-                self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero,
-                                                        zero)))
-            finally:
-                self.state = state
+            # the clock and start wait for real input; the state built is dropped
+            self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero, zero)),
+                            replace(self.state, clock_pending=False, start_pending=False))
 
     def set_params(self, **changes) -> None:
         """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes."""
@@ -339,8 +342,8 @@ class AdaptiveController:
         :func:`coord_nn_control.reference_clock.clock`)."""
         return reference_clock.clock(self.state)
 
-    def _begin_clock(self, t: float, x: np.ndarray) -> None:
-        self.state = reference_clock.begin(self.state, self.params, self.reference, t, x)
+    def _begin_clock(self, st: ControllerState, t: float, x: np.ndarray) -> ControllerState:
+        return reference_clock.begin(st, self.params, self.reference, t, x)
 
     def set_trajectory(self, times, poses, vels=None, accs=None) -> FeasibilityReport | None:
         """Follow waypoints: ``times`` in s from now (increasing, > 0), ``poses`` (k, 3), optional
@@ -439,14 +442,15 @@ class AdaptiveController:
             out[name] = arr
         return out
 
-    def kernel_law(self) -> tuple | None:
+    def kernel_law(self, state: ControllerState | None = None) -> tuple | None:
         """The arguments (Chain, Network, Guard, LawGains) of :func:`kernels.control_step`
-        when the compiled step applies now, else None: no kernel, the kinematic object-state
-        source, the reference clock slowed down, a latched hold or a non-finite drift
-        remedy. The fused offline loop (:mod:`coord_nn_control.fused_loop`) uses it too."""
-        g = self.gains
-        if self._kernel_args is None or not g.measured_object \
-                or 0.0 < self.state.speed_prev < 1.0 \
+        when the compiled step applies at ``state`` (default: the controller's), else None:
+        no kernel or ``compiled`` off, the kinematic object-state source, the reference
+        clock slowed down, a latched hold or a non-finite drift remedy. The fused offline
+        loop (:mod:`coord_nn_control.fused_loop`) uses it too."""
+        g, st = self.gains, self.state if state is None else state
+        if self._kernel_args is None or not self.compiled or not g.measured_object \
+                or 0.0 < st.speed_prev < 1.0 \
                 or self.supervisor.blocked:
             return None                 # (the clock's rate does not change after a hold: s 0)
         if self._kernel_gains[0] is not g:    # Gains are frozen: their scalars checked once
@@ -458,42 +462,43 @@ class AdaptiveController:
         gains = self._kernel_gains[1]
         return None if gains is None else (*self._kernel_args, gains)
 
-    def commit_compiled(self, q, dq, x, dx, F_Ic, G, weights: Weights | None, t: float,
-                        tau, rate_limited: int, clamped: int) -> None:
-        """The state changes of a compiled tracking step at ``t`` with the measured ``q, q',
-        x_o, x_o'``: the filter state ``F_Ic``, the hold's pose and ``G`` (G^_M), the new
-        ``weights`` (None: unchanged), the clock and the limited command ``tau`` with its
-        counts."""
+    def commit_compiled(self, st: ControllerState, q, dq, x, dx, F_Ic, G,
+                        weights: Weights | None, t: float, tau, rate_limited: int,
+                        clamped: int) -> ControllerState:
+        """The state after a compiled tracking step from ``st`` at ``t`` with the measured
+        ``q, q', x_o, x_o'``: the filter state ``F_Ic``, the hold's pose and ``G`` (G^_M),
+        the new ``weights`` (None: unchanged) and the clock; the limiter records the limited
+        command ``tau`` with its counts."""
         state = MeasuredState(q, dq, x, dx)
-        self.state.last_state = state
-        self._commit_tracking(state, F_Ic, G)
+        st = self._commit_tracking(replace(st, last_state=state, t_last=t), state, F_Ic, G)
         if weights is not None:
-            self.state.weights = weights
-        self.state.t_last = t
+            st = replace(st, weights=weights)
         self.limiter.record(tau, rate_limited, clamped)
+        return st
 
-    def _fast_step(self, f: dict[str, np.ndarray]) -> ControlOutput | None:
+    def _fast_step(self, f: dict[str, np.ndarray], st: ControllerState
+                   ) -> tuple[ControlOutput, ControllerState] | None:
         """The tracking step in one compiled call (:func:`kernels.control_step`): the same
-        output and state changes as :meth:`_step`, or None when the kernel does not apply
+        output and next state as :meth:`_step`, or None when the kernel does not apply
         (:meth:`kernel_law`) or leaves the step to the checked path (a bad number or a guard
         threshold in sight)."""
-        args = self.kernel_law()
+        args = self.kernel_law(st)
         if args is None:
             return None
         gains = args[3]
-        t, w, prev = float(f["t"]), self.state.weights, self.limiter.previous
-        if self.state.clock_pending or self.state.start_pending:
+        t, w, prev = float(f["t"]), st.weights, self.limiter.previous
+        if st.clock_pending or st.start_pending:
             if not (math.isfinite(t) and _finite(f["q"], f["dq"], f["x_o"], f["dx_o"])):
                 return None
-            if self.state.clock_pending:
-                self._begin_clock(t, f["x_o"])
-            if self.state.start_pending:
-                self.reference.start(t - self.state.lag - self._elapsed(t), f["x_o"], f["dx_o"])
-        ref = self.reference.at(t - self.state.lag)
+            if st.clock_pending:
+                st = self._begin_clock(st, t, f["x_o"])
+            if st.start_pending:
+                self.reference.start(t - st.lag - self._elapsed(st, t), f["x_o"], f["dx_o"])
+        ref = self.reference.at(t - st.lag)
         outs = kernels.outputs(self.kin.m, self.kin.n, self._kernel_nodes, w)
-        inp = kernels.StepInput(t - self.state.lag, ref, f["q"], f["dq"], f["F_e"], f["x_o"],
-                                f["dx_o"], self.state.F_Ic_prev,
-                                self.state.F_Ic_prev if prev is None else prev, prev is not None,
+        inp = kernels.StepInput(t - st.lag, ref, f["q"], f["dq"], f["F_e"], f["x_o"],
+                                f["dx_o"], st.F_Ic_prev,
+                                st.F_Ic_prev if prev is None else prev, prev is not None,
                                 w.D, w.C, w.G)
         status, kappa, kappa_ref, rate_limited, clamped = kernels.control_step(*args, inp, outs)
         if status != kernels.OK:
@@ -503,18 +508,19 @@ class AdaptiveController:
         tau, F_Ic, F_I, e_I = arms
         est = Estimate(D, C, G, (xi_D, xi_C, xi_D if xi_G.size == 0 else xi_G))
         faults: list[Fault] = []
+        st = self.commit_compiled(st, f["q"], f["dq"], f["x_o"], f["dx_o"], F_Ic, G,
+                                  Weights(new_D, new_C, new_G) if gains.update else None, t,
+                                  tau, rate_limited, clamped)
         if gains.update:
-            new, adaptation, projected = Weights(new_D, new_C, new_G), "on", False
+            adaptation, projected = "on", False
         else:
-            new = None
-            adaptation, projected = self._adapt(self._rates(est, r, xr1, xr2, w), t, faults)
-        self.commit_compiled(f["q"], f["dq"], f["x_o"], f["dx_o"], F_Ic, G, new, t, tau,
-                             rate_limited, clamped)
+            adaptation, projected, st = self._adapt(st, self._rates(est, r, xr1, xr2, w), t,
+                                                    faults)
         self.supervisor.report(faults)
         report = SafetyReport(False, tuple(faults), self.faults.latched, 1.0, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
         return ControlOutput(tau, u_M, F_Ic, f["x_o"], f["dx_o"], Reference(rx, rdx, rddx), e,
-                             de, r, F_I, e_I, est, report)
+                             de, r, F_I, e_I, est, report), st
 
     def motion(self, t: float, x, dx, q, dq, weights: Weights | None, speed: float = 1.0,
                dspeed: float = 0.0):
@@ -545,30 +551,31 @@ class AdaptiveController:
             rates = self.estimator.robust_rates(rates, r, weights, g.robustness)
         return rates
 
-    def _adapt(self, rates: Weights | None, t_f: float, faults: list) -> tuple[str, bool]:
+    def _adapt(self, st: ControllerState, rates: Weights | None, t_f: float,
+               faults: list) -> tuple[str, bool, ControllerState]:
         """One Euler step of the weights along ``rates`` after a tracking step: the
-        adaptation state reported and whether the projection acted; non-finite new weights
-        are not applied (a fault)."""
+        adaptation state reported, whether the projection acted and the state with the new
+        weights; non-finite new weights are not applied (a fault)."""
         g = self.gains
         if not (g.adapt and self.estimator.adaptive):
-            return "off", False
+            return "off", False, st
         if rates is None:
-            return "dead_zone", False
-        new, projected = self.estimator.advance(self.state.weights, self.dt, rates, g.robustness)
+            return "dead_zone", False, st
+        new, projected = self.estimator.advance(st.weights, self.dt, rates, g.robustness)
         if not _finite(new.D, new.C, new.G):               # keep the last finite weights
             faults.append(Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
                                 "the weight update gave non-finite weights; not applied"))
-            return "frozen", projected
-        self.state.weights = new
-        return "on", projected
+            return "frozen", projected, st
+        return "on", projected, replace(st, weights=new)
 
-    def _commit_tracking(self, state: MeasuredState, F_Ic: np.ndarray, G: np.ndarray) -> None:
-        """Remember a tracking step: the internal-force filter state and the pose (with G^_M)
-        a later hold holds at."""
-        self.state.F_Ic_prev = F_Ic
-        self.state.last_good = HoldTarget(state.q.copy(), state.x.copy(), G.copy())
-        self.state.hold_target = None
-        self.state.start_pending, self.state.tracked, self.state.x_tracked = False, True, state.x
+    @staticmethod
+    def _commit_tracking(st: ControllerState, state: MeasuredState, F_Ic: np.ndarray,
+                         G: np.ndarray) -> ControllerState:
+        """``st`` after a tracking step: the internal-force filter state and the pose (with
+        G^_M) a later hold holds at."""
+        return replace(st, F_Ic_prev=F_Ic,
+                       last_good=HoldTarget(state.q.copy(), state.x.copy(), G.copy()),
+                       hold_target=None, start_pending=False, tracked=True, x_tracked=state.x)
 
     def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(J_o^T)^+`` and ``P`` (9) at object pose ``x``
@@ -594,14 +601,17 @@ class AdaptiveController:
         law.joint_torque(J_e, pinv_T, u_M, np.ascontiguousarray(F_Ic), tau)
         return tau
 
-    def internal_force_command(self, P: np.ndarray, F_I: np.ndarray):
+    def internal_force_command(self, P: np.ndarray, F_I: np.ndarray,
+                               F_Ic_prev: np.ndarray | None = None):
         """``(F_Ic, e_I)`` from the measured internal force F_I (m, n): (33) or the filtered
-        law (:func:`coord_nn_control.law.internal_force_command`) from the state's
-        F_Ic(k-1), with ``e_I = F_Id - F_I`` (F_Id projected onto the internal forces)."""
+        law (:func:`coord_nn_control.law.internal_force_command`) from F_Ic(k-1) =
+        ``F_Ic_prev`` (default: the state's), with ``e_I = F_Id - F_I`` (F_Id projected onto
+        the internal forces)."""
         g = self.gains
+        prev = self.state.F_Ic_prev if F_Ic_prev is None else np.asarray(F_Ic_prev, float)
         F_Ic, e_I = np.empty(F_I.size), np.empty(F_I.size)
         law.internal_force_command(P, np.ascontiguousarray(F_I).ravel(), g.F_Id.ravel(), g.K_I,
-                                   np.ascontiguousarray(self.state.F_Ic_prev).ravel(),
+                                   np.ascontiguousarray(prev).ravel(),
                                    g.law == "paper", F_Ic, e_I)
         return F_Ic.reshape(F_I.shape), e_I.reshape(F_I.shape)
 
@@ -614,44 +624,63 @@ class AdaptiveController:
         weight or result; singular arm; invalid state) gives the safe hold in this same step,
         reported in ``out.safety`` and :attr:`fault_status`. Raises ControllerInputError only
         for a wrong shape or type or a missing object state (programming errors)."""
+        out, self.state = self.advance(self.state, meas)
+        return out
+
+    def advance(self, state: ControllerState, meas: Measurement
+                ) -> tuple[ControlOutput, ControllerState]:
+        """:meth:`step` from ``state``: the output and the next state, ``state`` unchanged.
+        The torque limiter's last command, the fault monitor and the reference generator are
+        not part of the state: they advance as in :meth:`step`."""
         fields = self._parse(meas)
-        out = self._fast_step(fields)
-        if out is not None:
-            return out
+        done = self._fast_step(fields, state)
+        if done is not None:
+            self.compiled_steps += 1
+            return done
         with np.errstate(all="ignore"):
-            return self._step(fields)
+            return self._step(fields, state)
 
     def safe_hold(self, t: float | None = None, kind: FaultKind = FaultKind.STALE,
                   message: str = "no fresh measurement", latch: bool = True) -> ControlOutput:
         """The safe hold without a new measurement (for a node whose inputs are stale or
         missing): reports ``kind`` (latching it only with ``latch``) and holds at the last
         good pose, computed from the last usable measured state."""
-        t_f = t if t is not None and math.isfinite(t) else self._fault_time()
+        out, self.state = self.advance_hold(self.state, t, kind, message, latch)
+        return out
+
+    def advance_hold(self, state: ControllerState, t: float | None = None,
+                     kind: FaultKind = FaultKind.STALE, message: str = "no fresh measurement",
+                     latch: bool = True) -> tuple[ControlOutput, ControllerState]:
+        """:meth:`safe_hold` from ``state``: the output and the next state."""
+        st = state
+        t_f = t if t is not None and math.isfinite(t) else self._fault_time(st)
         with np.errstate(all="ignore"):
-            elapsed = self._elapsed(t_f)
+            elapsed = self._elapsed(st, t_f)
             faults = [Fault(kind, t_f, message)]
-            parts = self._hold(None, None, faults, t_f)
+            parts, st = self._hold(st, None, None, faults, t_f)
             self.supervisor.report(faults, latch)
             if math.isfinite(t_f):
-                self.state.t_last = t_f
-            return self._finish(parts, t_f, elapsed, 0.0, math.nan, tuple(faults), True,
+                st = replace(st, t_last=t_f)
+            return self._finish(st, parts, t_f, elapsed, 0.0, math.nan, tuple(faults), True,
                                 "frozen", False)
 
     # --- step internals -------------------------------------------------------------------
-    def _fault_time(self) -> float:
-        return self.state.t_last if self.state.t_last is not None else math.nan
+    @staticmethod
+    def _fault_time(st: ControllerState) -> float:
+        return st.t_last if st.t_last is not None else math.nan
 
-    def _elapsed(self, t: float) -> float:
+    def _elapsed(self, st: ControllerState, t: float) -> float:
         """Time since the last measurement (0 for the first; one period if t is unknown)."""
         if not math.isfinite(t):
             return self.dt
-        return max(t - self.state.t_last, 0.0) if self.state.t_last is not None else 0.0
+        return max(t - st.t_last, 0.0) if st.t_last is not None else 0.0
 
-    def _step(self, f: dict[str, np.ndarray]) -> ControlOutput:
+    def _step(self, f: dict[str, np.ndarray], st: ControllerState
+              ) -> tuple[ControlOutput, ControllerState]:
         g, kin, cfg = self.gains, self.kin, self.safety
         t = float(f["t"])
-        t_f = t if math.isfinite(t) else self._fault_time()
-        elapsed = self._elapsed(t)
+        t_f = t if math.isfinite(t) else self._fault_time(st)
+        elapsed = self._elapsed(st, t)
         faults: list[Fault] = []
         bad = [] if _finite(*f.values()) else \
             [name for name, v in f.items() if not np.isfinite(v).all()]
@@ -677,9 +706,9 @@ class AdaptiveController:
                 except (CoordSimError, np.linalg.LinAlgError) as exc:
                     faults.append(Fault(FaultKind.INVALID_STATE, t_f, str(exc)))
         if state is not None:
-            self.state.last_state = state
-            if self.state.clock_pending and math.isfinite(t):
-                self._begin_clock(t, state.x)
+            st = replace(st, last_state=state)
+            if st.clock_pending and math.isfinite(t):
+                st = self._begin_clock(st, t, state.x)
         if not (g.finite() and self.reference.finite()):
             faults.append(Fault(FaultKind.NON_FINITE_PARAMETER, t_f,
                                 "a gain or trajectory parameter is non-finite"))
@@ -691,16 +720,16 @@ class AdaptiveController:
             if fault is not None:
                 faults.append(fault)
             speed = time_scale(kappa, cfg.singular_slowdown, cfg.singular_hold)
-        if self.state.start_pending and state is not None and math.isfinite(t) and not faults \
+        if st.start_pending and state is not None and math.isfinite(t) and not faults \
                 and not self.supervisor.blocked:
             # the reference re-enters from the measured state where its clock stood
-            self.reference.start(t - self.state.lag - elapsed, state.x, state.dx)
+            self.reference.start(t - st.lag - elapsed, state.x, state.dx)
         kappa_ref = math.nan
         if cfg.singular_hold > 0 and not faults and kappa >= LOOKAHEAD * cfg.singular_slowdown:
-            kappa_ref = self._reference_condition(t - self.state.lag)
+            kappa_ref = self._reference_condition(t - st.lag)
             if math.isnan(kappa_ref):
                 faults.append(Fault(FaultKind.NON_FINITE_REFERENCE, t_f,
-                                    f"non-finite reference at clock {t - self.state.lag}"))
+                                    f"non-finite reference at clock {t - st.lag}"))
             else:
                 speed = min(speed, time_scale(kappa_ref, cfg.singular_slowdown,
                                               cfg.singular_hold))
@@ -708,23 +737,24 @@ class AdaptiveController:
         adaptation, projected = "frozen", False
         parts = None
         if not holding:
-            dspeed = (speed - self.state.speed_prev) / elapsed \
-                if elapsed > 0 and self.state.speed_prev > 0 else 0.0
-            parts, fault = self._track(t - (self.state.lag + (1.0 - speed) * elapsed), t_f, state,
+            dspeed = (speed - st.speed_prev) / elapsed \
+                if elapsed > 0 and st.speed_prev > 0 else 0.0
+            parts, fault = self._track(st, t - (st.lag + (1.0 - speed) * elapsed), t_f, state,
                                        f["F_e"], J_e, speed, dspeed)
             if fault is not None:
                 faults.append(fault)
                 holding, parts = True, None
         if not holding:
             rates = parts.pop("rates")
-            self._commit_tracking(state, parts["F_Ic"], parts["estimate"].G)
-            adaptation, projected = self._adapt(rates, t_f, faults)
+            st = self._commit_tracking(st, state, parts["F_Ic"], parts["estimate"].G)
+            adaptation, projected, st = self._adapt(st, rates, t_f, faults)
         if holding:
-            parts = self._hold(state, f["F_e"] if "F_e" not in bad else None, faults, t_f)
+            parts, st = self._hold(st, state, f["F_e"] if "F_e" not in bad else None, faults,
+                                   t_f)
         self.supervisor.report(faults)
         if math.isfinite(t):
-            self.state.t_last = t
-        return self._finish(parts, t_f, elapsed, 0.0 if holding else speed, kappa,
+            st = replace(st, t_last=t)
+        return self._finish(st, parts, t_f, elapsed, 0.0 if holding else speed, kappa,
                             tuple(faults), holding, adaptation, projected, kappa_ref)
 
     def _reference_condition(self, t_ref: float) -> float:
@@ -740,26 +770,25 @@ class AdaptiveController:
             return math.inf
         return float(condition_numbers(tip_jacobians(self.kin.lengths, q))[0].max())
 
-    def _track(self, t_ref: float, t_f: float, state: MeasuredState, F_e, J_e, speed: float,
-               dspeed: float):
-        """The control law at a usable state: the output's parts (with the weight rates) or
-        the fault that stops it."""
+    def _track(self, st: ControllerState, t_ref: float, t_f: float, state: MeasuredState,
+               F_e, J_e, speed: float, dspeed: float):
+        """The control law at a usable state from ``st``: the output's parts (with the
+        weight rates) or the fault that stops it."""
         try:
             ref, e, de, r, u_M, est, rates = self.motion(t_ref, state.x, state.dx, state.q,
-                                                         state.dq, self.state.weights, speed,
-                                                         dspeed)
+                                                         state.dq, st.weights, speed, dspeed)
         except SingularConfigurationError as exc:
             return None, Fault(FaultKind.SINGULAR, t_f, str(exc))
         except (CoordSimError, np.linalg.LinAlgError) as exc:
             return None, Fault(FaultKind.INVALID_STATE, t_f, str(exc))
         pinv_T, P = self.grasp_maps(state.x)
         F_I = (P @ F_e.ravel()).reshape(F_e.shape)
-        F_Ic, e_I = self.internal_force_command(P, F_I)
+        F_Ic, e_I = self.internal_force_command(P, F_I, st.F_Ic_prev)
         tau = self.joint_torque(J_e, pinv_T, u_M, F_Ic)
         if not _finite(tau, u_M, F_Ic, est.G, ref.x, ref.dx, ref.ddx):
             # one check on the fast path; the cause is looked for only when it fails (a
             # non-finite weight always shows here: every activation is positive)
-            w = self.state.weights
+            w = st.weights
             if w is not None and not _finite(w.D, w.C, w.G):
                 return None, Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
                                    "non-finite network weights")
@@ -771,26 +800,27 @@ class AdaptiveController:
         return dict(tau=tau, u_M=u_M, F_Ic=F_Ic, x=state.x, dx=state.dx, ref=ref, e=e, de=de,
                     r=r, F_I=F_I, e_I=e_I, estimate=est, rates=rates), None
 
-    def _hold(self, state: MeasuredState | None, F_e, faults: list, t_f: float) -> dict:
-        """The safe hold's parts (:func:`coord_nn_control.hold.safe_hold`); the state it
-        returns replaces the controller's."""
-        parts, self.state = safe_hold(self, state, F_e, faults, t_f)
-        return parts
+    def _hold(self, st: ControllerState, state: MeasuredState | None, F_e, faults: list,
+              t_f: float) -> tuple[dict, ControllerState]:
+        """The safe hold's parts and the next state
+        (:func:`coord_nn_control.hold.safe_hold`)."""
+        return safe_hold(self, st, state, F_e, faults, t_f)
 
-    def _finish(self, parts: dict, t_f: float, elapsed: float, speed: float, kappa: float,
-                faults: tuple, holding: bool, adaptation: str, projected: bool,
-                kappa_ref: float = math.nan) -> ControlOutput:
+    def _finish(self, st: ControllerState, parts: dict, t_f: float, elapsed: float,
+                speed: float, kappa: float, faults: tuple, holding: bool, adaptation: str,
+                projected: bool, kappa_ref: float = math.nan
+                ) -> tuple[ControlOutput, ControllerState]:
         """Torque limits on the command, the reference clock advanced, the output assembled."""
         tau = parts["tau"]
         if holding and not _finite(tau):             # cannot happen; the last line of defence
             tau = np.zeros_like(tau)
         tau, rate_limited, clamped = self.limiter.apply(tau)
-        self.state = reference_clock.advanced(self.state, speed, elapsed)   # ran at s
+        st = reference_clock.advanced(st, speed, elapsed)   # ran at s
         report = SafetyReport(holding, faults, self.faults.latched, speed, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
         return ControlOutput(tau, parts["u_M"], parts["F_Ic"], parts["x"], parts["dx"],
                              parts["ref"], parts["e"], parts["de"], parts["r"], parts["F_I"],
-                             parts["e_I"], parts["estimate"], report)
+                             parts["e_I"], parts["estimate"], report), st
 
 
 def build_controller(p: ParamSet, sim: ParamSet | None = None, true_chain: ClosedChain | None = None):

@@ -114,7 +114,7 @@ class _Plant:
     ``model`` (2, 3, 3): D_M, C_M)."""
 
     def __init__(self, chain: ClosedChain):
-        self.args = chain._kernel_args
+        self.args = chain.kernel_parameters
         m = chain.m
         self.vectors, self.arms = np.empty((4, 3)), np.empty((5, m, 3))
         self.mats, self.model = np.empty((6, m, 3, 3)), np.empty((2, 3, 3))
@@ -170,7 +170,7 @@ def run_fused(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: f
     st = _Plant(chain)
     st.load(None, s, chain.forward_dynamics(s, zero).F_e,
             chain.sampled(np.concatenate([s.x_o, s.dx_o]), zero)[2])
-    compiled = chain._kernel_args is not None
+    compiled = chain.kernel_parameters is not None
     k = 0
     try:
         while k <= steps:
@@ -255,9 +255,10 @@ def _run_block(ctrl: AdaptiveController, st: "_Plant", log: SampledLog, args: tu
     if gains.update:
         weights = Weights(*(outs[6:9] if swapped else current))
     last = kd - 1
-    ctrl.commit_compiled(last_q, last_dq, st.y[:3].copy(), st.y[3:].copy(), F_Ic_prev,
-                         d["G_hat"][last].copy(), weights, last * dt, d["tau"][last].copy(),
-                         n_rate, n_clamp)
+    ctrl.state = ctrl.commit_compiled(ctrl.state, last_q, last_dq, st.y[:3].copy(),
+                                      st.y[3:].copy(), F_Ic_prev, d["G_hat"][last].copy(),
+                                      weights, last * dt, d["tau"][last].copy(), n_rate,
+                                      n_clamp)
     return kd, status
 
 

@@ -42,11 +42,12 @@ def _finite(*arrays) -> bool:
     return all(bool(np.isfinite(a).all()) for a in arrays)
 
 
-def hold_gravity(ctrl: AdaptiveController, q: np.ndarray, x: np.ndarray) -> np.ndarray:
+def hold_gravity(ctrl: AdaptiveController, st: ControllerState, q: np.ndarray,
+                 x: np.ndarray) -> np.ndarray:
     """G^_M at joints ``q`` and pose ``x`` (at rest), from the weights ``hold_gravity`` names
     (the initial ones unless they are zero) and, if they fail, from the other (e.g. corrupted
     current weights), else zero."""
-    n, init, weights = ctrl.kin.n, ctrl.estimator.initial, ctrl.state.weights
+    n, init, weights = ctrl.kin.n, ctrl.estimator.initial, st.weights
     if init is None:                                   # a model estimator: no weights
         candidates = [weights]
     else:
@@ -63,11 +64,11 @@ def hold_gravity(ctrl: AdaptiveController, q: np.ndarray, x: np.ndarray) -> np.n
     return np.zeros(n)
 
 
-def hold_target(ctrl: AdaptiveController, current: MeasuredState | None) -> HoldTarget | None:
-    """The state's hold target, or one captured now: the last tracking step's pose and its
+def hold_target(ctrl: AdaptiveController, st: ControllerState,
+                current: MeasuredState | None) -> HoldTarget | None:
+    """``st``'s hold target, or one captured now: the last tracking step's pose and its
     G^_M (``hold_gravity`` 'current'), else that pose (or the current one) with
     :func:`hold_gravity`; None with no pose at all."""
-    st = ctrl.state
     if st.hold_target is not None:
         return st.hold_target
     good = st.last_good
@@ -76,14 +77,14 @@ def hold_target(ctrl: AdaptiveController, current: MeasuredState | None) -> Hold
     at = good or current
     if at is None:
         return None
-    return HoldTarget(at.q.copy(), at.x.copy(), hold_gravity(ctrl, at.q, at.x))
+    return HoldTarget(at.q.copy(), at.x.copy(), hold_gravity(ctrl, st, at.q, at.x))
 
 
-def safe_hold(ctrl: AdaptiveController, state: MeasuredState | None, F_e, faults: list,
-              t_f: float) -> tuple[dict, ControllerState]:
+def safe_hold(ctrl: AdaptiveController, st: ControllerState, state: MeasuredState | None,
+              F_e, faults: list, t_f: float) -> tuple[dict, ControllerState]:
     """The safe hold's parts: ``u_M = G^_M(x_hold) + K_hold_p (x_hold - x) - K_hold_d x'``,
     ``F_Ic = F_Id``, the torque by (32) minus the joint damping ``K_hold_q q'``; and the
-    controller's new state.
+    controller's next state built from ``st``.
 
     ``x_hold`` is the pose of the last tracking step (fixed while the hold lasts; the current
     pose if there was none) with G^_M estimated there (:func:`hold_target`). ``x, x'`` is the
@@ -95,11 +96,11 @@ def safe_hold(ctrl: AdaptiveController, state: MeasuredState | None, F_e, faults
     The joint damping is not in the object-space formula: near a singularity the arms'
     inertia seen from the object grows like 1/sigma_min^2 and K_hold_d x' cannot stop them,
     while ``K_hold_q q'`` grows with it (q' = J_e^-1 J_o x_o')."""
-    g, n, m, st = ctrl.gains, ctrl.kin.n, ctrl.kin.m, ctrl.state
+    g, n, m = ctrl.gains, ctrl.kin.n, ctrl.kin.m
     zero = np.zeros((m, n))
     current = state or (None if st.last_state is None else MeasuredState(
         st.last_state.q, np.zeros((m, n)), st.last_state.x, np.zeros(n)))
-    target = hold_target(ctrl, current)
+    target = hold_target(ctrl, st, current)
     # tracking resumes with the reference from the measured state
     new = replace(st, start_pending=True, hold_target=target)
     if target is None or current is None:

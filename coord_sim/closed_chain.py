@@ -126,6 +126,12 @@ class ClosedChain:
         """Elbow branches (m,), +1 or -1."""
         return self._elbows
 
+    @property
+    def kernel_parameters(self) -> tuple | None:
+        """The compiled kernels' view of the chain (:mod:`coord_sim.kernels`' leading
+        arguments), or None when the chain has no compiled form (numpy integration)."""
+        return self._kernel_args
+
     def _kernel_parameters(self) -> tuple | None:
         """The compiled kernels' view of the chain: every arm in P form with p7..p9 at its
         gravity (None if an arm is neither model, then integration stays in numpy)."""

@@ -58,24 +58,11 @@ def assert_same_step(fast, slow, k, weights):
             abs(x - y) <= REL * abs(y), f"step {k}: safety.{name} {x} != {y}"
 
 
-def counting(ctrl):
-    """Count the steps the compiled path took (``ctrl.fast_steps``)."""
-    ctrl.fast_steps, inner = 0, ctrl._fast_step
-
-    def fast_step(fields):
-        out = inner(fields)
-        ctrl.fast_steps += out is not None
-        return out
-
-    ctrl._fast_step = fast_step
-    return ctrl
-
-
 def twins(overrides, sim=SIM):
     ctrl = build_controller(controller_params(overrides), sim)[0]
     checked = copy.deepcopy(ctrl)
-    checked._kernel_args = None                   # the numpy path only
-    return counting(ctrl), checked
+    checked.compiled = False                      # the numpy path only
+    return ctrl, checked
 
 
 def run_twins(overrides, duration, x0=X0, corrupt=None, sim=SIM, chain=CHAIN):
@@ -111,7 +98,7 @@ def run_twins(overrides, duration, x0=X0, corrupt=None, sim=SIM, chain=CHAIN):
 
 def test_section5_controller_at_200_nodes():
     ctrl, outs = run_twins({}, 0.3)
-    assert ctrl.fast_steps == len(outs)
+    assert ctrl.compiled_steps == len(outs)
 
 
 @pytest.mark.parametrize("overrides", [
@@ -130,7 +117,7 @@ def test_section5_controller_at_200_nodes():
         "torque-limits", "sigma", "e-modification", "projection", "dead-zone"])
 def test_variants(overrides):
     ctrl, outs = run_twins({**SMALL, **overrides}, 0.15)
-    assert ctrl.fast_steps == len(outs)
+    assert ctrl.compiled_steps == len(outs)
     if "torque_limit" in overrides:
         assert sum(o.safety.clamped + o.safety.rate_limited for o in outs) > 0
     if overrides.get("adaptation_robustness") == "projection":
@@ -143,7 +130,7 @@ def test_three_arms():
     sim = sim_params(THREE_ARMS)
     ctrl, outs = run_twins({**SMALL, **THREE_ARMS, "desired_internal_force": [0.0] * 9}, 0.1,
                            sim=sim, chain=build_chain(sim))
-    assert ctrl.fast_steps == len(outs)
+    assert ctrl.compiled_steps == len(outs)
 
 
 def test_singularity_guard_look_ahead_slowdown_and_hold():
@@ -151,9 +138,9 @@ def test_singularity_guard_look_ahead_slowdown_and_hold():
     the hold (left to the checked path) as before."""
     ctrl, outs = run_twins({**SMALL, **STRETCH}, 4.5, x0=np.array([0.0, 0.75, 0.0]))
     speeds = np.array([o.safety.speed for o in outs])
-    looked = [o for o in outs[:ctrl.fast_steps] if not math.isnan(o.safety.reference_condition)]
+    looked = [o for o in outs[:ctrl.compiled_steps] if not math.isnan(o.safety.reference_condition)]
     assert speeds.min() < 0.5 and looked                  # both paths did their part
-    assert 0 < ctrl.fast_steps < len(outs)
+    assert 0 < ctrl.compiled_steps < len(outs)
 
 
 @pytest.mark.parametrize("field", ["q", "dq", "F_e", "x_o", "t"])
@@ -167,7 +154,7 @@ def test_a_fault_trips_the_same_guard(field):
 
     ctrl, outs = run_twins({**SMALL, "latch_faults": False}, 0.08, corrupt=corrupt)
     assert outs[40].safety.faults[0].kind is FaultKind.NON_FINITE_INPUT
-    assert ctrl.fast_steps == len(outs) - 1               # back on the compiled path after
+    assert ctrl.compiled_steps == len(outs) - 1               # back on the compiled path after
 
 
 def test_corrupted_gain_and_weights_trip_the_same_guard():
@@ -188,7 +175,7 @@ def test_corrupted_gain_and_weights_trip_the_same_guard():
     fast, slow = ctrl.step(meas), checked.step(meas)
     assert_same_step(fast, slow, 0, None)
     assert fast.safety.faults[0].kind is FaultKind.NON_FINITE_WEIGHTS
-    assert ctrl.fast_steps == 0
+    assert ctrl.compiled_steps == 0
 
 
 def test_singular_values_equal_lapack():

@@ -60,15 +60,14 @@ def test_filtered_law_reaches_the_fixed_point_in_one_step(state):
                                                   "desired_internal_force": F_ID}), SIM)
     K, F_Id = np.asarray(K_I), P @ np.asarray(F_ID)
     w0 = P @ np.array([3.0, -2.0, 0.4, 1.0, 2.5, -0.7])   # the motion torque's internal force
-    ctrl.state.F_Ic_prev = (P @ np.array([1.0, 0.5, 0.0, -1.0, 0.2, 0.1])).reshape(2, 3)
-    F_Ic, e_I = ctrl.internal_force_command(P, (ctrl.state.F_Ic_prev.ravel() + w0).reshape(2, 3))
+    prev = P @ np.array([1.0, 0.5, 0.0, -1.0, 0.2, 0.1])
+    F_Ic, e_I = ctrl.internal_force_command(P, (prev + w0).reshape(2, 3), prev.reshape(2, 3))
     # the sampled loop: the next measured internal force is F_Ic + w0
     F_Ic = F_Ic.ravel()
     e_next = F_Id - (F_Ic + w0)
     assert np.abs(F_Ic - P @ (F_Id + K * e_next)).max() < 1e-9 * np.abs(F_Ic).max()   # (33)
     np.testing.assert_allclose(e_next, inverse_on_internal(P, K) @ -w0, atol=1e-9)
-    ctrl.state.F_Ic_prev = F_Ic.reshape(2, 3)
-    again, _ = ctrl.internal_force_command(P, (F_Ic + w0).reshape(2, 3))
+    again, _ = ctrl.internal_force_command(P, (F_Ic + w0).reshape(2, 3), F_Ic.reshape(2, 3))
     np.testing.assert_allclose(again.ravel(), F_Ic, atol=1e-9)      # a fixed point
 
 

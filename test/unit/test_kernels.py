@@ -17,7 +17,7 @@ CHAINS = {"paper": {}, "physical": {"arm_model": "physical"},
 @pytest.mark.parametrize("overrides", CHAINS.values(), ids=CHAINS.keys())
 def test_compiled_state_and_dynamics_equal_numpy(overrides):
     chain = build_chain(sim_params(overrides))
-    assert chain._kernel_args is not None
+    assert chain.kernel_parameters is not None
     rng = np.random.default_rng(8)
     for _ in range(20):
         x = np.array([-0.3, 0.55, -0.06]) + rng.uniform(-0.15, 0.15, 3)
