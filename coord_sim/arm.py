@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coord_sim import kernels
 from coord_sim.errors import InvalidInputError, UnreachablePoseError, finite_array
 
 #: The gravitational acceleration the paper's P vector was printed for (p7..p9 contain g).
@@ -37,11 +38,11 @@ def _reverse_cumsum(x: np.ndarray) -> np.ndarray:
 # Kinematics of a stack of arms: lengths (m, n), q and dq (m, n); used per arm and per chain.
 def tip_jacobians(lengths: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Tip Jacobians (m, 3, n): column j is ``[-sum_{k>=j} l_k sin phi_k,
-    sum_{k>=j} l_k cos phi_k, 1]`` with ``phi = cumsum(q)``."""
-    phi = np.cumsum(q, axis=-1)
-    J = np.ones((q.shape[0], 3, q.shape[1]))
-    J[:, 0] = -_reverse_cumsum(lengths * np.sin(phi))
-    J[:, 1] = _reverse_cumsum(lengths * np.cos(phi))
+    sum_{k>=j} l_k cos phi_k, 1]`` with ``phi = cumsum(q)`` (the compiled
+    :func:`coord_sim.kernels.tip_jacobians`)."""
+    q = np.ascontiguousarray(q, dtype=float)
+    J = np.empty((q.shape[0], 3, q.shape[1]))
+    kernels.tip_jacobians(np.ascontiguousarray(lengths, dtype=float), q, J)
     return J
 
 

@@ -73,11 +73,13 @@ def distribute(J_o_stacked: np.ndarray, u: np.ndarray) -> np.ndarray:
 def grasp_maps(J_o_stacked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(J_o^T)^+ = J_o (J_o^T J_o)^-1`` (mn x n), which distributes an object force over the
     end-effectors (32), and ``I - (J_o^T)^+ J_o^T``, which maps end-effector forces to their
-    internal part (eq 9), as matrices, for any m and n (the spatial cell uses it; the planar
-    controller uses the compiled :func:`coord_sim.kernels.grasp_maps`)."""
-    J = J_o_stacked
-    pinv_T = J @ np.linalg.inv(J.T @ J)
-    return pinv_T, np.eye(J.shape[0]) - pinv_T @ J.T
+    internal part (eq 9), as matrices, for any m and n (the compiled
+    :func:`coord_sim.kernels.stacked_grasp_maps`); LinAlgError if J_o^T J_o is singular."""
+    J = np.ascontiguousarray(J_o_stacked, dtype=float)
+    pinv_T, P = np.empty(J.shape), np.empty((J.shape[0], J.shape[0]))
+    if not kernels.stacked_grasp_maps(J, pinv_T, P):
+        raise np.linalg.LinAlgError("singular grasp matrix J_o^T J_o")
+    return pinv_T, P
 
 
 def internal_force(J_o_stacked: np.ndarray, F_e) -> np.ndarray:

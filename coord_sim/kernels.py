@@ -90,22 +90,99 @@ def inverse_kinematics(lengths, base, elbow, px, py, phi, q):
 
 @njit(cache=True)
 def tip_jacobian(lengths, q, J):
-    """J_e of a 3-link arm (eq 11, :func:`coord_sim.arm.tip_jacobians`), into ``J`` (3, 3)."""
+    """J_e (3, n) of a planar n-link arm (eq 11) into ``J``: column j is
+    ``[-sum_{k>=j} l_k sin phi_k, sum_{k>=j} l_k cos phi_k, 1]`` with ``phi = cumsum(q)``.
+    The one implementation: :func:`coord_sim.arm.tip_jacobians` calls it per arm."""
+    n = q.shape[0]
     phi = 0.0
-    sx, cx = np.empty(3), np.empty(3)
-    for j in range(3):
+    sx, cx = np.empty(n), np.empty(n)
+    for j in range(n):
         phi += q[j]
         sx[j], cx[j] = lengths[j] * math.sin(phi), lengths[j] * math.cos(phi)
-    J[0, 2], J[1, 2] = -sx[2], cx[2]
-    J[0, 1], J[1, 1] = -(sx[2] + sx[1]), cx[2] + cx[1]
-    J[0, 0], J[1, 0] = -(sx[2] + sx[1] + sx[0]), cx[2] + cx[1] + cx[0]
-    J[2, 0] = J[2, 1] = J[2, 2] = 1.0
+    acc_s = acc_c = 0.0
+    for j in range(n - 1, -1, -1):
+        acc_s += sx[j]
+        acc_c += cx[j]
+        J[0, j], J[1, j], J[2, j] = -acc_s, acc_c, 1.0
+
+
+@njit(cache=True)
+def tip_jacobians(lengths, q, J):
+    """:func:`tip_jacobian` of every arm: ``lengths`` and ``q`` (m, n), ``J`` (m, 3, n)."""
+    for i in range(q.shape[0]):
+        tip_jacobian(lengths[i], q[i], J[i])
+
+
+@njit(cache=True)
+def inverse(M, out):
+    """Inverse of a square matrix by Gauss-Jordan elimination with partial pivoting into
+    ``out``; False if a pivot is zero (singular)."""
+    n = M.shape[0]
+    A = M.copy()
+    for r in range(n):
+        for c in range(n):
+            out[r, c] = 1.0 if r == c else 0.0
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(A[r, c]) > abs(A[p, c]):
+                p = r
+        if A[p, c] == 0.0 or not math.isfinite(A[p, c]):
+            return False
+        if p != c:
+            for k in range(n):
+                A[p, k], A[c, k] = A[c, k], A[p, k]
+                out[p, k], out[c, k] = out[c, k], out[p, k]
+        pivot = A[c, c]
+        for k in range(n):
+            A[c, k] /= pivot
+            out[c, k] /= pivot
+        for r in range(n):
+            if r != c and A[r, c] != 0.0:
+                f = A[r, c]
+                for k in range(n):
+                    A[r, k] -= f * A[c, k]
+                    out[r, k] -= f * out[c, k]
+    return True
+
+
+@njit(cache=True)
+def stacked_grasp_maps(J, pinv_T, P):
+    """``(J_o^T)^+ = J_o (J_o^T J_o)^-1`` (mn, n), which distributes an object force over
+    the end-effectors (32), and ``P = I - (J_o^T)^+ J_o^T`` (mn, mn), which maps
+    end-effector forces to their internal part (eq 9), of the stacked grasp Jacobians
+    ``J`` (mn, n) for any m and n (the 3 x 3 inverse by cofactors, else Gauss-Jordan); False
+    if J_o^T J_o is singular."""
+    mn, n = J.shape
+    JtJ, inv = np.zeros((n, n)), np.empty((n, n))
+    for a in range(n):
+        for b in range(n):
+            for k in range(mn):
+                JtJ[a, b] += J[k, a] * J[k, b]
+    if n == 3:
+        if inv3(JtJ, inv) == 0.0:
+            return False
+    elif not inverse(JtJ, inv):
+        return False
+    for k in range(mn):
+        for b in range(n):
+            acc = 0.0
+            for a in range(n):
+                acc += J[k, a] * inv[a, b]
+            pinv_T[k, b] = acc
+    for k in range(mn):
+        for l in range(mn):
+            acc = 0.0
+            for a in range(n):
+                acc += pinv_T[k, a] * J[l, a]
+            P[k, l] = (1.0 if k == l else 0.0) - acc
+    return True
 
 
 @njit(cache=True)
 def grasp_maps(points, theta, pinv_T, P):
-    """``(J_o^T)^+ = J_o (J_o^T J_o)^-1`` and ``P = I - (J_o^T)^+ J_o^T`` (eq 9) of the
-    stacked grasp Jacobians at object angle ``theta``; False if J_o^T J_o is singular."""
+    """:func:`stacked_grasp_maps` of the planar grasp Jacobians (eq 12) at object angle
+    ``theta`` (grasp points (m, 2) in the object frame); False if J_o^T J_o is singular."""
     m = points.shape[0]
     mn = 3 * m
     J = np.zeros((mn, 3))
@@ -115,26 +192,7 @@ def grasp_maps(points, theta, pinv_T, P):
         ly = points[i, 0] * st + points[i, 1] * ct
         J[3 * i, 0] = J[3 * i + 1, 1] = J[3 * i + 2, 2] = 1.0
         J[3 * i, 2], J[3 * i + 1, 2] = -ly, lx
-    JtJ, inv = np.zeros((3, 3)), np.empty((3, 3))
-    for a in range(3):
-        for b in range(3):
-            for k in range(mn):
-                JtJ[a, b] += J[k, a] * J[k, b]
-    if inv3(JtJ, inv) == 0.0:
-        return False
-    for k in range(mn):
-        for b in range(3):
-            acc = 0.0
-            for a in range(3):
-                acc += J[k, a] * inv[a, b]
-            pinv_T[k, b] = acc
-    for k in range(mn):
-        for l in range(mn):
-            acc = 0.0
-            for a in range(3):
-                acc += pinv_T[k, a] * J[l, a]
-            P[k, l] = (1.0 if k == l else 0.0) - acc
-    return True
+    return stacked_grasp_maps(J, pinv_T, P)
 
 
 @njit(cache=True)
