@@ -49,9 +49,8 @@ from coord_nn_control.reference_generator import (FeasibilityReport,
                                                    ReferenceStatus, sample_times)
 from coord_nn_control.reference_params import build_reference, changed_reference
 from coord_nn_control.trajectory import Reference
-from coord_sim.arm import tip_jacobians
 from coord_sim.closed_chain import ClosedChain
-from coord_sim.kernels import grasp_maps
+from coord_sim.spatial.arm_kinematics import ChainKinematics
 from coord_sim.errors import CoordSimError, SingularConfigurationError
 from coord_sim.params import build_chain, sim_params
 from msg_config.schema import ParamSet, runtime_names
@@ -222,44 +221,61 @@ def _finite(*arrays) -> bool:
 
 
 class AdaptiveController:
-    """The controller of Section 4 around an estimator of D_M, C_M, G_M.
+    """The controller of Section 4 around an estimator of D_M, C_M, G_M, for m arms of n
+    joints and an object of n coordinates.
 
-    ``kinematics`` is a closed chain whose kinematics (lengths, bases, grasps) the controller
-    knows (Assumption 3.3); its dynamics is not used. ``dt`` is the control period.
+    ``kinematics`` is what the controller knows of the chain (Assumption 3.3): a planar
+    :class:`~coord_sim.closed_chain.ClosedChain` (its dynamics is not used) or any
+    :class:`~coord_sim.spatial.arm_kinematics.ChainKinematics` (arms through the
+    ``ArmKinematics`` protocol, grasp Jacobians from the object pose); m and n come from it.
+    ``dt`` is the control period. ``gains`` and ``safety`` replace the ones built from ``p``
+    (whose table sizes are the planar n = 3), ``reference`` the reference generator built
+    from ``p`` (any object with its ``__call__``, ``at``, ``start``, ``finite``, ``reset``,
+    ``shift`` and ``status``); with explicit ``gains`` :meth:`set_params` refuses changes.
+
+    The checked path (numpy and :mod:`coord_nn_control.law`) serves every dimension. The
+    compiled path (:mod:`coord_nn_control.kernels`) is specialised to the planar chain of
+    3-joint arms with network estimators; any other controller takes the checked path.
 
     ``compiled`` (default True) lets a step take the compiled path when it applies
     (:meth:`kernel_law`); False keeps every step on the checked numpy path.
     ``compiled_steps`` counts the steps the compiled path took.
     """
 
-    def __init__(self, p: ParamSet, estimator, kinematics: ClosedChain, dt: float):
+    def __init__(self, p: ParamSet, estimator, kinematics: ClosedChain | ChainKinematics,
+                 dt: float, *, gains: Gains | None = None, safety: SafetyConfig | None = None,
+                 reference=None):
         self.params = p
         self.estimator = estimator
         self.kin = kinematics
+        self.kinematics = ChainKinematics.planar(kinematics) \
+            if isinstance(kinematics, ClosedChain) else kinematics
         self.dt = float(dt)
-        self.gains = Gains.from_params(p)
+        self._table_gains = gains is None
+        self.gains = Gains.from_params(p) if gains is None else gains
         self.ref_arm = p.reference_arm - 1
         if not 0 <= self.ref_arm < kinematics.m:
             raise ValueError(f"reference_arm {p.reference_arm} is not one of the "
                              f"{kinematics.m} arms")
         self.state = ControllerState.initial(estimator, kinematics.m, kinematics.n)
-        self.safety = SafetyConfig.from_params(p)
+        self.safety = SafetyConfig.from_params(p) if safety is None else safety
         self.limiter = TorqueLimiter(self.safety.torque_limit, self.safety.torque_rate_limit,
                                      self.dt)
         self.faults = FaultMonitor()
         self.supervisor = Supervisor(self.faults, self.safety.latch,
-                                     kinematics.min_singular_value, self.safety.singular_hold)
+                                     self.kinematics.min_singular_value,
+                                     self.safety.singular_hold)
         self.compiled = True
         self.compiled_steps = 0
         self._kernel_args = self._kernel_constants()
         self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
-        self.reference = build_reference(p, kinematics)
+        self.reference = build_reference(p, kinematics) if reference is None else reference
 
     def _kernel_constants(self) -> tuple[kernels.Chain, kernels.Network, kernels.Guard] | None:
         """What :func:`kernels.control_step` needs that never changes (None: the compiled
         step does not apply, e.g. the model estimators or a subclassed estimator)."""
         est, cfg, kin = self.estimator, self.safety, self.kin
-        if type(est) is not NetworkEstimator:
+        if type(est) is not NetworkEstimator or not isinstance(kin, ClosedChain):
             return None
         fam_D, fam_C, fam_G = est.families
         self._kernel_nodes = (fam_D.n_nodes, fam_C.n_nodes, 0 if est.shared_xi else
@@ -298,6 +314,9 @@ class AdaptiveController:
         bad = sorted(set(changes) - set(RUNTIME_GAINS))
         if bad:
             raise ValueError(f"{bad} cannot change while the controller runs")
+        if not self._table_gains:
+            raise ValueError("this controller's gains were given explicitly, not by its "
+                             "parameters: they cannot change while it runs")
         p = self.params.replace(**changes)
         gains = Gains.from_params(p)
         reference = changed_reference(self.reference, p, changes, self.clock,
@@ -579,19 +598,15 @@ class AdaptiveController:
 
     def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(J_o^T)^+`` and ``P`` (9) at object pose ``x``
-        (:func:`coord_sim.kernels.grasp_maps`)."""
-        mn = self.kin.m * self.kin.n
-        pinv_T, P = np.empty((mn, self.kin.n)), np.empty((mn, mn))
-        if not grasp_maps(self.kin.obj.points, float(x[2]), pinv_T, P):
-            raise np.linalg.LinAlgError("singular grasp matrix J_o^T J_o")
-        return pinv_T, P
+        (:meth:`ChainKinematics.grasp_maps`)."""
+        return self.kinematics.grasp_maps(x)
 
     def torque(self, q: np.ndarray, pinv_T: np.ndarray, u_M, F_Ic: np.ndarray) -> np.ndarray:
         """Torque (32): ``tau = J_e^T ((J_o^T)^+ u_M + F_Ic)``; raises
         SingularConfigurationError near a singular arm (the continuous loop's check; ``step``
         holds instead)."""
-        J_e = tip_jacobians(self.kin.lengths, q)
-        self.kin.check_singular(J_e)
+        J_e = self.kinematics.tip_jacobians(q)
+        self.kinematics.check_singular(J_e)
         return self.joint_torque(J_e, pinv_T, u_M, F_Ic)
 
     @staticmethod
@@ -696,8 +711,8 @@ class AdaptiveController:
                     state = MeasuredState(q, dq, f["x_o"], f["dx_o"])
             else:
                 try:
-                    x, dx = kin.object_state_from_arm(self.ref_arm, q[self.ref_arm],
-                                                      dq[self.ref_arm])
+                    x, dx = self.kinematics.object_state_from_arm(
+                        self.ref_arm, q[self.ref_arm], dq[self.ref_arm])
                     if _finite(x, dx):
                         state = MeasuredState(q, dq, x, dx)
                     else:
@@ -715,7 +730,7 @@ class AdaptiveController:
         # singularity guard
         kappa, speed, J_e = math.nan, 1.0, None
         if "q" not in bad:
-            J_e = tip_jacobians(kin.lengths, q)
+            J_e = self.kinematics.tip_jacobians(q)
             kappa, fault = self.supervisor.singular(J_e, t_f)
             if fault is not None:
                 faults.append(fault)
@@ -765,10 +780,10 @@ class AdaptiveController:
         if not _finite(x):
             return math.nan                       # _step reports a reference fault
         try:
-            q = self.kin.joint_positions(x)
+            q = self.kinematics.joint_positions(x)
         except CoordSimError:
             return math.inf
-        return float(condition_numbers(tip_jacobians(self.kin.lengths, q))[0].max())
+        return float(condition_numbers(self.kinematics.tip_jacobians(q))[0].max())
 
     def _track(self, st: ControllerState, t_ref: float, t_f: float, state: MeasuredState,
                F_e, J_e, speed: float, dspeed: float):
@@ -829,7 +844,8 @@ def build_controller(p: ParamSet, sim: ParamSet | None = None, true_chain: Close
     and the model estimators. Returns ``(controller, info)`` with the fit errors in ``info``.
 
     ``true_chain`` replaces the nominal chain of a ``model`` estimator (the exact-model
-    baseline, offline only).
+    baseline, offline only). The spatial cell's controller (n = 6) is
+    :func:`coord_nn_control.spatial_loop.build_spatial_controller`.
     """
     shared = {k: p[k] for k in SHARED_NAMES}
     base = sim or sim_params()

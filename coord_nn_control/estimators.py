@@ -181,16 +181,23 @@ def _families(w: Weights) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class ModelEstimator:
-    """The analytic D_M, C_M, G_M of ``chain`` (eqs 18-20); ``gravity_only`` keeps G_M alone."""
+    """The analytic D_M, C_M, G_M of ``chain`` (eqs 18-20); ``gravity_only`` keeps G_M alone.
+
+    ``joint_positions`` (inverse kinematics, x_o -> q (m, n)) is for chains whose state needs
+    the joint angles (:class:`coord_sim.spatial.pinocchio_chain.PinocchioChain`); the planar
+    chain finds them itself."""
 
     adaptive = False
     initial = None
 
-    def __init__(self, chain: ClosedChain, gravity_only: bool = False):
+    def __init__(self, chain: ClosedChain, gravity_only: bool = False, joint_positions=None):
         self.chain, self.gravity_only = chain, gravity_only
+        self.joint_positions = joint_positions
 
     def estimate(self, x, dx, q_ref, dq_ref, weights=None) -> Estimate:
-        model = self.chain.model(self.chain.state(x, dx))
+        state = self.chain.state(x, dx) if self.joint_positions is None else \
+            self.chain.state(x, dx, self.joint_positions(x))
+        model = self.chain.model(state)
         if self.gravity_only:
             zero = np.zeros_like(model.D_M)
             return Estimate(zero, zero, model.G_M)

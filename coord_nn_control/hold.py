@@ -12,7 +12,6 @@ import numpy as np
 from coord_nn_control.estimators import Estimate
 from coord_nn_control.safety import Fault, FaultKind, hold_force
 from coord_nn_control.trajectory import Reference
-from coord_sim.arm import tip_jacobians
 from coord_sim.errors import CoordSimError
 
 if TYPE_CHECKING:                                   # the controller imports this module
@@ -112,11 +111,12 @@ def safe_hold(ctrl: AdaptiveController, st: ControllerState, state: MeasuredStat
                     de=np.zeros(n), r=np.zeros(n), F_I=zero, e_I=zero,
                     estimate=Estimate(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n))), new
     x, dx = current.x, current.dx
-    u_M = hold_force(target.G, target.x, x, dx, g.hold_K_p, g.hold_K_d)
+    u_M = hold_force(target.G, target.x, x, dx, g.hold_K_p, g.hold_K_d,
+                     ctrl.kinematics.angles)
     pinv_T, P = ctrl.grasp_maps(x)
     F_Id = P @ g.F_Id.ravel()
     F_Ic = (F_Id if _finite(F_Id) else np.zeros(m * n)).reshape(m, n)
-    tau = ctrl.joint_torque(tip_jacobians(ctrl.kin.lengths, current.q), pinv_T, u_M, F_Ic)
+    tau = ctrl.joint_torque(ctrl.kinematics.tip_jacobians(current.q), pinv_T, u_M, F_Ic)
     tau = tau - np.where(np.isfinite(g.hold_K_q), g.hold_K_q, 0.0) * current.dq
     if not _finite(tau):
         tau = zero

@@ -260,11 +260,12 @@ def time_scale(kappa: float, slowdown: float, hold: float) -> float:
 
 
 def hold_force(G_hold: np.ndarray, x_hold: np.ndarray, x: np.ndarray, dx: np.ndarray,
-               K_p: np.ndarray, K_d: np.ndarray) -> np.ndarray:
+               K_p: np.ndarray, K_d: np.ndarray, angles: tuple[int, ...] = (2,)) -> np.ndarray:
     """The safe hold's object-space force ``u_M = G^_M(x_hold) + K_p (x_hold - x) - K_d x'``
-    (the angle difference wrapped to [-pi, pi)); a non-finite term counts as zero, so the
-    hold is finite whatever else is corrupted."""
+    (the differences of the pose's ``angles`` coordinates wrapped to [-pi, pi)); a
+    non-finite term counts as zero, so the hold is finite whatever else is corrupted."""
     err = x_hold - x
-    err[2] = wrap_angle(err[2])
+    for k in angles:
+        err[k] = wrap_angle(err[k])
     terms = (G_hold, K_p * err, -K_d * dx)
     return sum(np.where(np.isfinite(v), v, 0.0) for v in terms)

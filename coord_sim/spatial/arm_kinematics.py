@@ -14,6 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from coord_sim.arm import PlanarArm, wrap_angle
+from coord_sim.errors import SingularConfigurationError, UnreachablePoseError
 from coord_sim.rigid_object import Grasp
 from coord_sim.spatial import rigid_body
 
@@ -138,3 +139,123 @@ class PinocchioArm:
     def gravity(self, q: np.ndarray) -> np.ndarray:
         """``G(q)``."""
         return self.pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+
+
+class ChainKinematics:
+    """What a controller knows of m arms rigidly holding one object (Assumption 3.3), in any
+    dimension: the arms (:class:`ArmKinematics`, square ``J_ei``: n joints = ``dim`` object
+    coordinates), the grasp Jacobians ``J_oi(x_o)`` (eq 12) and the smallest singular value of
+    a ``J_ei`` accepted as regular. ``angles`` are the indices of the pose's angle coordinates
+    (wrapped in pose differences); ``joint_positions(x_o)`` (optional) is inverse kinematics
+    for the singularity guard's look-ahead. ``tip_jacobians`` and ``grasp_maps`` may be given
+    as vectorised or compiled versions of the per-arm defaults (the planar chain's kernels).
+
+    :meth:`planar` builds it for a :class:`coord_sim.closed_chain.ClosedChain`,
+    :meth:`spatial` for a :class:`coord_sim.spatial.pinocchio_chain.PinocchioChain`.
+    """
+
+    def __init__(self, arms, grasp_jacobians, min_singular_value: float = 1e-3,
+                 angles: tuple[int, ...] = (), joint_positions=None, tip_jacobians=None,
+                 grasp_maps=None) -> None:
+        self.arms = tuple(arms)
+        self.m, self.n, self.dim = len(self.arms), self.arms[0].n, self.arms[0].dim
+        if any(arm.n != self.n or arm.dim != self.dim for arm in self.arms):
+            raise ValueError("every arm needs the same joints and object dimension")
+        if self.n != self.dim:
+            raise ValueError(f"J_e must be square: {self.n} joints, {self.dim} coordinates")
+        self._grasp_jacobians = grasp_jacobians
+        self.min_singular_value = float(min_singular_value)
+        self.angles = tuple(angles)
+        self._joint_positions = joint_positions
+        self._tip_jacobians = tip_jacobians
+        self._grasp_maps = grasp_maps
+
+    @classmethod
+    def planar(cls, chain) -> "ChainKinematics":
+        """The kinematics of a planar closed chain (pose ``(x, y, theta)``, angle 2), with its
+        vectorised tip Jacobians and compiled grasp maps."""
+        from coord_sim import kernels
+        from coord_sim.arm import tip_jacobians
+
+        obj, lengths = chain.obj, chain.lengths
+        points = np.ascontiguousarray(obj.points, dtype=float)
+
+        def maps(x):
+            mn = chain.m * chain.n
+            pinv_T, P = np.empty((mn, chain.n)), np.empty((mn, mn))
+            if not kernels.grasp_maps(points, float(x[2]), pinv_T, P):
+                raise np.linalg.LinAlgError("singular grasp matrix J_o^T J_o")
+            return pinv_T, P
+
+        arms = [PlanarKinematics(arm, grasp) for arm, grasp in zip(chain.arms, obj.grasps)]
+        return cls(arms, obj.grasp_jacobians, chain.min_singular_value, (2,),
+                   chain.joint_positions, lambda q: tip_jacobians(lengths, q), maps)
+
+    @classmethod
+    def spatial(cls, chain, min_singular_value: float = 1e-3) -> "ChainKinematics":
+        """The kinematics of a Pinocchio chain (pose ``[p, phi]``, roll-pitch-yaw angles 3-5;
+        inverse kinematics by Newton steps from the last solution)."""
+        last = [None]
+
+        def joint_positions(x):
+            try:
+                q = chain.joint_positions(x, last[0])
+            except RuntimeError as exc:               # Newton did not converge: out of reach
+                raise UnreachablePoseError(str(exc)) from None
+            last[0] = q
+            return q
+
+        def grasp_jacobians(x):
+            return np.array([rigid_body.grasp_jacobian(x, r) for r in chain.points])
+
+        return cls(chain.arms, grasp_jacobians, min_singular_value, (3, 4, 5), joint_positions)
+
+    def tip_jacobians(self, q: np.ndarray) -> np.ndarray:
+        """``J_e`` of every arm (m, dim, n) at joints ``q`` (m, n)."""
+        if self._tip_jacobians is not None:
+            return self._tip_jacobians(q)
+        return np.array([arm.jacobian(qi) for arm, qi in zip(self.arms, q)])
+
+    def grasp_jacobians(self, x: np.ndarray) -> np.ndarray:
+        """``J_oi`` of every grasp (m, dim, dim) at object pose ``x`` (eq 12)."""
+        return self._grasp_jacobians(x)
+
+    def grasp_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(J_o^T)^+`` (mn, n) and ``P`` (9) at object pose ``x``
+        (:func:`coord_sim.closed_chain.grasp_maps`); LinAlgError if J_o^T J_o is singular."""
+        if self._grasp_maps is not None:
+            return self._grasp_maps(x)
+        from coord_sim.closed_chain import grasp_maps
+        return grasp_maps(self.grasp_jacobians(x).reshape(-1, self.dim))
+
+    def object_state_from_arm(self, i: int, q_i, dq_i) -> tuple[np.ndarray, np.ndarray]:
+        """``x_o`` and ``x_o'`` from arm ``i``'s joint state alone (Remark 4.1): the pose its
+        tip holds and ``x_o' = J_oi^-1 J_ei q_i'`` (eq 13)."""
+        arm = self.arms[i]
+        x = arm.object_pose(q_i)
+        J_oi = self.grasp_jacobians(x)[i]
+        return x, np.linalg.solve(J_oi, arm.jacobian(q_i) @ np.asarray(dq_i, dtype=float))
+
+    def joint_positions(self, x: np.ndarray) -> np.ndarray:
+        """Joint angles (m, n) holding the object at ``x``; UnreachablePoseError when out of
+        reach or without inverse kinematics."""
+        if self._joint_positions is None:
+            raise UnreachablePoseError("no inverse kinematics for this chain")
+        return self._joint_positions(x)
+
+    def wrap(self, dx: np.ndarray) -> np.ndarray:
+        """A pose difference with its angle coordinates wrapped to [-pi, pi)."""
+        out = np.array(dx, dtype=float)
+        for k in self.angles:
+            out[k] = wrap_angle(out[k])
+        return out
+
+    def check_singular(self, J_e: np.ndarray) -> None:
+        """SingularConfigurationError if an arm's smallest singular value of J_e is below
+        ``min_singular_value``."""
+        sigma = np.linalg.svd(J_e, compute_uv=False).min(axis=-1)
+        bad = np.flatnonzero(sigma < self.min_singular_value)
+        if bad.size:
+            raise SingularConfigurationError(
+                f"arm(s) {(bad + 1).tolist()} singular: smallest singular values of J_e "
+                f"{sigma[bad].tolist()} < {self.min_singular_value}")
