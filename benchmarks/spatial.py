@@ -1,6 +1,7 @@
-"""Spatial cell (docs/spatial.md): seconds per law step of the spatial case
-(``SpatialLaw.step``, adaptive from zero weights, 200 nodes per network: kinematics, the RBF
-estimates, (34), the internal-force law, (32) and the weight update) and, in the same run with
+"""Spatial cell (docs/spatial.md): seconds per controller step of the spatial case
+(``AdaptiveController.step`` at n = 6 from ``spatial_loop.build_spatial_controller``, adaptive
+from zero weights, 200 nodes per network: kinematics, the guards, the RBF estimates, (34), the
+internal-force law, (32) and the weight update) and, in the same run with
 the batches interleaved, per ``AdaptiveController.step`` of the planar Section 5 at 200 nodes,
 with their ratio; seconds per 1 ms hold of the MuJoCo UR5 pair (``MujocoPlant.step``: 10 RK4
 substeps and ``mj_forward``) and per wrench read-out (``MujocoPlant.wrenches``), at the
@@ -24,24 +25,25 @@ NODES = 200
 
 
 def spatial_measurements(cell, scenario, steps: int = 200) -> list[tuple]:
-    """``(t, q, dq, F_e, hold)`` of the first ``steps`` steps of the adaptive-zero loop."""
-    from coord_nn_control.spatial_loop import SpatialLaw
+    """The measurements of the first ``steps`` steps of the adaptive-zero loop."""
+    from coord_nn_control.controller import Measurement
+    from coord_nn_control.spatial_loop import build_spatial_controller
     from coord_sim.spatial.mujoco_plant import MujocoPlant
 
-    law = SpatialLaw("adaptive-zero", cell, scenario)
+    ctrl, info = build_spatial_controller("adaptive-zero", cell, scenario)
     x0 = np.array(cell.x_o0)
     plant = MujocoPlant(cell)
-    plant.reset(law.chain.joint_positions(x0), x0)
+    plant.reset(info["chain"].joint_positions(x0), x0)
     out = []
     for k in range(steps):
-        meas = (k * plant.hold, plant.q, plant.dq, plant.wrenches(), plant.hold)
+        meas = Measurement(k * plant.hold, plant.q, plant.dq, plant.wrenches())
         out.append(meas)
-        plant.step(law.step(*meas))
+        plant.step(ctrl.step(meas).tau)
     return out
 
 
 def run(quick: bool) -> list[Figure]:
-    from coord_nn_control.spatial_loop import SpatialLaw, SpatialScenario
+    from coord_nn_control.spatial_loop import SpatialScenario, build_spatial_controller
     from coord_nn_control.spatial_loop import run as run_loop
     from coord_sim.spatial.cell import ur5_pair
     from coord_sim.spatial.mujoco_plant import MujocoPlant
@@ -55,13 +57,13 @@ def run(quick: bool) -> list[Figure]:
     plant = MujocoPlant(cell)
     plant.reset(q0, x0)
     spatial_meas = spatial_measurements(cell, scenario)
-    law = SpatialLaw("adaptive-zero", cell, scenario, chain)
+    law = build_spatial_controller("adaptive-zero", cell, scenario, chain)[0]
     sim, overrides = section5()
     planar_meas = [mz for mz, _ in recorded_measurements(sim, overrides)[0]]
     planar, _ = build(sim, overrides, nodes_D=NODES, nodes_C=NODES, nodes_G=NODES)
     reps, number = (7, 50) if quick else (25, 200)
     r = time_interleaved({
-        "spatial_step": (lambda i: law.step(*spatial_meas[i % len(spatial_meas)]), reps,
+        "spatial_step": (lambda i: law.step(spatial_meas[i % len(spatial_meas)]), reps,
                          number),
         "planar_step": (lambda i: planar.step(planar_meas[i % len(planar_meas)]), reps,
                         number),
@@ -73,9 +75,9 @@ def run(quick: bool) -> list[Figure]:
         start = time.perf_counter()
         run_loop("adaptive-zero", duration)
         rtf.append(duration / (time.perf_counter() - start))
-    nodes = [f.n_nodes for f in law.families]
+    nodes = [f.n_nodes for f in law.estimator.families]
     spatial = figure(f"{NAME}.law_step.n{NODES}",
-                     f"SpatialLaw.step, 3 networks of {NODES} nodes (6x6 D, C; 6 G), n = 6",
+                     f"AdaptiveController.step at n = 6, 3 networks of {NODES} nodes",
                      "us", r["spatial_step"], 1e6, nodes_D_C_G=nodes)
     planar_fig = figure(f"{NAME}.planar_step.n{NODES}",
                         f"  AdaptiveController.step, planar Section 5, {NODES} nodes", "us",

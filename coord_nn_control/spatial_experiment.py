@@ -39,10 +39,9 @@ METRIC_DEFINITIONS = {
 
 #: The planar summary keys without a counterpart here, and why (written into every summary).
 NOT_APPLICABLE = {
-    "holds, hold_time_s, slowdown_time_s, rate_limit_hits": "the spatial step has no safety "
-    "guards yet (0)",
-    "torque_clamps": "torque elements beyond the URDF's effort limits, which MuJoCo's "
-    "actuatorfrcrange clips",
+    "holds, hold_time_s, slowdown_time_s, rate_limit_hits": "a hold of the controller ends "
+    "the spatial run (error); the log has no holds, slowdowns or rate limit (off)",
+    "torque_clamps": "torque elements the controller clamped to the URDF's effort limits",
     "reference_warnings": "no reference sequences in the spatial scenario (empty)",
     "loop": "always the sampled loop (one law step per 1 ms hold)",
 }

@@ -1,13 +1,15 @@
-"""Offline closed loop of the spatial cell: the law of Section 4 on the MuJoCo UR5 pair.
+"""Offline closed loop of the spatial cell: the controller of Section 4 on the MuJoCo UR5 pair.
 
-One sampled step per 1 ms hold, composed of :mod:`coord_nn_control.law` only (the law written
-once, here at n = 6, m = 2): the object state from arm 1's joints (Remark 4.1: forward
+One sampled step per 1 ms hold of :class:`coord_nn_control.controller.AdaptiveController`,
+the same controller as the planar case at n = 6 object coordinates and m = 2 arms
+(:func:`build_spatial_controller`): the object state from arm 1's joints (Remark 4.1: forward
 kinematics through its grasp and ``x_o' = J_o1^-1 J_e1 q_1'``), the reference signals
 (25)-(28), the RBF estimates (29)-(31) with 6-D inputs for D and G and 12-D for C, the motion
 law (34), the sampled-data internal-force law on the measured wrenches (``F_I = P F_e``,
-eq 9), the torque (32) and one Euler step of (35)-(37). The plant is
-:class:`coord_sim.spatial.mujoco_plant.MujocoPlant`; the controller sees only joint states,
-wrist wrenches and kinematics.
+eq 9), the torque (32) and one Euler step of (35)-(37), with the controller's guards (finite
+checks, singularity slowdown and hold, torque limits at the URDF's effort limits, latch). The
+plant is :class:`coord_sim.spatial.mujoco_plant.MujocoPlant`; the controller sees only joint
+states, wrist wrenches and kinematics.
 
     python -m coord_nn_control.spatial_loop --out DIR [--duration S] [--case CASE ...]
 
@@ -18,15 +20,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from coord_nn_control import law
+from coord_nn_control.estimators import ModelEstimator, NetworkEstimator, Weights
 from coord_nn_control.rbf import RBFFamily
-from coord_sim.closed_chain import grasp_maps
+from coord_nn_control.reference_generator import ReferenceStatus
+from coord_nn_control.trajectory import Reference
 from coord_sim.spatial import rigid_body
 from coord_sim.spatial.cell import Box, SpatialCell, ur5_pair
 
@@ -157,88 +161,150 @@ def squeeze_force(cell: SpatialCell, x_o: np.ndarray, force: float) -> np.ndarra
     return out.reshape(-1)
 
 
-class SpatialLaw:
-    """One sampled step of the law per hold for one case of :data:`CASES` on ``cell``:
-    ``step(t, q, dq, F_e)`` returns the joint torques (m, 6) and keeps the step's signals
-    (``x``, ``dx``, ``ref``, ``F_I``, ``F_Id``, ``est``) for the log."""
+#: The singularity guard of the spatial controller: condition numbers of the UR5's J_e
+#: (metres and radians mixed, so the thresholds are the cell's, not the planar table's; the
+#: scenario's path stays between 8 and 13).
+SINGULAR_SLOWDOWN, SINGULAR_HOLD = 20.0, 40.0
 
-    def __init__(self, case: str, cell: SpatialCell, scenario: "SpatialScenario",
-                 chain=None) -> None:
-        from coord_sim.spatial.pinocchio_chain import PinocchioChain
+#: UR5 effort limits per joint (N m, the URDF's), the controller's torque limit.
+UR5_TORQUE_LIMIT = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
 
-        if case not in CASES:
-            raise ValueError(f"case must be one of {sorted(CASES)}, got {case!r}")
-        self.case, self.cell, self.gains = case, cell, scenario.gains
-        self.chain = chain or PinocchioChain(cell)
-        model = {"exact-model": self.chain}.get(case)
-        if case in ("nominal-model", "pd-gravity", "adaptive", "non-adaptive"):
-            model = nominal_chain(cell, scenario)
-        self.arms, self.points = self.chain.arms, self.chain.points
-        x0 = np.array(cell.x_o0)
-        self.traj = scenario.trajectory(x0)
-        self.families = families(x0, scenario.nodes)
-        self.W = [fam.zeros() for fam in self.families]
-        self.fit_errors = [0.0, 0.0, 0.0]
-        if case in ("adaptive", "non-adaptive"):
-            (self.W, self.fit_errors), model = fitted_weights(self.families, model,
-                                                              self.traj), None
-        self.model = model
-        self.adapt = case in ("adaptive", "adaptive-zero")
-        g, m = self.gains, cell.m
-        self.Lambda, self.K_D = np.array(g.Lambda), np.array(g.K_D)
-        self.K_I = np.full(6 * m, g.K_I)
-        self.xi = [np.empty(f.n_nodes) for f in self.families]
-        self.est = [np.empty((6, 6)), np.empty((6, 6)), np.empty(6)]
-        self.sig, self.u_M, self.tau = np.empty((5, 6)), np.empty(6), np.empty((m, 6))
-        self.F_Ic, self.e_I = np.empty(6 * m), np.empty(6 * m)
-        self.F_prev = np.zeros(6 * m)
 
-    def weight_norm(self) -> float:
-        """Frobenius norm of the D, C, G weights together."""
-        return float(np.sqrt(sum(float(np.vdot(w, w)) for w in self.W)))
+class TrajectoryReference:
+    """A fixed :class:`BoxTrajectory` behind the reference-generator interface the
+    controller uses: the desired motion at the reference clock, no re-planning (``start``
+    after a hold keeps the trajectory's time stamps; ``shift`` moves its time origin)."""
 
-    def step(self, t: float, q: np.ndarray, dq: np.ndarray, F_e: np.ndarray,
-             hold: float) -> np.ndarray:
-        """Torques (m, 6) of one step at time ``t`` from joint angles and rates (m, 6) and
-        the measured wrenches ``F_e`` (m, 6); the weights take one Euler step of ``hold``."""
-        g, sig = self.gains, self.sig
-        J_e = np.array([arm.jacobian(qi) for arm, qi in zip(self.arms, q)])
-        x = self.arms[0].object_pose(q[0])
-        J_o = np.array([rigid_body.grasp_jacobian(x, r) for r in self.points])
-        dx = np.linalg.solve(J_o[0], J_e[0] @ dq[0])
-        pinv_T, P = grasp_maps(J_o.reshape(-1, 6))
-        ref = self.traj(t)
-        law.reference_signals(ref, x, dx, self.Lambda, sig)
-        if self.model is None:
-            for fam, z, w, a, o in zip(self.families, (x, np.r_[x, dx], x), self.W, self.xi,
-                                       self.est):
-                law.rbf_activations(*fam.coefficients, z, a)
-                (law.gl_matrix if o.ndim == 2 else law.matvec)(w, a, o)
-        else:
-            M = self.model.model(self.model.state(x, dx, q))
-            self.est = [M.D_M, M.C_M, M.G_M]
-            if self.case == "pd-gravity":
-                self.est = [np.zeros((6, 6)), np.zeros((6, 6)), M.G_M]
-        law.motion_force(self.est[0], self.est[1], self.est[2], sig, self.K_D, g.k_s,
-                         g.boundary_layer, self.u_M)
-        F_Id = squeeze_force(self.cell, x, g.squeeze)
-        F_I = P @ np.asarray(F_e).reshape(-1)
-        law.internal_force_command(P, F_I, F_Id, self.K_I, self.F_prev, False, self.F_Ic,
-                                   self.e_I)
-        self.F_prev = self.F_Ic.copy()
-        law.joint_torque(J_e, pinv_T, self.u_M, self.F_Ic.reshape(self.cell.m, 6), self.tau)
-        if self.adapt:
-            r = sig[law.R]
-            for w, a, gamma, v in zip(self.W, self.xi, (g.gamma_D, g.gamma_C, g.gamma_G),
-                                      (sig[law.XR2], sig[law.XR1], None)):
-                new = np.empty_like(w)
-                ok = (law.weight_step_vector(w, hold, gamma, r, a, new) if v is None
-                      else law.weight_step_matrix(w, hold, gamma, r, v, a, new))
-                if not ok:
-                    raise FloatingPointError(f"non-finite weights at t = {t:.3f} s")
-                w[...] = new
-        self.x, self.dx, self.ref, self.F_I, self.F_Id = x, dx, ref, F_I, P @ F_Id
-        return self.tau
+    source = "paper"
+    checker = None
+    last_report = None
+
+    def __init__(self, traj: BoxTrajectory) -> None:
+        self.traj, self.offset = traj, 0.0
+
+    def __call__(self, t: float) -> Reference:
+        x, dx, ddx = self.traj(t - self.offset)
+        return Reference(x, dx, ddx)
+
+    def at(self, t: float) -> np.ndarray:
+        """``(x_od, x_od', x_od'')`` (3, n) at clock ``t``."""
+        return self.traj(t - self.offset)
+
+    def paper(self, t: float) -> Reference:
+        return self(t)
+
+    def finite(self) -> bool:
+        return all(math.isfinite(v) for v in (*self.traj.x0, *self.traj.amplitude,
+                                              self.traj.omega, self.offset))
+
+    def start(self, t: float, x, dx) -> None:
+        """The trajectory is followed by its time stamps: nothing to re-plan."""
+
+    def reset(self) -> None:
+        self.offset = 0.0
+
+    def shift(self, dt: float) -> None:
+        self.offset += dt
+
+    def status(self, clock: float) -> ReferenceStatus:
+        return ReferenceStatus("paper", clock, False, False, math.inf)
+
+
+def spatial_parameters(**overrides):
+    """The controller parameters of the spatial cell besides its gains (explicit, n = 6):
+    arm 1's joints give the object state (Remark 4.1), the trajectory starts by its stamps,
+    1 ms period, faults latch."""
+    from coord_nn_control.params import controller_params
+
+    return controller_params({"object_state_source": "kinematics", "reference_arm": 1,
+                              "reference_start": "stamp", "time_step": 1e-3,
+                              "latch_faults": True, **overrides})
+
+
+def spatial_gains(cell: SpatialCell, scenario: "SpatialScenario", adapt: bool):
+    """The controller's :class:`~coord_nn_control.controller.Gains` at n = 6 from the
+    scenario's :class:`SpatialGains`: ``F_Id`` the squeeze at the initial pose (world axes),
+    the filtered internal-force law, hold gains of the size of the pose."""
+    from coord_nn_control.controller import Gains
+
+    g, m = scenario.gains, cell.m
+    K_D = np.array(g.K_D, dtype=float)
+    return Gains(K_D=K_D, Lambda=np.array(g.Lambda, dtype=float), k_s=g.k_s,
+                 boundary_layer=g.boundary_layer, K_I=np.full(6 * m, g.K_I), law="filtered",
+                 gammas=(g.gamma_D, g.gamma_C, g.gamma_G), adapt=adapt,
+                 F_Id=squeeze_force(cell, np.array(cell.x_o0), g.squeeze).reshape(m, 6),
+                 measured_object=False, hold_K_p=5.0 * K_D, hold_K_d=0.5 * K_D,
+                 hold_K_q=2.0, hold_initial=True)
+
+
+def spatial_safety(cell: SpatialCell, torque_limit=UR5_TORQUE_LIMIT, latch: bool = True):
+    """The controller's :class:`~coord_nn_control.controller.SafetyConfig` for ``cell``:
+    the URDF's effort limits per joint, no rate limit, :data:`SINGULAR_SLOWDOWN` and
+    :data:`SINGULAR_HOLD`."""
+    from coord_nn_control.controller import SafetyConfig
+    from coord_nn_control.safety import per_joint
+
+    n = len(torque_limit)
+    return SafetyConfig(torque_limit=per_joint(torque_limit, cell.m, n, "torque_limit"),
+                        torque_rate_limit=per_joint(0.0, cell.m, n, "torque_rate_limit"),
+                        singular_slowdown=SINGULAR_SLOWDOWN, singular_hold=SINGULAR_HOLD,
+                        latch=latch)
+
+
+def warm_inverse_kinematics(chain):
+    """Inverse kinematics ``x_o -> q`` of ``chain`` by Newton steps from the last solution
+    (the cell's guess the first time)."""
+    last = [None]
+
+    def joint_positions(x):
+        last[0] = chain.joint_positions(x, last[0])
+        return last[0]
+    return joint_positions
+
+
+def build_spatial_controller(case: str = "adaptive", cell: SpatialCell | None = None,
+                             scenario: "SpatialScenario | None" = None, chain=None,
+                             dt: float = 1e-3, torque_limit=UR5_TORQUE_LIMIT):
+    """The spatial controller of one case of :data:`CASES` for ``cell`` (default
+    :func:`~coord_sim.spatial.cell.ur5_pair`) and ``scenario`` (default
+    :class:`SpatialScenario`): an :class:`~coord_nn_control.controller.AdaptiveController`
+    on the cell's :class:`~coord_sim.spatial.arm_kinematics.ChainKinematics` (``chain``: a
+    :class:`~coord_sim.spatial.pinocchio_chain.PinocchioChain` of the cell, built if None),
+    period ``dt``, joint torques limited to ``torque_limit`` (per joint, N m).
+
+    Returns ``(controller, info)``; ``info`` has ``chain`` (the true Pinocchio chain),
+    ``fit_errors`` (relative validation RMS of the D, C, G fits; 0 when not fitted) and
+    ``trajectory`` (the :class:`BoxTrajectory`). Feed ``controller.step`` with
+    ``Measurement(t, q, dq, F_e)``: joints (m, 6), wrist wrenches (m, 6) in world axes at
+    the tool origins."""
+    from coord_nn_control.controller import AdaptiveController
+    from coord_sim.spatial.arm_kinematics import ChainKinematics
+    from coord_sim.spatial.pinocchio_chain import PinocchioChain
+
+    if case not in CASES:
+        raise ValueError(f"case must be one of {sorted(CASES)}, got {case!r}")
+    cell = cell or ur5_pair()
+    scenario = scenario or SpatialScenario()
+    chain = chain or PinocchioChain(cell)
+    x0 = np.array(cell.x_o0)
+    traj = scenario.trajectory(x0)
+    fams = families(x0, scenario.nodes)
+    fit_errors = [0.0, 0.0, 0.0]
+    if case in ("adaptive", "non-adaptive"):
+        W, fit_errors = fitted_weights(fams, nominal_chain(cell, scenario), traj)
+        estimator = NetworkEstimator(*fams, Weights(*W))
+    elif case == "adaptive-zero":
+        estimator = NetworkEstimator(*fams, Weights(*(f.zeros() for f in fams)))
+    else:
+        model = chain if case == "exact-model" else nominal_chain(cell, scenario)
+        estimator = ModelEstimator(model, case == "pd-gravity", warm_inverse_kinematics(model))
+    p = spatial_parameters(time_step=dt)
+    ctrl = AdaptiveController(p, estimator, ChainKinematics.spatial(chain), dt,
+                              gains=spatial_gains(cell, scenario,
+                                                  case in ("adaptive", "adaptive-zero")),
+                              safety=spatial_safety(cell, torque_limit, p.latch_faults),
+                              reference=TrajectoryReference(traj))
+    return ctrl, {"chain": chain, "fit_errors": fit_errors, "trajectory": traj}
 
 
 def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
@@ -246,18 +312,19 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         progress=None) -> dict[str, np.ndarray]:
     """Run one case of :data:`CASES`; returns the sampled log (``models``: also the norms of
     the true and estimated D_M, C_M, G_M per step, ``norms``; ``progress(k, steps)`` is
-    called every step). A non-finite weight or an interrupt ends the run early with
-    ``error`` or ``interrupted`` in the log (the steps so far kept)."""
+    called every step). A fault (the controller holds: e.g. non-finite weights) or an
+    interrupt ends the run early with ``error`` or ``interrupted`` in the log (the steps so
+    far kept)."""
+    from coord_nn_control.controller import Measurement
     from coord_sim.spatial.mujoco_plant import MujocoPlant
 
     cell = cell or ur5_pair()
     scenario = scenario or SpatialScenario()
-    ctrl = SpatialLaw(case, cell, scenario)
-    chain = ctrl.chain
-    x0 = np.array(cell.x_o0)
     plant = MujocoPlant(cell)
+    ctrl, info = build_spatial_controller(case, cell, scenario, dt=plant.hold)
+    chain = info["chain"]
+    x0 = np.array(cell.x_o0)
     plant.reset(chain.joint_positions(x0), x0)
-    limit = plant.model.jnt_actfrcrange[plant.model.actuator_trnid[plant.actuators, 0], 1]
     steps = int(round(duration / plant.hold))
     keys = ("t", "x_o", "dx_o", "x_d", "dx_d", "F_I", "F_Id", "tau", "weight_norm",
             "clamped", "norms")
@@ -268,31 +335,36 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         for k in range(steps):
             t = k * plant.hold
             q, dq = plant.q, plant.dq
-            used = ctrl.weight_norm()
-            tau = ctrl.step(t, q, dq, plant.wrenches(), plant.hold)
+            used = ctrl.weights.norm() if ctrl.weights is not None else 0.0
+            out = ctrl.step(Measurement(t, q, dq, plant.wrenches()))
+            if out.safety.holding:
+                fault = out.safety.faults[0] if out.safety.faults else None
+                error = f"the controller holds at t = {t:.3f} s" + \
+                    (f": {fault.kind.value}: {fault.message}" if fault else "")
+                break
+            tau = out.tau
             norms = np.zeros(6)
             if models:
-                M = chain.model(chain.state(ctrl.x, ctrl.dx, q))
+                M = chain.model(chain.state(out.x_o, out.dx_o, q))
+                est = out.estimate
                 norms = np.array([np.linalg.norm(v) for v in
-                                  (M.D_M, ctrl.est[0], M.C_M, ctrl.est[1], M.G_M,
-                                   ctrl.est[2])])
+                                  (M.D_M, est.D, M.C_M, est.C, M.G_M, est.G)])
             plant.step(tau)
-            for key, value in (("t", t), ("x_o", ctrl.x), ("dx_o", ctrl.dx),
-                               ("x_d", ctrl.ref[0]), ("dx_d", ctrl.ref[1]), ("F_I", ctrl.F_I),
-                               ("F_Id", ctrl.F_Id), ("tau", tau.copy()),
+            F_I = out.F_I.reshape(-1)
+            for key, value in (("t", t), ("x_o", out.x_o), ("dx_o", out.dx_o),
+                               ("x_d", out.ref.x), ("dx_d", out.ref.dx), ("F_I", F_I),
+                               ("F_Id", F_I + out.e_I.reshape(-1)), ("tau", tau.copy()),
                                ("weight_norm", used),
-                               ("clamped", int(np.count_nonzero(np.abs(tau) > limit))),
+                               ("clamped", out.safety.clamped),
                                ("norms", norms)):
                 log[key].append(value)
             if progress is not None:
                 progress(k, steps)
-    except FloatingPointError as exc:
-        error = str(exc)
     except KeyboardInterrupt:
         interrupted = True
     out = {k: np.array(v, dtype=float) for k, v in log.items()}
     out["seconds"] = np.array(time.perf_counter() - start)
-    out["fit_errors"] = np.array(ctrl.fit_errors)
+    out["fit_errors"] = np.array(info["fit_errors"])
     out["error"], out["interrupted"] = error, interrupted
     return out
 
