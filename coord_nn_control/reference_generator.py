@@ -641,6 +641,12 @@ class ReferenceGenerator:
         self._entries = [_Entry(-math.inf, plan)]
 
     @property
+    def entries(self) -> tuple:
+        """The plan's entries, oldest first: each source switch from its clock on, with its
+        plan and blend (the last is active)."""
+        return tuple(self._entries)
+
+    @property
     def paper(self) -> SinusoidTrajectory:
         """The sinusoid of the paper source (also while another source is active)."""
         return self._paper

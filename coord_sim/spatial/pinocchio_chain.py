@@ -69,14 +69,16 @@ class PinocchioChain:
         G = np.array([arm.gravity(qi) for arm, qi in zip(self.arms, s.q)])
         return D, C, G
 
-    def _box(self, s: ChainState):
+    def box_terms(self, s: ChainState):
+        """The box's ``D_o, C_o, G_o`` at the state's ``x_o, x_o'``
+        (:func:`rigid_body.box_dynamics`)."""
         b = self.cell.box
         return rigid_body.box_dynamics(b.mass, b.inertia, self.cell.gravity, s.x_o, s.dx_o)
 
     def model(self, s: ChainState) -> ObjectSpaceModel:
         """``D_M``, ``C_M``, ``G_M`` of eqs (18)-(20) (6 x 6, 6 x 6, 6)."""
         D, C, G = self._arm_terms(s)
-        D_o, C_o, G_o = self._box(s)
+        D_o, C_o, G_o = self.box_terms(s)
         At = s.A.transpose(0, 2, 1)
         return ObjectSpaceModel(D_o + (At @ D @ s.A).sum(axis=0),
                                 C_o + (At @ (D @ s.dA + C @ s.A)).sum(axis=0),
@@ -93,7 +95,7 @@ class PinocchioChain:
         tau = np.asarray(tau, dtype=float)
         D = np.array([arm.inertia(qi) for arm, qi in zip(self.arms, s.q)])
         bias = np.array([arm.bias(qi, dqi) for arm, qi, dqi in zip(self.arms, s.q, s.dq)])
-        D_o, C_o, G_o = self._box(s)
+        D_o, C_o, G_o = self.box_terms(s)
         At = s.A.transpose(0, 2, 1)
         D_M = D_o + (At @ D @ s.A).sum(axis=0)
         drift = s.dA @ s.dx_o
@@ -108,7 +110,7 @@ class PinocchioChain:
         """Joint torques (m, n) holding the chain still at ``x_o`` with zero internal force:
         ``F_e = (J_o^T)^+ G_o``, ``tau_i = G_i + J_ei^T F_ei``."""
         s = self.state(x_o, np.zeros(6), q)
-        F_e = distribute(s.J_o_stacked, self._box(s)[2]).reshape(self.m, 6)
+        F_e = distribute(s.J_o_stacked, self.box_terms(s)[2]).reshape(self.m, 6)
         G = np.array([arm.gravity(qi) for arm, qi in zip(self.arms, q)])
         return G + np.einsum("ikj,ik->ij", s.J_e, F_e)
 

@@ -189,13 +189,13 @@ def test_start_takes_over_from_a_measured_state():
     np.testing.assert_allclose(gen.at(0.0), [x, dx, np.zeros(3)], atol=1e-15)
     st = gen.status(0.0)
     assert st.blending and st.source == "paper"
-    end = gen._entries[-1].blend.end
+    end = gen.entries[-1].blend.end
     assert not gen.status(end).blending
     for tau in (end, end + 0.37, end + 3.0):          # then the paper exactly
         np.testing.assert_array_equal(gen.at(tau), generator().at(tau))
     assert ratio(gen, 0.0, end) <= 1.0 + 1e-6
     gen.start(0.0, x, dx)                             # again at the same time: the same
-    assert gen._entries[-1].blend.end == end
+    assert gen.entries[-1].blend.end == end
     # a hold that waits for start holds where the object is
     held = generator(reference_source="hold")
     assert np.isnan(held.at(0.0)).all()
@@ -217,7 +217,7 @@ def rejected(call, *match):
 def test_rejections_name_the_first_time_pose_and_arm_and_change_nothing():
     gen = generator()
     gen.set_target(0.0, [0.0, 0.7, 0.0])
-    entries, ref = list(gen._entries), gen.at(0.5)
+    entries, ref = list(gen.entries), gen.at(0.5)
     # out of reach (the singularity check off, else it fails first, before the reach)
     far = generator(singular_slowdown=1e9, singular_hold=0.0)
     exc = rejected(lambda: far.set_target(0.0, [1.3, 0.75, 0.0]), "out of reach", "arm 1",
@@ -246,7 +246,7 @@ def test_rejections_name_the_first_time_pose_and_arm_and_change_nothing():
                                                                [0, 0.65, 0]],
                                         [[0, 0, 0], None, None]), "at some waypoints")
     # the current reference untouched
-    assert gen._entries == entries and gen.source == "target"
+    assert list(gen.entries) == entries and gen.source == "target"
     np.testing.assert_array_equal(gen.at(0.5), ref)
 
 

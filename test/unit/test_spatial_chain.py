@@ -88,7 +88,7 @@ def test_reduced_dynamics_match_the_constrained_equations(chain: PinocchioChain)
     s = moving_state(chain)
     tau = RNG.normal(scale=5.0, size=(2, 6))
     ddx, F = chain.forward_dynamics(s, tau)
-    D_o, C_o, G_o = chain._box(s)
+    D_o, C_o, G_o = chain.box_terms(s)
     K, b = np.zeros((30, 30)), np.zeros(30)
     for i, arm in enumerate(chain.arms):
         r, c = slice(6 * i, 6 * i + 6), slice(18 + 6 * i, 24 + 6 * i)
