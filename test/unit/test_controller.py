@@ -225,6 +225,24 @@ def test_runtime_gain_changes_are_validated(section5):
     ctrl.set_params(adapt=True)
 
 
+def test_advance_builds_the_next_state_and_leaves_the_given_one(section5):
+    """``advance(state, meas)`` returns the output and the next state; the state passed in
+    is unchanged (frozen) and ``step`` is ``advance`` from ``ctrl.state``."""
+    sim, chain, ctrl, _ = section5
+    ctrl.reset()
+    ctrl.clear_faults()
+    s = chain.state(X0, np.zeros(3))
+    meas = Measurement(0.0, s.q, s.dq, np.zeros((2, 3)), X0, np.zeros(3))
+    before = ctrl.state
+    out, after = ctrl.advance(before, meas)
+    assert ctrl.state is before and before.t_last is None and before.tracked is False
+    assert after.t_last == 0.0 and after.tracked and not out.safety.holding
+    with pytest.raises(AttributeError):
+        after.F_Ic_prev = np.zeros((2, 3))                    # frozen
+    ctrl.reset()
+    np.testing.assert_array_equal(ctrl.step(meas).tau, out.tau)
+
+
 def test_bad_measurements_hold_and_never_give_nan_torque(section5):
     """Non-finite measurements are faults, not errors: the safe hold (finite torque, within
     the limits), a reported fault, weights untouched. Wrong shapes and a missing object state
