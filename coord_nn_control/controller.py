@@ -185,8 +185,9 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class ControllerState:
     """What the controller carries from one step to the next (besides the reference
-    generator, the torque limiter's last command and the fault monitor), immutable: every
-    step builds the next one (:meth:`AdaptiveController.advance`). The weights, the
+    generator and the fault monitor), immutable: every step builds the next one
+    (:meth:`AdaptiveController.advance`). The weights, the last limited torque command
+    ``tau_prev`` (the rate limit's memory; None before the first), the
     internal-force filter's F_Ic(k-1), the reference clock (``lag`` = t minus the clock, the
     clock's rate ``speed_prev`` in the last step, whether it waits for its first measurement
     or a restart), the last usable measured state, the last tracking step's pose (and G^_M)
@@ -205,6 +206,7 @@ class ControllerState:
     restart_clock: float | None = None      # the clock before a restarted source
     tracked: bool = False                   # a tracking step since the clock began
     x_tracked: np.ndarray | None = None     # pose of the last tracking step
+    tau_prev: np.ndarray | None = None      # the last limited command (rate limit)
 
     @classmethod
     def initial(cls, estimator, m: int, n: int) -> "ControllerState":
@@ -332,7 +334,6 @@ class AdaptiveController:
         self.state = replace(ControllerState.initial(self.estimator, self.kin.m, self.kin.n),
                              last_state=st.last_state, last_good=st.last_good,
                              hold_target=st.hold_target)
-        self.limiter.reset()
         self.reference.reset()
 
     def clear_faults(self) -> None:
@@ -486,13 +487,14 @@ class AdaptiveController:
                         clamped: int) -> ControllerState:
         """The state after a compiled tracking step from ``st`` at ``t`` with the measured
         ``q, q', x_o, x_o'``: the filter state ``F_Ic``, the hold's pose and ``G`` (G^_M),
-        the new ``weights`` (None: unchanged) and the clock; the limiter records the limited
-        command ``tau`` with its counts."""
+        the new ``weights`` (None: unchanged), the clock and the limited command ``tau``; the
+        limiter counts its changed elements."""
         state = MeasuredState(q, dq, x, dx)
-        st = self._commit_tracking(replace(st, last_state=state, t_last=t), state, F_Ic, G)
+        st = self._commit_tracking(replace(st, last_state=state, t_last=t,
+                                           tau_prev=np.array(tau, dtype=float)), state, F_Ic, G)
         if weights is not None:
             st = replace(st, weights=weights)
-        self.limiter.record(tau, rate_limited, clamped)
+        self.limiter.count(rate_limited, clamped)
         return st
 
     def _fast_step(self, f: dict[str, np.ndarray], st: ControllerState
@@ -505,7 +507,7 @@ class AdaptiveController:
         if args is None:
             return None
         gains = args[3]
-        t, w, prev = float(f["t"]), st.weights, self.limiter.previous
+        t, w, prev = float(f["t"]), st.weights, st.tau_prev
         if st.clock_pending or st.start_pending:
             if not (math.isfinite(t) and _finite(f["q"], f["dq"], f["x_o"], f["dx_o"])):
                 return None
@@ -645,8 +647,8 @@ class AdaptiveController:
     def advance(self, state: ControllerState, meas: Measurement
                 ) -> tuple[ControlOutput, ControllerState]:
         """:meth:`step` from ``state``: the output and the next state, ``state`` unchanged.
-        The torque limiter's last command, the fault monitor and the reference generator are
-        not part of the state: they advance as in :meth:`step`."""
+        The fault monitor, the torque limiter's counts and the reference generator are not
+        part of the state: they advance as in :meth:`step`."""
         fields = self._parse(meas)
         done = self._fast_step(fields, state)
         if done is not None:
@@ -829,8 +831,9 @@ class AdaptiveController:
         tau = parts["tau"]
         if holding and not _finite(tau):             # cannot happen; the last line of defence
             tau = np.zeros_like(tau)
-        tau, rate_limited, clamped = self.limiter.apply(tau)
-        st = reference_clock.advanced(st, speed, elapsed)   # ran at s
+        tau, rate_limited, clamped = self.limiter.limited(tau, st.tau_prev)
+        self.limiter.count(rate_limited, clamped)
+        st = replace(reference_clock.advanced(st, speed, elapsed), tau_prev=tau.copy())  # at s
         report = SafetyReport(holding, faults, self.faults.latched, speed, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
         return ControlOutput(tau, parts["u_M"], parts["F_Ic"], parts["x"], parts["dx"],

@@ -229,7 +229,7 @@ def _run_block(ctrl: AdaptiveController, st: "_Plant", log: SampledLog, args: tu
     chain_c, net, guard, gains = args
     dt, lag, m, n = ctrl.dt, ctrl.state.lag, ctrl.kin.m, ctrl.kin.n
     paper, table, k1 = _reference(ctrl, k0, k1, dt, lag)
-    w, prev = ctrl.weights, ctrl.limiter.previous
+    w, prev = ctrl.weights, ctrl.state.tau_prev
     F_Ic_prev = ctrl.state.F_Ic_prev.copy()
     tau_prev = F_Ic_prev.copy() if prev is None else prev.copy()
     current = (w.D.copy(), w.C.copy(), w.G.copy())

@@ -219,17 +219,28 @@ class TorqueLimiter:
     def apply(self, tau: np.ndarray) -> tuple[np.ndarray, int, int]:
         """``(limited torque, elements rate-limited, elements clamped)``; remembers the result
         as the previous command."""
-        tau = np.asarray(tau, dtype=float)
-        out = np.empty_like(tau)
-        has_previous = self.previous is not None
-        rate_limited, clamped = limit_torque(tau, self.previous if has_previous else tau,
-                                             has_previous, self.rate_step, self.limit, out)
+        out, rate_limited, clamped = self.limited(tau, self.previous)
         self.record(out, rate_limited, clamped)
         return out, rate_limited, clamped
 
+    def limited(self, tau: np.ndarray, previous: np.ndarray | None
+                ) -> tuple[np.ndarray, int, int]:
+        """:meth:`apply` after the command ``previous`` (None: none), remembering nothing
+        and counting nothing (the controller keeps the previous command in its state)."""
+        tau = np.asarray(tau, dtype=float)
+        out = np.empty_like(tau)
+        has_previous = previous is not None
+        rate_limited, clamped = limit_torque(tau, previous if has_previous else tau,
+                                             has_previous, self.rate_step, self.limit, out)
+        return out, rate_limited, clamped
+
     def record(self, out: np.ndarray, rate_limited: int, clamped: int) -> None:
-        """Remember a limited command (from :meth:`apply` or the compiled step) and count."""
+        """Remember a limited command (from :meth:`apply`) and count."""
         self.previous = out.copy()
+        self.count(rate_limited, clamped)
+
+    def count(self, rate_limited: int, clamped: int) -> None:
+        """Add one command's changed elements to the totals."""
         self.total_clamped += clamped
         self.total_rate_limited += rate_limited
 

@@ -84,7 +84,7 @@ def run_twins(overrides, duration, x0=X0, corrupt=None, sim=SIM, chain=CHAIN):
         for name in "DCG":
             assert_close(getattr(ctrl.weights, name), getattr(checked.weights, name),
                          f"step {k}: weights {name}")
-        assert_close(ctrl.limiter.previous, checked.limiter.previous, f"step {k}: limiter")
+        assert_close(ctrl.state.tau_prev, checked.state.tau_prev, f"step {k}: limiter")
         assert ctrl.state.lag == checked.state.lag and ctrl.fault_status.counts == \
             checked.fault_status.counts, f"step {k}"
         outs.append(fast)

@@ -78,7 +78,7 @@ def compare(prototype, duration, x0=SIM.initial_pose, schedule=(), check=True, c
             np.testing.assert_allclose(getattr(f.weights, name), getattr(r.weights, name),
                                        rtol=TOL, atol=TOL)
     np.testing.assert_allclose(f.state.F_Ic_prev, r.state.F_Ic_prev, rtol=TOL, atol=TOL)
-    np.testing.assert_allclose(f.limiter.previous, r.limiter.previous, rtol=TOL, atol=TOL)
+    np.testing.assert_allclose(f.state.tau_prev, r.state.tau_prev, rtol=TOL, atol=TOL)
     assert (f.limiter.total_clamped, f.limiter.total_rate_limited, f.state.t_last,
             f.state.lag) == (r.limiter.total_clamped, r.limiter.total_rate_limited,
                              r.state.t_last, r.state.lag)

@@ -136,7 +136,7 @@ def test_torque_rate_limit_bounds_the_change_between_commands():
     out = ctrl.step(dataclasses.replace(initial_measurement(0.2), t=math.nan))
     assert out.safety.holding and np.abs(out.tau - prev).max() <= 2.0 + 1e-9
     ctrl.reset()                                            # a fresh start: no predecessor
-    assert ctrl.limiter.previous is None
+    assert ctrl.state.tau_prev is None
 
 
 def test_limiter_counts_and_off_values():
