@@ -219,17 +219,28 @@ class TorqueLimiter:
     def apply(self, tau: np.ndarray) -> tuple[np.ndarray, int, int]:
         """``(limited torque, elements rate-limited, elements clamped)``; remembers the result
         as the previous command."""
-        tau = np.asarray(tau, dtype=float)
-        out = np.empty_like(tau)
-        has_previous = self.previous is not None
-        rate_limited, clamped = limit_torque(tau, self.previous if has_previous else tau,
-                                             has_previous, self.rate_step, self.limit, out)
+        out, rate_limited, clamped = self.limited(tau, self.previous)
         self.record(out, rate_limited, clamped)
         return out, rate_limited, clamped
 
+    def limited(self, tau: np.ndarray, previous: np.ndarray | None
+                ) -> tuple[np.ndarray, int, int]:
+        """:meth:`apply` after the command ``previous`` (None: none), remembering nothing
+        and counting nothing (the controller keeps the previous command in its state)."""
+        tau = np.asarray(tau, dtype=float)
+        out = np.empty_like(tau)
+        has_previous = previous is not None
+        rate_limited, clamped = limit_torque(tau, previous if has_previous else tau,
+                                             has_previous, self.rate_step, self.limit, out)
+        return out, rate_limited, clamped
+
     def record(self, out: np.ndarray, rate_limited: int, clamped: int) -> None:
-        """Remember a limited command (from :meth:`apply` or the compiled step) and count."""
+        """Remember a limited command (from :meth:`apply`) and count."""
         self.previous = out.copy()
+        self.count(rate_limited, clamped)
+
+    def count(self, rate_limited: int, clamped: int) -> None:
+        """Add one command's changed elements to the totals."""
         self.total_clamped += clamped
         self.total_rate_limited += rate_limited
 
@@ -260,11 +271,12 @@ def time_scale(kappa: float, slowdown: float, hold: float) -> float:
 
 
 def hold_force(G_hold: np.ndarray, x_hold: np.ndarray, x: np.ndarray, dx: np.ndarray,
-               K_p: np.ndarray, K_d: np.ndarray) -> np.ndarray:
+               K_p: np.ndarray, K_d: np.ndarray, angles: tuple[int, ...] = (2,)) -> np.ndarray:
     """The safe hold's object-space force ``u_M = G^_M(x_hold) + K_p (x_hold - x) - K_d x'``
-    (the angle difference wrapped to [-pi, pi)); a non-finite term counts as zero, so the
-    hold is finite whatever else is corrupted."""
+    (the differences of the pose's ``angles`` coordinates wrapped to [-pi, pi)); a
+    non-finite term counts as zero, so the hold is finite whatever else is corrupted."""
     err = x_hold - x
-    err[2] = wrap_angle(err[2])
+    for k in angles:
+        err[k] = wrap_angle(err[k])
     terms = (G_hold, K_p * err, -K_d * dx)
     return sum(np.where(np.isfinite(v), v, 0.0) for v in terms)
