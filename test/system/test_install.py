@@ -29,7 +29,27 @@ def prefix(tmp_path_factory):
                     "--no-build-isolation",
                     "--disable-pip-version-check", "--prefix", str(tmp / "prefix"), str(src)],
                    check=True, cwd=tmp, timeout=300)
+    copy_numba_cache(ROOT, site_packages(tmp / "prefix"))
     return tmp / "prefix"
+
+
+def copy_numba_cache(tree: Path, site: Path) -> int:
+    """Copy the compiled kernels numba cached beside the source tree's modules (``cache=True``:
+    ``__pycache__/*.nbi`` and ``*.nbc``, written by the tests that ran before) beside the
+    installed modules, so that the installed nodes load them instead of compiling again
+    (about a minute of a 2-core machine). Numba keys each entry by the SHA-256 of its source
+    file's contents (and the numba version, signature and CPU): an installed module that
+    differs from the tree's misses and compiles, so nothing the installed copy runs is
+    anything but its own source compiled. Returns the number of files copied."""
+    copied = 0
+    for package in ("coord_sim", "coord_nn_control", "msg_config"):
+        for cache in (tree / package).rglob("__pycache__"):
+            target = site / package / cache.parent.relative_to(tree / package) / "__pycache__"
+            for entry in [*cache.glob("*.nbi"), *cache.glob("*.nbc")]:
+                target.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(entry, target / entry.name)
+                copied += 1
+    return copied
 
 
 def site_packages(prefix: Path) -> Path:
@@ -83,8 +103,9 @@ def test_installed_modules_are_used(prefix):
 
 def test_installed_graph_runs_a_lockstep_case_and_stops_on_sigint(prefix):
     """The installed simulator and controller, started as ``ros2 run`` starts them (both at
-    once, so that their first-run compilations overlap): the simulator's lock-step run of
-    50 steps completes and it exits 0; the controller keeps spinning and exits 0 on SIGINT."""
+    once, so that their first-run compilations, if any, overlap): the simulator's lock-step
+    run of 50 steps completes and it exits 0; the controller keeps spinning and exits 0 on
+    SIGINT."""
     params = prefix / "share" / PACKAGE / "params/section5.yaml"
     args = ["--ros-args", "--params-file", str(params)]
     env, log = installed_env(prefix), prefix / "controller.log"
