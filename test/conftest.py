@@ -16,6 +16,30 @@ from rclpy.parameter import Parameter
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 _DOMAINS = itertools.count()
+_WARMUP = None
+
+
+def pytest_sessionstart(session):
+    """On a cold numba cache (a fresh clone), compile the kernels in the background, two at
+    once, while pytest collects (test/numba_warmup.py); ``COORD_NUMBA_WARMUP=0`` leaves the
+    compilation to the first tests that call each kernel, one after the other."""
+    global _WARMUP
+    if os.environ.get("COORD_NUMBA_WARMUP", "1") != "0":
+        from numba_warmup import Warmup
+        _WARMUP = Warmup()
+
+
+def pytest_collection_finish(session):
+    """The tests start with the warm-up done (none of them pays or races a compilation)."""
+    if _WARMUP is not None and _WARMUP.parts:
+        start = time.perf_counter()
+        _WARMUP.wait()
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None:
+            reporter.write_line(f"numba warm-up ({', '.join(_WARMUP.parts)}): waited "
+                                f"{time.perf_counter() - start:.1f} s after collection")
+            for failure in _WARMUP.failed:       # the tests then compile what is missing
+                reporter.write_line(f"numba warm-up failed: {failure}")
 
 
 #: The DDS domain ids the graphs of this run use, ``first:last`` (inclusive); give parallel
