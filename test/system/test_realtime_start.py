@@ -76,11 +76,13 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     if first == "simulator":
         assert [e for e in status.events if e["event"] == "holding"]
 
-    # the reference: x_od = x_o + e_o at each answered stamp heard with its pose
+    # the reference: x_od = x_o + e_o at each tracking answer heard with its pose (a stale
+    # hold repeats the last answered stamp with `holding` set: not a reference step)
     diags = topics.diagnostics()
     t = np.array([d["t"][0] for d in diags])
     answered = [T.to_nanoseconds(float(s)) for s in t]
-    keep = [k for k, s in enumerate(answered) if s in poses]
+    keep = [k for k, s in enumerate(answered) if s in poses and not diags[k]["holding"][0]]
+    assert len(set(answered[k] for k in keep)) == len(keep), "a stamp answered twice"
     t, x = t[keep], np.array([poses[answered[k]] for k in keep])
     x_od = x + np.array([diags[k]["e_o"] for k in keep])
     p = controller_params()
@@ -112,6 +114,7 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     off_err = np.linalg.norm(offline["x_d"][:, :2] - offline["x_o"][:, :2], axis=1)
     off_tau = offline["t"] - offline["t"][0]
     late, off_late = tau >= SETTLED, off_tau >= SETTLED
+    assert late.any(), f"no tracking answer heard after {SETTLED} s of control"
     real_max, off_max = real_err[late].max(), off_err[off_late].max()
     print(f"tracking from {SETTLED} s to {tau[-1]:.2f} s: max |e_xy| {real_max * 1e3:.2f} mm in "
           f"real time, {off_max * 1e3:.2f} mm offline; {len(t)} of "
