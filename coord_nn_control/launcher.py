@@ -2,6 +2,7 @@
 
     python -m coord_nn_control.launcher [--case CASE ...] [--out DIR] [--params FILE]
         [--duration S] [--mode lockstep|realtime] [--namespace NS] [--compose]
+        [--recorder process|composed]
     ros2 run coord_nn_control launcher ...                       # the same, installed
 
 For each case it writes ``DIR/CASE/params.yaml`` (the parameter file both nodes get), starts
@@ -9,7 +10,9 @@ the simulator and controller nodes as processes from it, records every topic of 
 ``DIR/CASE/run.mcap`` (rosbag2's MCAP layout), waits until the simulator finishes, stops the
 controller, and from the recording writes the same figures and ``summary.json`` as the offline
 runner; ``DIR/comparison.md`` and ``DIR/summary.json`` cover the cases. With ``--compose`` the
-two nodes run in one process (:mod:`coord_nn_control.composed`), from the same file.
+two nodes run in one process (:mod:`coord_nn_control.composed`), from the same file; with
+``--recorder composed`` as well the recorder is a third node of that process (nothing of the
+graph runs in the launcher's).
 
 Several systems run on one machine (one DDS domain) without cross-talk, each under a namespace
 of its own (``--namespace /pair1``): every node gets ``-r __ns:=/pair1``, which moves the
@@ -50,6 +53,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
@@ -58,7 +62,7 @@ from coord_nn_control.inputs import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Interrupt
 from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE, read_parameter_file
 from coord_nn_control.report import (METRIC_DEFINITIONS, case_line, figures_of_merit, run_status,
                                      safety_summary, write_case, write_comparison)
-from coord_nn_control.tools.recording import TopicRecorder, read_messages
+from coord_nn_control.tools.recording import TopicRecorder, first_publish_time, read_messages
 from coord_nn_control.tools.recording import summary as recording_summary
 from coord_sim.params import build_chain
 from msg_config import topics as T
@@ -97,6 +101,15 @@ def graph_topics(m: int) -> list[tuple[str, type]]:
             (T.CONTROLLER_DIAGNOSTICS, T.DIAGNOSTICS_TYPE),
             *((T.wrench_topic(i), T.WRENCH_TYPE) for i in range(1, m + 1)),
             *((T.command_topic(i), T.COMMAND_TYPE) for i in range(1, m + 1))]
+
+
+def graph_recorder(node: Node, path: Path, m: int,
+                   clock_qos: QoSProfile = T.CLOCK_QOS) -> TopicRecorder:
+    """A recorder of every topic of the graph of ``m`` arms on ``node`` into ``path``: the
+    recorder's QoS, ``clock_qos`` (best effort) for ``/clock``, the status topics' own QoS."""
+    return TopicRecorder(node, path, graph_topics(m), T.RECORDER_QOS,
+                         qos_overrides={T.CLOCK: clock_qos, T.SIMULATOR_STATUS: T.STATUS_QOS,
+                                        T.CONTROLLER_STATUS: T.STATUS_QOS})
 
 
 def case_overrides(case: str, sim: ParamSet) -> dict[str, Any]:
@@ -218,14 +231,20 @@ def _check_stop(stop: StopRequest | None) -> None:
 def run_graph(params_file: Path, out: Path, m: int, timeout: float,
               namespace: str | None = None,
               wrappers: dict[str, Sequence[str]] | None = None,
-              stop: StopRequest | None = None, compose: bool = False) -> dict[str, Any]:
+              stop: StopRequest | None = None, compose: bool = False,
+              record_inside: bool = False) -> dict[str, Any]:
     """Start both nodes from ``params_file`` (under ``namespace`` if given; node NAME through
     the command ``wrappers[NAME]`` if given, see :func:`start_node`; with ``compose`` both
     in one process, ``composed``, whose end is the simulator's), record the graph to
-    ``out/run.mcap`` until the simulator exits; returns the wall time (with start-up) and
-    the run time (from the first state), exit codes and the recording's summary. With
+    ``out/run.mcap`` until the simulator exits (with ``record_inside`` the composed process
+    records it itself, :func:`run_composed_recording`); returns the wall time (with start-up)
+    and the run time (from the first state), exit codes and the recording's summary. With
     ``stop``, a signal ends the run between two spins (Interrupted, after the nodes are
     stopped and the recording closed)."""
+    if record_inside:
+        if not compose:
+            raise ValueError("the recorder runs inside the composed process only")
+        return run_composed_recording(params_file, out, timeout, namespace, stop)
     out.mkdir(parents=True, exist_ok=True)
     context = Context()
     rclpy.init(context=context, args=["--ros-args", *enclave_arguments("recorder")],
@@ -235,9 +254,7 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
                          parameter_overrides=[Parameter("use_sim_time", value=True)])
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder_node)
-    recorder = TopicRecorder(recorder_node, out / "run.mcap", graph_topics(m), T.RECORDER_QOS,
-                             qos_overrides={T.CLOCK: T.CLOCK_QOS, T.SIMULATOR_STATUS: T.STATUS_QOS,
-                                            T.CONTROLLER_STATUS: T.STATUS_QOS})
+    recorder = graph_recorder(recorder_node, out / "run.mcap", m)
     procs, logs = {}, {}
     start = time.perf_counter()
     # the recorder hears a node's topics before the run can begin, so that it records from
@@ -297,6 +314,42 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
         raise NodeFailure(plant, codes[plant], node_failure(plant, out, codes[plant]))
     return {"wall_time_s": end - start, "run_time_s": end - (first_state or start),
             "exit_codes": codes, "recording": recording_summary(out / "run.mcap")}
+
+
+def run_composed_recording(params_file: Path, out: Path, timeout: float,
+                           namespace: str | None = None,
+                           stop: StopRequest | None = None) -> dict[str, Any]:
+    """:func:`run_graph` with the recorder a node of the composed process (``composed
+    --record out/run.mcap``): nothing of the graph runs in the launcher's process. The run
+    time counts from the first state's source timestamp in the recording."""
+    out.mkdir(parents=True, exist_ok=True)
+    recording = out / "run.mcap"
+    start_file = out / "composed.yaml"     # the simulator waits for the controller and recorder
+    start_file.write_text(yaml.safe_dump({node_section("simulator", namespace): {
+        "ros__parameters": {"start_subscribers": 2}}}))
+    start = time.perf_counter()
+    proc, log = start_node("composed", params_file, out, namespace,
+                           args=["--record", str(recording)],
+                           ros_args=["--params-file", str(start_file)])
+    try:
+        while proc.poll() is None:
+            try:
+                proc.wait(0.05)
+            except subprocess.TimeoutExpired:
+                pass
+            _check_stop(stop)
+            if time.perf_counter() - start > timeout:
+                raise TimeoutError(f"the run did not finish within {timeout} s")
+        end, end_wall = time.perf_counter(), time.time()
+    finally:
+        codes = stop_processes({"composed": proc}, [log])
+    if codes["composed"] != 0:
+        raise NodeFailure("composed", codes["composed"],
+                          node_failure("composed", out, codes["composed"]))
+    first = first_publish_time(recording, topic_name(T.JOINT_STATES, namespace))
+    run_time = end_wall - first / 1e9 if first is not None else end - start
+    return {"wall_time_s": end - start, "run_time_s": run_time, "exit_codes": codes,
+            "recording": recording_summary(recording)}
 
 
 def recorded_run(path: Path, sim: ParamSet,
@@ -481,6 +534,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--namespace", help="run the graph under this namespace (its /clock too)")
     ap.add_argument("--compose", action="store_true", help="run the simulator and the "
                     "controller in one process (coord_nn_control.composed)")
+    ap.add_argument("--recorder", choices=("process", "composed"), default="process",
+                    help="where the recorder runs: in the launcher's process (default) or, "
+                    "with --compose, as a node of the composed process")
     ap.add_argument("--timeout", type=float, default=1800.0, help="wall-clock limit per case")
     ap.add_argument("--discovery-wait", type=float, default=1.0,
                     help="seconds to look for foreign nodes on the graph's topics before "
@@ -491,6 +547,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in cases if c not in CASES]
     if unknown:
         ap.error(f"unknown case(s) {unknown}; choose from {list(CASES)}")
+    if args.recorder == "composed" and not args.compose:
+        ap.error("--recorder composed needs --compose")
     if args.discovery_wait < 0:
         ap.error(f"--discovery-wait must be >= 0, not {args.discovery_wait}")
     stop = StopRequest(raise_at_once=False)
@@ -534,7 +592,8 @@ def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
         interrupted, info = False, {}
         try:
             info = run_graph(params_file, out, len(run_sim.arm_bases) // 2, args.timeout,
-                             args.namespace, stop=stop, compose=args.compose)
+                             args.namespace, stop=stop, compose=args.compose,
+                             record_inside=args.recorder == "composed")
         except Interrupted:
             interrupted = True
         except NodeFailure as exc:

@@ -48,7 +48,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
-__all__ = ["RecordingError", "TopicRecorder", "message_definition", "message_class",
+__all__ = ["RecordingError", "TopicRecorder", "first_publish_time", "message_definition",
+           "message_class",
            "qos_profiles_yaml", "read_messages", "summary", "type_hash", "type_name"]
 
 #: rosbag2's delimiter before each dependency of a ``ros2msg`` definition (80 '=').
@@ -295,10 +296,10 @@ class TopicRecorder:
     def _callback(self, topic: str):
         def on_message(data: bytes, info: dict) -> None:
             self._write(topic, data, info)
-            self._drain()
+            self.drain()
         return on_message
 
-    def _drain(self) -> None:
+    def drain(self) -> None:
         """Record the messages waiting on every subscription, in order per topic."""
         for topic, sub in zip(self._types, self._subscriptions):
             try:
@@ -425,6 +426,14 @@ def read_messages(path: str | os.PathLike, topics: Iterable[str] | str | None = 
         except EndOfFile:
             if not isinstance(reader, NonSeekingReader):
                 raise
+
+
+def first_publish_time(path: str | os.PathLike, topic: str) -> int | None:
+    """The ``publish_time`` (ns) of the first message on ``topic`` in the file, or None."""
+    with open(path, "rb") as stream:
+        for _, _, message in make_reader(stream).iter_messages(topics=[topic]):
+            return message.publish_time
+    return None
 
 
 def summary(path: str | os.PathLike) -> dict[str, Any]:

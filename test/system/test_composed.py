@@ -1,7 +1,8 @@
 """The composed graph (coord_nn_control.composed): the launcher's ``--compose`` run under a
-namespace equals the offline sampled-data loop as the two processes do, and SIGINT ends both
-nodes of the one process in order (the controller's shutdown checkpoint written, exit status
-0)."""
+namespace equals the offline sampled-data loop as the two processes do, also with the recorder
+a node of the composed process (``--recorder composed``), whose recording holds every state
+and command published; and SIGINT ends both nodes of the one process in order (the
+controller's shutdown checkpoint written, exit status 0)."""
 import os
 import signal
 
@@ -12,7 +13,7 @@ from rclpy.node import Node
 from coord_nn_control.experiment import load_parameters
 from coord_nn_control.launcher import case_parameter_file, main, start_node, stop_process
 from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
-from coord_nn_control.tools.recording import summary
+from coord_nn_control.tools.recording import read_messages, summary
 from msg_config import topics as T
 
 from conftest import next_domain_id, offline_parity
@@ -21,16 +22,29 @@ UP_TIMEOUT = 120.0       # the controller fits its networks first, on loaded cor
 NAMESPACE = "/composed"
 
 
-@pytest.fixture(scope="module")
-def composed(tmp_path_factory):
-    out = tmp_path_factory.mktemp("composed")
+STEPS = 300             # 0.3 s of 1 ms steps: states 0..300
+
+
+def launch_composed(out, *options):
     os.environ["ROS_DOMAIN_ID"] = str(next_domain_id())
     try:
-        assert main(["--compose", "--namespace", NAMESPACE, "--case", "adaptive",
-                     "--duration", "0.3", "--out", str(out)]) == 0
+        assert main(["--compose", *options, "--namespace", NAMESPACE, "--case", "adaptive",
+                     "--duration", str(STEPS / 1000), "--out", str(out)]) == 0
     finally:
         os.environ.pop("ROS_DOMAIN_ID")
     return out / "adaptive"
+
+
+@pytest.fixture(scope="module")
+def composed(tmp_path_factory):
+    return launch_composed(tmp_path_factory.mktemp("composed"))
+
+
+@pytest.fixture(scope="module")
+def composed_recording(tmp_path_factory):
+    """The same run with the recorder inside the composed process."""
+    return launch_composed(tmp_path_factory.mktemp("composed_recording"), "--recorder",
+                           "composed")
 
 
 def test_composed_run_records_every_state_and_answer(composed):
@@ -74,3 +88,30 @@ def test_sigint_ends_both_composed_nodes(graph, monkeypatch, tmp_path):
     assert code == 0, text
     assert "Traceback" not in text and "FATAL" not in text
     assert weights.stat().st_mtime_ns > before          # the controller's shutdown checkpoint
+
+
+def test_recorder_inside_the_composed_process_records_what_was_published(composed_recording):
+    stamps: dict[str, list[int]] = {}
+    commands = {f"{NAMESPACE}/arm{i}/effort_controller/commands": [] for i in (1, 2)}
+    answered = []
+    for topic, _, msg in read_messages(composed_recording / "run.mcap"):   # mcap_ros2
+        if topic in commands:
+            commands[topic].append(list(msg.data))
+        elif topic == f"{NAMESPACE}/controller/diagnostics":
+            t = next(d.stride for d in msg.layout.dim if d.label == "t")
+            answered.append(T.to_nanoseconds(msg.data[t]))
+        elif hasattr(msg, "header"):
+            stamps.setdefault(topic, []).append(T.time_nanoseconds(msg.header.stamp))
+    published = [k * 1_000_000 for k in range(STEPS + 1)]
+    for topic in ("joint_states", "object/pose", "object/twist", "arm1/wrench", "arm2/wrench"):
+        assert stamps[f"{NAMESPACE}/{topic}"] == published, topic
+    assert answered == published                     # each state answered once, in order
+    for topic, taus in commands.items():
+        assert len(taus) == STEPS + 1 and all(len(tau) == 3 for tau in taus), topic
+    log = (composed_recording / "composed.log").read_text()
+    assert "Traceback" not in log and not (composed_recording / "simulator.log").exists()
+
+
+def test_recorded_inside_equals_the_offline_sampled_loop(composed_recording):
+    offline_parity(composed_recording / "params.yaml", composed_recording / "run.mcap",
+                   NAMESPACE)
