@@ -34,10 +34,12 @@ TARGETS = (
     ("graph_lockstep.composed.real_time_factor", ">=", 3.0, "lock-step, composed: RTF >= 3"),
     *((f"graph_realtime.{v}.r1000.latency_p99_ms", "<", 1.0,
        f"real time 1 kHz, {what}: latency p99 < 1 ms") for v, what in
-      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"))),
+      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"),
+       ("composed_recorder_inside", "composed, recorder inside"))),
     *((f"graph_realtime.{v}.r1000.miss_percent", "<", 0.1,
        f"real time 1 kHz, {what}: < 0.1 % misses") for v, what in
-      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"))),
+      (("composed", "composed"), ("composed_recorded", "composed, recorder apart"),
+       ("composed_recorder_inside", "composed, recorder inside"))),
     ("graph_realtime.r500.miss_percent", "<", 1.0, "real time 500 Hz, two processes: < 1 % "
      "misses"),
     ("graph_realtime.r500.latency_p99_ms", "<", 2.0, "real time 500 Hz, two processes: "

@@ -1,9 +1,10 @@
 """ROS graph in real time: the simulator (``mode: realtime``, ``rate`` R, ``time_step`` 1/R) and
 the controller (the ``adaptive`` case) started like the launcher starts them (one parameter
 file, ``use_sim_time``) for 30 s (3 s with ``--quick``): composed in one process at R = 1000 Hz
-without and with a recorder of every topic in this process, and as two processes at R = 1000
-and 500 Hz (:data:`VARIANTS`), observed by a probe node in this process that adds nothing to
-the nodes.
+without a recorder, with a recorder of every topic in this process and with the composed
+process's own recorder node (``composed --record``), and as two processes at R = 1000 and
+500 Hz (:data:`VARIANTS`), observed by a probe node in this process that adds nothing to the
+nodes.
 
 The real-time simulator runs from its start, and DDS discovery can take a second or more
 before the controller's first answer; against the Section 5 sinusoid, whose reference is then
@@ -82,10 +83,11 @@ def rss_mb(pid: int) -> float:
 
 
 def run_once(rate: float, duration: float, out: Path, compose: bool = False,
-             record: bool = False) -> dict:
+             record: bool = False, record_inside: bool = False) -> dict:
     """One real-time run (``compose``: both nodes in one process; ``record``: a
     :class:`~coord_nn_control.tools.recording.TopicRecorder` of every topic in this process
-    besides the probe); returns the raw timestamps and the per-run figures."""
+    besides the probe; ``record_inside``: the composed process's own recorder node,
+    ``composed --record``); returns the raw timestamps and the per-run figures."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -151,7 +153,8 @@ def run_once(rate: float, duration: float, out: Path, compose: bool = False,
                 raise TimeoutError(f"timed out waiting for {what}")
 
     def launch(name):
-        procs[name], logs[name] = start_node(name, params, out)
+        args = ["--record", str(out / "inside.mcap")] if record_inside else []
+        procs[name], logs[name] = start_node(name, params, out, args=args)
 
     plant = "composed" if compose else "simulator"
     try:
@@ -251,11 +254,14 @@ FIGURES = (("sim_rate", "simulator steps per second", "1/s"),
            ("miss_percent", "  deadline misses (later than 1 period, or unanswered)", "%"))
 
 
-#: (figure prefix, rate, run_once options, what runs): the composed graph at 1 kHz without and
-#: with a recorder (in the benchmark's process), the two processes at 1 kHz and 500 Hz.
+#: (figure prefix, rate, run_once options, what runs): the composed graph at 1 kHz without a
+#: recorder, with one in the benchmark's process and with one as a node of the composed
+#: process; the two processes at 1 kHz and 500 Hz.
 VARIANTS = (("composed.r1000", 1000.0, {"compose": True}, "composed process"),
             ("composed_recorded.r1000", 1000.0, {"compose": True, "record": True},
              "composed process, recorder in the benchmark's process"),
+            ("composed_recorder_inside.r1000", 1000.0, {"compose": True, "record_inside": True},
+             "composed process with its own recorder node"),
             ("r1000", 1000.0, {}, "separate processes for simulator and controller"),
             ("r500", 500.0, {}, "separate processes for simulator and controller"))
 

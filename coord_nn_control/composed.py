@@ -66,12 +66,17 @@ class RecorderNode(Node):
     ``path`` (``recorder``, a :class:`~coord_nn_control.tools.recording.TopicRecorder`),
     closed when the node is destroyed.
 
-    Its subscriptions are hidden from the executor (``subscriptions`` is empty), so no
-    message costs a callback: a steady timer takes what waits on them every ``period`` s
-    (:meth:`~coord_nn_control.tools.recording.TopicRecorder.drain`). Their queues hold 100
-    messages per topic (``/clock`` too), 100 steps of the graph."""
+    The recorder's subscriptions are hidden from the executor (left out of
+    ``subscriptions``), so no message costs a callback: a steady timer takes what waits on
+    them every ``period`` s (:meth:`~coord_nn_control.tools.recording.TopicRecorder.drain`).
+    Their queues hold 100 messages per topic (``/clock`` too), 100 steps of the graph. The
+    node's own clock (simulation time, from its time source's ``/clock`` subscription) gives
+    each message its ``log_time`` when it is taken, up to ``period`` after it arrived."""
 
-    subscriptions = property(lambda self: iter(()))
+    @property
+    def subscriptions(self):
+        hidden = getattr(getattr(self, "recorder", None), "subscriptions", ())
+        yield from (sub for sub in super().subscriptions if sub not in hidden)
 
     def __init__(self, path: Path, m: int, period: float = DRAIN_PERIOD,
                  node_name: str = "recorder"):

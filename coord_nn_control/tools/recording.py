@@ -282,6 +282,11 @@ class TopicRecorder:
             raise
 
     @property
+    def subscriptions(self) -> tuple:
+        """The recorder's subscriptions, one per topic."""
+        return tuple(self._subscriptions)
+
+    @property
     def topics(self) -> dict[str, str]:
         """Recorded topic (fully qualified) -> type name ``pkg/msg/Type``."""
         return {topic: type_name(t) for topic, t in self._types.items()}

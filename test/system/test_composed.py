@@ -94,7 +94,9 @@ def test_recorder_inside_the_composed_process_records_what_was_published(compose
     stamps: dict[str, list[int]] = {}
     commands = {f"{NAMESPACE}/arm{i}/effort_controller/commands": [] for i in (1, 2)}
     answered = []
-    for topic, _, msg in read_messages(composed_recording / "run.mcap"):   # mcap_ros2
+    log_times = []
+    for topic, log_time, msg in read_messages(composed_recording / "run.mcap"):   # mcap_ros2
+        log_times.append(log_time)
         if topic in commands:
             commands[topic].append(list(msg.data))
         elif topic == f"{NAMESPACE}/controller/diagnostics":
@@ -106,6 +108,7 @@ def test_recorder_inside_the_composed_process_records_what_was_published(compose
     for topic in ("joint_states", "object/pose", "object/twist", "arm1/wrench", "arm2/wrench"):
         assert stamps[f"{NAMESPACE}/{topic}"] == published, topic
     assert answered == published                     # each state answered once, in order
+    assert 0 <= min(log_times) and max(log_times) == published[-1]   # simulation time
     for topic, taus in commands.items():
         assert len(taus) == STEPS + 1 and all(len(tau) == 3 for tau in taus), topic
     log = (composed_recording / "composed.log").read_text()
