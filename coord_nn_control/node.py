@@ -12,6 +12,7 @@ from __future__ import annotations
 import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
 
 import sys
+import time
 
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -153,7 +154,8 @@ class ControllerNode(ConfiguredNode):
                 self._status.report(r.event, r.text, r.level, r.throttle, **r.fields)
 
     def _now(self) -> int:
-        return self._steady.now().nanoseconds
+        """The steady clock's time (ns): CLOCK_MONOTONIC, as rcl's steady clock reads it."""
+        return time.monotonic_ns()
 
     # --- input ------------------------------------------------------------------------------
     def _warn_drop(self, reason: str, text: str) -> None:
@@ -188,9 +190,10 @@ class ControllerNode(ConfiguredNode):
 
     def _on(self, key, msg) -> None:
         # the node clock: under use_sim_time the simulation's (0 before the first /clock)
-        self.session.offer(key, T.time_nanoseconds(msg.header.stamp),
-                           self.get_clock().now().nanoseconds, lambda: self._convert(key, msg),
-                           self.get_parameter("use_sim_time").value, self._now(), self._matched)
+        clock = self.get_clock()
+        self.session.offer(key, T.time_nanoseconds(msg.header.stamp), clock.now().nanoseconds,
+                           lambda: self._convert(key, msg), clock.ros_time_is_active,
+                           self._now(), self._matched)
 
     def _matched(self) -> bool:
         """Every command publisher matched, and every publisher to each subscriber the graph

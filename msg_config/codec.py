@@ -218,6 +218,42 @@ def _vector(values: np.ndarray) -> SimpleNamespace:
     return SimpleNamespace(x=x, y=y, z=z)
 
 
+# --- the decoders' fast path ----------------------------------------------------------------
+# A stream of one topic repeats one layout: the same length and the same bytes but for the
+# stamp and the numbers. Each decoder remembers the layout of the last buffer it read in full
+# (_LAYOUTS[kind]: length, the checked byte ranges and their bytes, and what the full read
+# found there) and reads a buffer that matches it at its offsets only; anything else is read
+# in full, and checked.
+_LAYOUTS: dict[str, tuple] = {}
+_D3, _D4, _D6 = struct.Struct("<3d"), struct.Struct("<4d"), struct.Struct("<6d")
+
+
+def _layout(kind: str, data, ranges: tuple[tuple[int, int], ...], found) -> None:
+    _LAYOUTS[kind] = (len(data), tuple((a, b, bytes(data[a:b])) for a, b in ranges), found)
+
+
+def _known(kind: str, data):
+    """What the full read of this layout found, if ``data`` has the layout; else None."""
+    hit = _LAYOUTS.get(kind)
+    if hit is None or len(data) != hit[0]:
+        return None
+    for a, b, raw in hit[1]:
+        if data[a:b] != raw:
+            return None
+    return hit[2]
+
+
+def _stamp(data) -> SimpleNamespace:
+    sec, nanosec = _TIME.unpack_from(data, 4)
+    return SimpleNamespace(sec=sec, nanosec=nanosec)
+
+
+def _stamped_layout(kind: str, data, header: SimpleNamespace, end: int) -> None:
+    """Remember a stamped message whose numbers follow its header from ``end`` on."""
+    frame_end = 16 + _U32.unpack_from(data, 12)[0]
+    _layout(kind, data, ((0, 4), (12, frame_end)), (header.frame_id, end))
+
+
 def clock(data: bytes) -> SimpleNamespace:
     """rosgraph_msgs/Clock: ``clock.sec``, ``clock.nanosec``."""
     r = _Reader(data, "clock")
@@ -228,51 +264,93 @@ def clock(data: bytes) -> SimpleNamespace:
 
 def pose(data: bytes) -> SimpleNamespace:
     """geometry_msgs/PoseStamped: ``header``, ``pose.position``, ``pose.orientation``."""
+    if (known := _known("pose", data)) is not None:
+        frame, at = known
+        x, y, z = _D3.unpack_from(data, at)
+        qx, qy, qz, qw = _D4.unpack_from(data, at + 24)
+        return SimpleNamespace(
+            header=SimpleNamespace(stamp=_stamp(data), frame_id=frame),
+            pose=SimpleNamespace(position=SimpleNamespace(x=x, y=y, z=z),
+                                 orientation=SimpleNamespace(x=qx, y=qy, z=qz, w=qw)))
     r = _Reader(data, "pose")
     header = r.header()
     position = _vector(r.doubles(3))
+    at = r.at - 24
     x, y, z, w = r.doubles(4).tolist()
     r.end()
+    _stamped_layout("pose", data, header, at)
     return SimpleNamespace(header=header, pose=SimpleNamespace(
         position=position, orientation=SimpleNamespace(x=x, y=y, z=z, w=w)))
 
 
+def _two_vectors(kind: str, data, first: str, second: str, body: str) -> SimpleNamespace:
+    if (known := _known(kind, data)) is not None:
+        frame, at = known
+        a, b, c, d, e, f = _D6.unpack_from(data, at)
+        return SimpleNamespace(header=SimpleNamespace(stamp=_stamp(data), frame_id=frame),
+                               **{body: SimpleNamespace(**{
+                                   first: SimpleNamespace(x=a, y=b, z=c),
+                                   second: SimpleNamespace(x=d, y=e, z=f)})})
+    r = _Reader(data, kind)
+    header = r.header()
+    u = r.doubles(3)
+    at = r.at - 24
+    v = r.doubles(3)
+    r.end()
+    _stamped_layout(kind, data, header, at)
+    return SimpleNamespace(header=header, **{body: SimpleNamespace(
+        **{first: _vector(u), second: _vector(v)})})
+
+
 def twist(data: bytes) -> SimpleNamespace:
     """geometry_msgs/TwistStamped: ``header``, ``twist.linear``, ``twist.angular``."""
-    r = _Reader(data, "twist")
-    header = r.header()
-    linear, angular = _vector(r.doubles(3)), _vector(r.doubles(3))
-    r.end()
-    return SimpleNamespace(header=header, twist=SimpleNamespace(linear=linear, angular=angular))
+    return _two_vectors("twist", data, "linear", "angular", "twist")
 
 
 def wrench(data: bytes) -> SimpleNamespace:
     """geometry_msgs/WrenchStamped: ``header``, ``wrench.force``, ``wrench.torque``."""
-    r = _Reader(data, "wrench")
-    header = r.header()
-    force, torque = _vector(r.doubles(3)), _vector(r.doubles(3))
-    r.end()
-    return SimpleNamespace(header=header, wrench=SimpleNamespace(force=force, torque=torque))
+    return _two_vectors("wrench", data, "force", "torque", "wrench")
+
+
+def _doubles_at(data, count: int, at: int) -> np.ndarray:
+    return np.frombuffer(data, "<f8", count, at) if count else np.empty(0)
 
 
 def joint_state(data: bytes) -> SimpleNamespace:
     """sensor_msgs/JointState: ``header``, ``name`` (list), ``position``, ``velocity``,
     ``effort`` (float arrays, read-only views of ``data``)."""
+    if (known := _known("joint_states", data)) is not None:
+        frame, names, (p, v, e) = known
+        return SimpleNamespace(header=SimpleNamespace(stamp=_stamp(data), frame_id=frame),
+                               name=list(names), position=_doubles_at(data, *p),
+                               velocity=_doubles_at(data, *v), effort=_doubles_at(data, *e))
     r = _Reader(data, "joint_states")
     header = r.header()
     count = r.u32()
     if 5 * count > len(r.data):
         raise MessageError(f"joint_states: {count} names in {len(r.data)} bytes")
     names = [r.string() for _ in range(count)]
-    out = SimpleNamespace(header=header, name=names, position=r.sequence(),
-                          velocity=r.sequence(), effort=r.sequence())
+    ranges, blocks, arrays = [(0, 4), (12, r.at)], [], []
+    for _ in range(3):
+        count_at = r.at + (-(r.at - 4) % 4)
+        arrays.append(r.sequence())
+        ranges.append((count_at, count_at + 4))
+        blocks.append((arrays[-1].size, r.at - 8 * arrays[-1].size))
     r.end()
+    out = SimpleNamespace(header=header, name=names, position=arrays[0], velocity=arrays[1],
+                          effort=arrays[2])
+    _layout("joint_states", data, tuple(ranges), (header.frame_id, tuple(names), tuple(blocks)))
     return out
 
 
 def multi_array(data: bytes) -> SimpleNamespace:
     """std_msgs/Float64MultiArray: ``layout.dim`` (label, size, stride each),
-    ``layout.data_offset``, ``data`` (a read-only float array)."""
+    ``layout.data_offset``, ``data`` (a read-only float array). Buffers of a layout read
+    before share its ``layout.dim`` entries."""
+    if (known := _known("float64 array", data)) is not None:
+        dims, offset, (count, at) = known
+        return SimpleNamespace(layout=SimpleNamespace(dim=list(dims), data_offset=offset),
+                               data=_doubles_at(data, count, at))
     r = _Reader(data, "float64 array")
     count = r.u32()
     if 12 * count > len(r.data):
@@ -280,6 +358,10 @@ def multi_array(data: bytes) -> SimpleNamespace:
     dims = [SimpleNamespace(label=r.string(), size=r.u32(), stride=r.u32())
             for _ in range(count)]
     layout = SimpleNamespace(dim=dims, data_offset=r.u32())
-    out = SimpleNamespace(layout=layout, data=r.sequence())
+    values = r.sequence()
+    out = SimpleNamespace(layout=layout, data=values)
     r.end()
+    at = r.at - 8 * values.size
+    _layout("float64 array", data, ((0, at if values.size else r.at),),
+            (tuple(dims), layout.data_offset, (values.size, at)))
     return out

@@ -145,3 +145,50 @@ def test_malformed_buffers_are_rejected():
                       .replace(b"\x7f\x00", b"\xff\x00"))
     with pytest.raises(T.MessageError):
         C.pose_template("world").fill(0, [1.0, 2.0], [0.0, 0.0, 0.0, 1.0])
+
+
+def as_tree(view):
+    """A decoded view as plain data (arrays as lists), to compare two views."""
+    if isinstance(view, np.ndarray):
+        return [repr(v) for v in view.tolist()]
+    if isinstance(view, list):
+        return [as_tree(v) for v in view]
+    if hasattr(view, "__dict__"):
+        return {k: as_tree(v) for k, v in vars(view).items()}
+    return repr(view)
+
+
+@pytest.mark.parametrize("v", VALUES, ids=["plain", "nonfinite"])
+def test_a_known_layout_reads_as_a_full_read(v):
+    """The second buffer of a layout is read at the offsets the first one's full read found:
+    the same view as a full read; a buffer of the same length that differs elsewhere is read
+    in full (and a malformed one rejected)."""
+    layout = T.diagnostics_layout(M, N)
+    size = sum(d.size for d in layout.dim)
+    cases = [(C.pose, lambda k: C.pose_template("world").fill(k, v[:3] + k, v[2:6])),
+             (C.twist, lambda k: C.twist_template("world").fill(k, v[:3] + k, v[3:])),
+             (C.wrench, lambda k: C.wrench_template("w").fill(k, v[:3], v[3:] - k)),
+             (C.joint_state, lambda k: C.joint_state_template(FLAT).fill(k, v + k, -v, v)),
+             (C.joint_state, lambda k: C.joint_state_template([]).fill(k, [], [], [])),
+             (C.multi_array, lambda k: C.multi_array_template([], 3).fill(None, v[:3] + k)),
+             (C.multi_array, lambda k: C.multi_array_template(
+                 [(d.label, d.size, d.stride) for d in layout.dim], size).fill(
+                 None, np.resize(v, size) + k))]
+    for decode, make in cases:
+        decode(make(1))                                   # the full read: layout known
+        fast = decode(make(2_000_000_123))
+        C._LAYOUTS.clear()
+        assert as_tree(fast) == as_tree(decode(make(2_000_000_123)))
+    C.joint_state(C.joint_state_template(FLAT).fill(0, v, v, v))
+    other = C.joint_state_template(FLAT[::-1]).fill(5, v, v, v)   # same length, other names
+    assert C.joint_state(other).name == FLAT[::-1]
+    template = C.joint_state_template(FLAT[::-1])
+    bad = bytearray(template.fill(5, v, v, v))
+    at = template.blocks[2][0]                            # the effort values
+    count_at = at - 4 if bad[at - 4:at] == (6).to_bytes(4, "little") else at - 8
+    bad[count_at] = 7                                     # the effort count: 7, not 6
+    with pytest.raises(T.MessageError):
+        C.joint_state(bytes(bad))
+    C.pose(C.pose_template("world").fill(0, v[:3], v[2:6]))
+    with pytest.raises(T.MessageError):
+        C.pose(C.pose_template("world").fill(0, v[:3], v[2:6])[:-8] + bytes(8)[:4])
