@@ -26,16 +26,18 @@ class ActuatorLimits:
 
     def __init__(self, torque_limit: np.ndarray, rate_limit: np.ndarray, dt: float):
         self.torque_limit, self.step = torque_limit, rate_limit * dt
+        self._lowest = -torque_limit
         self.limited = 0
         self._previous: np.ndarray | None = None
 
     def apply(self, tau: np.ndarray) -> tuple[np.ndarray, int]:
         """The torque to apply (clipped to the previous one +- step, then to +-limit) and how
         many of its elements were changed."""
-        out = tau
+        out = tau        # np.minimum(np.maximum(...)) is np.clip without its wrapper's cost
         if self._previous is not None:
-            out = np.clip(out, self._previous - self.step, self._previous + self.step)
-        out = np.clip(out, -self.torque_limit, self.torque_limit)
+            out = np.minimum(np.maximum(out, self._previous - self.step),
+                             self._previous + self.step)
+        out = np.minimum(np.maximum(out, self._lowest), self.torque_limit)
         changed = int(np.count_nonzero(out != tau))
         self.limited += changed
         self._previous = out
