@@ -4,7 +4,8 @@ nodes per network, and beside it in the same run the per-element ``ReferenceCont
 the same sizes, with the ratio. Inputs: the measurements of the first 200 steps of the
 sampled Section 5 loop, cycled. All controllers are built first; then their timed batches
 are interleaved (round r: batch r of every controller), so a slow spell of the machine hits
-every size and both implementations alike.
+every size and both implementations alike. Beside the median, the fastest batch: on a shared
+machine the median follows the other processes' load, the fastest batch much less.
 """
 from __future__ import annotations
 
@@ -75,6 +76,9 @@ def run(quick: bool) -> list[Figure]:
         slow = figure(f"{NAME}.reference.n{nodes}",
                       f"ReferenceController.step, {nodes_text} nodes (D/C/G), 2 arms", "us",
                       r["reference"], 1e6, **info)
-        out += [fast, slow, ratio(f"{NAME}.speedup.n{nodes}",
-                                  f"reference / vectorised at {nodes_text} nodes", slow, fast)]
+        best = figure(f"{NAME}.vectorised_best.n{nodes}", "  its fastest batch (what the "
+                      "machine gives when nothing else runs)", "us", [min(r["fast"])], 1e6)
+        out += [fast, best, slow, ratio(f"{NAME}.speedup.n{nodes}",
+                                        f"reference / vectorised at {nodes_text} nodes", slow,
+                                        fast)]
     return out

@@ -1,15 +1,25 @@
 """Where the time goes: pyinstrument profiles of the controller step, the plant step and the
-lock-step ROS graph (simulator and controller processes).
+lock-step ROS graph (simulator and controller processes), and a cProfile of the composed
+graph's callbacks.
 
-    python -m benchmarks.profile [--only controller plant graph] [--out results/profiles]
-        [--seconds S] [--duration D]
+    python -m benchmarks.profile [--only controller plant graph composed]
+        [--out results/profiles] [--seconds S] [--duration D]
 
-Needs ``pyinstrument`` (``.venv/bin/python -m pip install pyinstrument``; it is not a
-dependency of the package). ``controller``: ``AdaptiveController.step`` at 200 nodes per
+``composed`` needs no extra package: the composed process (:mod:`coord_nn_control.composed`)
+runs in this process in lock-step for D simulated seconds (default 3) under ``cProfile``,
+enabled only while its executor runs callbacks (start-up and the weight fit left out), with
+the controller holding the object at its start pose as in the real-time benchmarks; it prints
+the functions with the most inclusive and self time in microseconds per step (cProfile adds
+its own cost to every Python call, so Python-heavy parts read several times too large; the
+C calls, e.g. rmw's ``publish_raw``, less so).
+
+The other targets need ``pyinstrument`` (``.venv/bin/python -m pip install pyinstrument``;
+it is not a dependency of the package). ``controller``: ``AdaptiveController.step`` at 200 nodes per
 network over the recorded Section 5 measurements for S seconds (default 5); ``plant``:
 ``zoh_step`` likewise; ``graph``: the launcher's lock-step ``adaptive`` case of D simulated
 seconds (default 5) with both node processes run under ``python -m pyinstrument``, analysed
-inside their executor loops (``spin_once`` / ``spin``), so start-up is left out. pyinstrument
+inside their executor loops (``spin_once`` / ``spin`` /
+``spin_until_future_complete``), so start-up is left out. pyinstrument
 samples wall-clock stacks, so time a node spends waiting in ``rcl_wait`` shows as such.
 
 For every target it prints, and writes to ``OUT/TARGET.txt`` and ``OUT/profiles.json``, the
@@ -26,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = ("controller", "plant", "graph")
+TARGETS = ("controller", "plant", "graph", "composed")
 
 
 def _key(frame) -> str:
@@ -165,10 +175,80 @@ def analyse_graph(out: Path, what: str) -> dict[str, dict]:
     results = {}
     for name in ("simulator", "controller"):
         root = Session.load(str(out / f"graph_{name}.pyisession")).root_frame()
-        s = summarise(focus_frames(root, ("spin", "spin_once")))
+        s = summarise(focus_frames(root, ("spin", "spin_once", "spin_until_future_complete")))
         s["note"] = f"{name} process, lock-step, {what}; inside its executor loop"
         results[f"graph_{name}"] = s
     return results
+
+
+def composed(duration: float, out: Path) -> dict:
+    """cProfile of the composed lock-step graph's callbacks, per step (see the module)."""
+    import cProfile
+    import pstats
+
+    import yaml
+
+    import msg_config.node_main as node_main
+    from benchmarks import ros_environment
+    from benchmarks.graph_realtime import parameter_file
+    from coord_nn_control import composed as composed_main
+    ros_environment()
+    params = parameter_file(out, 1000.0, duration)
+    data = yaml.safe_load(params.read_text())
+    data["simulator"]["ros__parameters"]["mode"] = "lockstep"
+    params.write_text(yaml.safe_dump(data, sort_keys=False))
+    profiler = cProfile.Profile()
+    real = node_main.EventsExecutor
+
+    class Profiled:
+        """The executor with the profiler on while it spins."""
+
+        def __init__(self, *args, **kwargs):
+            self._executor = real(*args, **kwargs)
+
+        def __getattr__(self, name):
+            attr = getattr(self._executor, name)
+            if not name.startswith("spin"):
+                return attr
+
+            def spin(*args, **kwargs):
+                profiler.enable()
+                try:
+                    return attr(*args, **kwargs)
+                finally:
+                    profiler.disable()
+            return spin
+
+    node_main.EventsExecutor = Profiled
+    try:
+        code = composed_main.main(["--ros-args", "--params-file", str(params)])
+    finally:
+        node_main.EventsExecutor = real
+    if code != 0:
+        raise RuntimeError(f"the composed graph exited with {code}")
+    steps = round(duration * 1000)
+    stats = pstats.Stats(profiler).stats
+    rows = [(f"{name} ({Path(file).name}:{line})", tt, ct, nc)
+            for (file, line, name), (_, nc, tt, ct, _) in stats.items()]
+    total = max(ct for _, _, ct, _ in rows)
+
+    def ranked(index: int, top: int = 30):
+        return [{"function": k, "us_per_step": 1e6 * r[index] / steps,
+                 "calls_per_step": r[3] / steps, "percent": 100.0 * r[index] / total}
+                for k, *r in sorted(((r[0], r[1], r[2], r[3]) for r in rows),
+                                    key=lambda r: -r[index])[:top]]
+    return {"profiled_s": total, "steps": steps, "us_per_step": 1e6 * total / steps,
+            "self": ranked(1), "inclusive": ranked(2),
+            "note": f"composed lock-step, {steps} steps, cProfile inside the executor"}
+
+
+def render_composed(s: dict) -> str:
+    lines = [f"== composed: {s['us_per_step']:.0f} us per step under cProfile ({s['note']})"]
+    for kind in ("inclusive", "self"):
+        lines.append(f"  top {kind} time, us per step (calls per step):")
+        lines += [f"    {r['us_per_step']:8.1f} ({r['calls_per_step']:5.2f})  {r['function']}"
+                  for r in s[kind]]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -177,14 +257,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="+", choices=TARGETS, default=list(TARGETS))
     ap.add_argument("--out", type=Path, default=Path("results/profiles"))
     ap.add_argument("--seconds", type=float, default=5.0, help="core loops: profiled seconds")
-    ap.add_argument("--duration", type=float, default=5.0, help="graph: simulated seconds")
+    ap.add_argument("--duration", type=float, help="graph, composed: simulated seconds "
+                    "(default 5 and 3)")
     ap.add_argument("--load", action="store_true",
                     help="graph: analyse the sessions of an earlier run in --out")
     args = ap.parse_args(argv)
-    try:
-        import pyinstrument  # noqa: F401
-    except ImportError:
-        ap.error("needs pyinstrument: .venv/bin/python -m pip install pyinstrument")
+    if set(args.only) - {"composed"}:
+        try:
+            import pyinstrument  # noqa: F401
+        except ImportError:
+            ap.error("needs pyinstrument: .venv/bin/python -m pip install pyinstrument")
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     if "controller" in args.only:
@@ -192,9 +274,12 @@ def main(argv: list[str] | None = None) -> int:
     if "plant" in args.only:
         results["plant"] = plant(args.seconds)
     if "graph" in args.only:
-        results.update(graph(args.duration, args.out.resolve(), args.load))
+        results.update(graph(args.duration or 5.0, args.out.resolve(), args.load))
+    if "composed" in args.only:
+        with tempfile.TemporaryDirectory(prefix="profile_composed_") as tmp:
+            results["composed"] = composed(args.duration or 3.0, Path(tmp))
     for name, s in results.items():
-        text = render(name, s)
+        text = render_composed(s) if name == "composed" else render(name, s)
         print(text + "\n")
         (args.out / f"{name}.txt").write_text(text + "\n")
     path = args.out / "profiles.json"
