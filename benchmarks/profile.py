@@ -233,10 +233,9 @@ def composed(duration: float, out: Path) -> dict:
     total = max(ct for _, _, ct, _ in rows)
 
     def ranked(index: int, top: int = 30):
-        return [{"function": k, "us_per_step": 1e6 * r[index] / steps,
-                 "calls_per_step": r[3] / steps, "percent": 100.0 * r[index] / total}
-                for k, *r in sorted(((r[0], r[1], r[2], r[3]) for r in rows),
-                                    key=lambda r: -r[index])[:top]]
+        return [{"function": row[0], "us_per_step": 1e6 * row[index] / steps,
+                 "calls_per_step": row[3] / steps, "percent": 100.0 * row[index] / total}
+                for row in sorted(rows, key=lambda row: -row[index])[:top]]
     return {"profiled_s": total, "steps": steps, "us_per_step": 1e6 * total / steps,
             "self": ranked(1), "inclusive": ranked(2),
             "note": f"composed lock-step, {steps} steps, cProfile inside the executor"}

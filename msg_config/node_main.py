@@ -4,11 +4,12 @@ base class of the nodes that configure themselves from parameters.
 The nodes spin on rclpy's ``EventsExecutor`` (``rclpy.experimental``): it dispatches each
 callback from the middleware's events instead of rebuilding a wait set in Python per
 ``spin_once``, which costs several times more per callback (docs/benchmarks.md, Graph;
-``python -m benchmarks --only rclpy_overhead``). It runs in slices of :data:`SLICE` s
-(``spin_until_future_complete`` on a future that never completes: every callback due in the
-slice without a return to Python between them), and between slices the loop sees a node
-``done`` or a signal; its ``spin`` would not return on SIGINT. rclpy 7.1's EventsExecutor
-raises ``SystemError`` for subscription callbacks that take the message info (``callback(msg,
+``python -m benchmarks --only rclpy_overhead``). It is used through ``spin_once`` only,
+which returns on SIGINT (its ``spin`` does not), so that the loop sees a node ``done`` right
+after the callback that ended its run (a longer slice of callbacks,
+``spin_until_future_complete``, would go on serving it, e.g. the simulator ignoring the
+answers to its last state with a warning each). rclpy 7.1's EventsExecutor raises
+``SystemError`` for subscription callbacks that take the message info (``callback(msg,
 info)``); the nodes' callbacks take the message only.
 """
 from __future__ import annotations
@@ -23,14 +24,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 
 from msg_config.network import NetworkError, describe_network, prepare_network
 from msg_config.schema import ParameterError
-
-
-#: Seconds of one slice of the executor's loop: the longest a done node or a signal waits.
-SLICE = 0.1
 
 
 class ConfiguredNode(Node):
@@ -112,10 +108,10 @@ def run_nodes(label: str, makers: Sequence[Callable[[], Node]], args: list[str] 
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
-        never = Future()
-        while rclpy.ok() and not requests and not any(getattr(n, "done", False)
-                                                      for n in nodes):
-            executor.spin_until_future_complete(never, timeout_sec=SLICE)
+        watched = [n for n in nodes if hasattr(n, "done")]
+        spin_once, ok = executor.spin_once, executor.context.ok
+        while not requests and ok() and not any(n.done for n in watched):
+            spin_once(0.1)
         return finish(nodes, spin)
     except ParameterError as exc:
         print(f"{label}: invalid parameters: {exc}", file=sys.stderr)
