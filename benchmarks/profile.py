@@ -199,6 +199,7 @@ def composed(duration: float, out: Path) -> dict:
     params.write_text(yaml.safe_dump(data, sort_keys=False))
     profiler = cProfile.Profile()
     real = node_main.EventsExecutor
+    spun = [0.0]
 
     class Profiled:
         """The executor with the profiler on while it spins."""
@@ -212,11 +213,13 @@ def composed(duration: float, out: Path) -> dict:
                 return attr
 
             def spin(*args, **kwargs):
+                start = time.perf_counter()
                 profiler.enable()
                 try:
                     return attr(*args, **kwargs)
                 finally:
                     profiler.disable()
+                    spun[0] += time.perf_counter() - start
             return spin
 
     node_main.EventsExecutor = Profiled
@@ -230,7 +233,7 @@ def composed(duration: float, out: Path) -> dict:
     stats = pstats.Stats(profiler).stats
     rows = [(f"{name} ({Path(file).name}:{line})", tt, ct, nc)
             for (file, line, name), (_, nc, tt, ct, _) in stats.items()]
-    total = max(ct for _, _, ct, _ in rows)
+    total = spun[0]                      # wall time in the executor, under the profiler
 
     def ranked(index: int, top: int = 30):
         return [{"function": row[0], "us_per_step": 1e6 * row[index] / steps,
@@ -242,7 +245,8 @@ def composed(duration: float, out: Path) -> dict:
 
 
 def render_composed(s: dict) -> str:
-    lines = [f"== composed: {s['us_per_step']:.0f} us per step under cProfile ({s['note']})"]
+    lines = [f"== composed: {s['us_per_step']:.0f} us per step in the executor under cProfile "
+             f"({s['note']})"]
     for kind in ("inclusive", "self"):
         lines.append(f"  top {kind} time, us per step (calls per step):")
         lines += [f"    {r['us_per_step']:8.1f} ({r['calls_per_step']:5.2f})  {r['function']}"
