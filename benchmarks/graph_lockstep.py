@@ -1,7 +1,9 @@
 """ROS graph in lock-step: the Section 5 ``adaptive`` case through the launcher
 (``coord_nn_control.launcher.main --case adaptive --duration T --out TMP``: simulator and
-controller as processes, the launcher's recorder in this one; with ``--compose`` both nodes
-in one process), 10 s simulated (1 s with ``--quick``), the two variants interleaved. Figures
+controller as processes, the launcher's recorder in this one; composed: ``--compose
+--recorder composed``, both nodes and the recorder in one process, since a recorder in
+another process can fall behind the composed graph on a loaded machine and lose messages),
+10 s simulated (1 s with ``--quick``), the two variants interleaved. Figures
 from its ``summary.json``: ``steps_per_second`` and ``real_time_factor`` (from the first state
 to the simulator's exit), and the wall time with start-up.
 """
@@ -23,7 +25,7 @@ def run(quick: bool) -> list[Figure]:
     from coord_nn_control.launcher import main as launcher
     env = ros_environment()
     duration, repeats = (1.0, 3) if quick else (10.0, 3)
-    variants = {"": [], "composed.": ["--compose"]}
+    variants = {"": [], "composed.": ["--compose", "--recorder", "composed"]}
     samples = {prefix: ([], [], []) for prefix in variants}
     for _ in range(repeats):
         for prefix, extra in variants.items():
@@ -42,7 +44,7 @@ def run(quick: bool) -> list[Figure]:
     info = {"duration_s": duration, **env}
     out = []
     for prefix, (sps, rtf, wall) in samples.items():
-        what = "composed" if prefix else "two processes"
+        what = "composed (its recorder inside)" if prefix else "two processes"
         out += [figure(f"{NAME}.{prefix}steps_per_second", f"lock-step graph, {what}, "
                        f"{duration:g} s: steps per second", "1/s", sps, **info),
                 figure(f"{NAME}.{prefix}real_time_factor", f"lock-step graph, {what}: "

@@ -84,6 +84,10 @@ def enclave_arguments(name: str) -> list[str]:
     return ["--enclave", f"{ENCLAVE_ROOT}/{name}"]
 
 
+class IncompleteRecording(RuntimeError):
+    """The recording lacks states the controller answered (the message says how many)."""
+
+
 class NodeFailure(RuntimeError):
     """A node ended or failed to start; ``code`` is its exit status (2: invalid
     parameters), the message says why (from its log)."""
@@ -376,6 +380,14 @@ def recorded_run(path: Path, sim: ParamSet,
     steps = min(len(diags), *(len(c) for c in commands))
     diags = diags[:steps]
     stamps = [T.to_nanoseconds(float(d["t"][0])) for d in diags]
+    missing = [s for s in stamps if s not in poses or s not in twists]
+    if missing:
+        raise IncompleteRecording(
+            f"{path}: {len(missing)} of the {len(stamps)} answered states have no recorded "
+            f"pose or twist (the first at t = {missing[0] / 1e9:g} s): the recorder fell "
+            "behind the graph and the publishers' histories overwrote what it had not "
+            "taken; a recorder inside the composed process (--compose --recorder composed) "
+            "takes every message")
     x = np.array([poses[s] for s in stamps])
     dx = np.array([twists[s] for s in stamps])
     norms = []
@@ -603,8 +615,13 @@ def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
             info, code = {"failure": str(exc)}, 1
         stop.hold()
         if (out / "run.mcap").exists():
-            summary = graph_summary(case, out, run_sim, args.mode, info, params_file,
-                                    args.namespace, interrupted or stop.requested is not None)
+            try:
+                summary = graph_summary(case, out, run_sim, args.mode, info, params_file,
+                                        args.namespace, interrupted or stop.requested is not None)
+            except IncompleteRecording as exc:
+                write_comparison(args.out, summaries)
+                fail("launcher", exc)
+                return 1
             summaries[case] = summary
             print(case_line(case, summary, f"{len(summary.get('figures', []))} figures",
                             f"{summary['steps_per_second']:.0f} steps/s"),
