@@ -118,3 +118,21 @@ def test_recorder_inside_the_composed_process_records_what_was_published(compose
 def test_recorded_inside_equals_the_offline_sampled_loop(composed_recording):
     offline_parity(composed_recording / "params.yaml", composed_recording / "run.mcap",
                    NAMESPACE)
+
+
+def test_the_recorder_inside_needs_the_composed_process(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--recorder", "composed", "--case", "adaptive"])
+    assert exit_.value.code == 2 and "--recorder composed needs --compose" in \
+        capsys.readouterr().err
+
+
+def test_the_composed_options_leave_the_ros_arguments_out(tmp_path):
+    from pathlib import Path
+
+    from coord_nn_control.composed import parse_args
+    params = tmp_path / "p.yaml"
+    params.write_text("/**:\n  ros__parameters: {use_sim_time: true}\n")
+    assert parse_args(["--record", "run.mcap", "--ros-args", "-r", "__ns:=/a", "-p",
+                       "x:=1"]).record == Path("run.mcap")
+    assert parse_args(["--ros-args", "--params-file", str(params)]).record is None
