@@ -94,7 +94,10 @@ class RecorderNode(Node):
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def destroy_node(self) -> None:
+        """Take what still waits (a run stopped by a signal), close the file, then destroy
+        the node."""
         if getattr(self, "recorder", None) is not None:
+            self.recorder.drain()
             self.recorder.close()
         super().destroy_node()
 
