@@ -5,7 +5,10 @@ The nodes spin on rclpy's ``EventsExecutor`` (``rclpy.experimental``): it dispat
 callback from the middleware's events instead of rebuilding a wait set in Python per
 ``spin_once``, which costs several times more per callback (docs/benchmarks.md, Graph;
 ``python -m benchmarks --only rclpy_overhead``). It is used through ``spin_once`` only,
-which returns on SIGINT (its ``spin`` does not). rclpy 7.1's EventsExecutor raises
+which returns on SIGINT (its ``spin`` does not), so that the loop sees a node ``done`` right
+after the callback that ended its run (a longer slice of callbacks,
+``spin_until_future_complete``, would go on serving it, e.g. the simulator ignoring the
+answers to its last state with a warning each). rclpy 7.1's EventsExecutor raises
 ``SystemError`` for subscription callbacks that take the message info (``callback(msg,
 info)``); the nodes' callbacks take the message only.
 """
@@ -105,9 +108,10 @@ def run_nodes(label: str, makers: Sequence[Callable[[], Node]], args: list[str] 
         executor = EventsExecutor()
         for node in nodes:
             executor.add_node(node)
-        while rclpy.ok() and not requests and not any(getattr(n, "done", False)
-                                                      for n in nodes):
-            executor.spin_once(timeout_sec=0.1)
+        watched = [n for n in nodes if hasattr(n, "done")]
+        spin_once, ok = executor.spin_once, executor.context.ok
+        while not requests and ok() and not any(n.done for n in watched):
+            spin_once(0.1)
         return finish(nodes, spin)
     except ParameterError as exc:
         print(f"{label}: invalid parameters: {exc}", file=sys.stderr)
