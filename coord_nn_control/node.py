@@ -20,13 +20,13 @@ from rclpy.exceptions import InvalidTopicNameException
 from std_srvs.srv import Trigger
 
 from coord_nn_control import checkpoint, node_services
-from coord_nn_control import controller as controller_module
 from coord_nn_control.controller import ControlOutput, build_controller
 from coord_nn_control.estimators import Weights
 from coord_nn_control.node_logic import CheckpointWriter, Dropped, MeasurementPairing
 from coord_nn_control.node_session import NodeSession, required_keys, topic_of
 from coord_nn_control.node_status import NodeCounts, Report, diagnostics, status_report
 from coord_nn_control.params import CONTROLLER_PARAMS
+from coord_nn_control.spatial_node import build_spatial_controller
 from coord_sim.errors import CoordSimError
 from coord_sim.scenario import SCENARIO_PARAMS, joint_names
 from msg_config import topics as T
@@ -45,9 +45,10 @@ class ControllerNode(ConfiguredNode):
     """The adaptive controller as a ROS 2 node (docs/ros_graph.md).
 
     ``scenario`` (SCENARIO_PARAMS values) picks the core: ``planar`` builds it with
-    :func:`~coord_nn_control.controller.build_controller`; another scenario needs
-    ``controller.build_spatial_controller(params, scenario)``, and without it the node refuses
-    its parameters (ParameterError).
+    :func:`~coord_nn_control.controller.build_controller`, ``ur5-pair`` with
+    :func:`coord_nn_control.spatial_node.build_spatial_controller` (the case its parameters
+    select; joints and 6-D wrenches in, the object state from arm 1's joints; the reference
+    is the fixed box trajectory: ``~/hold``, trajectory and target messages are refused).
 
     Public attributes: ``controller`` (the core), ``fit`` (weight-fit errors), ``session``
     (the :class:`~coord_nn_control.node_session.NodeSession`) and its ``steps`` (control
@@ -77,14 +78,9 @@ class ControllerNode(ConfiguredNode):
         params = declare_table(self, CONTROLLER_PARAMS)
         self.scenario = scenario = declare_table(self, SCENARIO_PARAMS)
         self.settings = s = declare_table(self, CONTROLLER_NODE_PARAMS)
-        build = build_controller
-        if scenario.scenario != "planar":
-            spatial = getattr(controller_module, "build_spatial_controller", None)
-            if spatial is None:
-                raise ParameterError(f"scenario {scenario.scenario!r}: this controller has no "
-                                     "spatial controller yet (coord_nn_control.controller."
-                                     "build_spatial_controller); only 'planar' runs here")
-            build = lambda p: spatial(p, scenario)  # noqa: E731
+        self.spatial = scenario.scenario != "planar"
+        build = (lambda p: build_spatial_controller(p, scenario)) if self.spatial \
+            else build_controller
         try:
             self.controller, info = build(params)
         except (CoordSimError, ValueError) as exc:
@@ -127,19 +123,21 @@ class ControllerNode(ConfiguredNode):
                     qos, event_callbacks=events, raw=True)
             except InvalidTopicNameException as exc:
                 raise ParameterError(f"invalid topic name {topic!r}: {exc}") from None
-        # pose and twist always: object_state_source may change to 'measured' at run time
+        # planar: pose and twist always (object_state_source may change to 'measured' at run
+        # time); spatial: the object state comes from arm 1's joints only (Remark 4.1)
         self.state_subscriptions = [
             state_sub(T.JOINT_STATE_TYPE, names.joint_states, "joints"),
             *(state_sub(T.WRENCH_TYPE, topic, i) for i, topic in enumerate(names.wrenches)),
-            state_sub(T.POSE_TYPE, names.object_pose, "pose"),
-            state_sub(T.TWIST_TYPE, names.object_twist, "twist")]
+            *(() if self.spatial else (state_sub(T.POSE_TYPE, names.object_pose, "pose"),
+                                       state_sub(T.TWIST_TYPE, names.object_twist, "twist")))]
         self.create_subscription(T.STATUS_TYPE, T.SIMULATOR_STATUS, self._on_plant_status,
                                  T.STATUS_QOS)
         self.create_subscription(T.TRAJECTORY_TYPE, s.trajectory_topic,
                                  lambda msg: self._on_reference("trajectory", msg), T.STATE_QOS)
         self.create_subscription(T.TARGET_TYPE, s.target_topic,
                                  lambda msg: self._on_reference("target", msg), T.STATE_QOS)
-        for name, decide in (("hold", self.session.hold), ("reset_weights", self.session.reset),
+        hold = self._refuse_hold if self.spatial else self.session.hold
+        for name, decide in (("hold", hold), ("reset_weights", self.session.reset),
                              ("save_weights", self.session.save),
                              ("rearm", lambda: self.session.rearm(self._now()))):
             self.create_service(Trigger, f"~/{name}", self._service(decide))
@@ -161,7 +159,13 @@ class ControllerNode(ConfiguredNode):
             period, lambda: self.session.watchdog(self._now()), clock=self._steady)
         self.create_timer(s.status_period, lambda: self._send(status_report(
             self.counts, self.watch)), clock=self._steady)
-        self.get_logger().info(f"ready: {self._m} arms, estimator {params.estimator}")
+        what = f"case {info['case']}" if self.spatial else f"estimator {params.estimator}"
+        self.get_logger().info(f"ready: {self._m} arms, {scenario.scenario}, {what}")
+
+    @staticmethod
+    def _refuse_hold() -> tuple[bool, str]:
+        return False, ("scenario ur5-pair: the box follows its fixed trajectory; no reference "
+                       "hold (the safe hold on stale inputs still acts)")
 
     def _send(self, *reports: Report | None) -> None:
         for r in reports:
@@ -186,8 +190,9 @@ class ControllerNode(ConfiguredNode):
             T.check_frame(msg, self.interface.world_frame, self.pairing.name(key))
         except T.MessageError as exc:
             raise Dropped("frame" if key != "joints" else "malformed", str(exc)) from None
+        wrench = T.wrench6_array if self.spatial else T.wrench_array
         try:
-            return {"pose": T.pose_array, "twist": T.twist_array}.get(key, T.wrench_array)(
+            return {"pose": T.pose_array, "twist": T.twist_array}.get(key, wrench)(
                 msg, finite=False)
         except T.MessageError as exc:
             raise Dropped("malformed", str(exc)) from None
@@ -228,8 +233,10 @@ class ControllerNode(ConfiguredNode):
             fields = T.status_fields(msg)
         except T.MessageError:
             return
-        self.session.plant_status(fields["event"], fields.get("mode"),
-                                  self.get_parameter("reference_start").value)
+        # spatial: the trajectory starts by its stamps (spatial_loop.spatial_parameters)
+        start = self.controller.params.reference_start if self.spatial \
+            else self.get_parameter("reference_start").value
+        self.session.plant_status(fields["event"], fields.get("mode"), start)
 
     def _on_incompatible(self, topic: str, info) -> None:
         policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
@@ -242,6 +249,11 @@ class ControllerNode(ConfiguredNode):
     def _on_reference(self, source: str, msg) -> None:
         """A trajectory or target message: queued for the next step, or rejected now."""
         frame = self.interface.world_frame
+        if self.spatial:
+            self.reference.reject(source, "scenario ur5-pair: the box follows its fixed "
+                                  "trajectory (spatial_loop.BoxTrajectory)")
+            self.session.report_reference()
+            return
         try:
             if source == "trajectory":
                 args = T.trajectory_arrays(msg, frame)

@@ -1,6 +1,7 @@
 """The simulator node with the MuJoCo backend (``scenario: ur5-pair``) in a real ROS graph:
-its messages, the rejection of wrong commands, and lock-step parity with the offline
-MujocoPlant stepped with the same torques."""
+its messages, the rejection of wrong commands, lock-step parity with the offline MujocoPlant
+stepped with the same torques, and the controller node on the same scenario: the graph in
+lock-step equals the offline spatial loop; what the spatial controller node refuses."""
 import math
 from collections import defaultdict
 
@@ -202,37 +203,97 @@ def test_ur5_pair_parameter_file_is_read_by_ros(graph):
     assert declare_table(controller, SCENARIO_PARAMS) == expected
 
 
-def test_controller_refuses_ur5_pair_without_a_spatial_builder(graph, monkeypatch):
-    import coord_nn_control.controller as controller_module
-    monkeypatch.delattr(controller_module, "build_spatial_controller", raising=False)
-    with pytest.raises(ParameterError, match="scenario 'ur5-pair': this controller has no "
-                                             "spatial controller yet"):
-        graph.controller(scenario="ur5-pair")
+class Listener(Node):
+    """Records the graph's state and the controller's outputs (publishes nothing)."""
+
+    def __init__(self, context: Context):
+        super().__init__("listener", context=context)
+        self.msgs = defaultdict(list)
+        for msg_type, topic in [(T.JOINT_STATE_TYPE, T.JOINT_STATES), (T.POSE_TYPE, T.OBJECT_POSE),
+                                (T.DIAGNOSTICS_TYPE, T.CONTROLLER_DIAGNOSTICS),
+                                *((T.COMMAND_TYPE, T.command_topic(i)) for i in (1, 2))]:
+            self.create_subscription(msg_type, topic,
+                                     lambda msg, topic=topic: self.msgs[topic].append(msg),
+                                     T.STATE_QOS)
+
+    def hears_controller(self) -> bool:
+        return all(self.count_publishers(t) for t in (T.CONTROLLER_DIAGNOSTICS,
+                                                      T.command_topic(1), T.command_topic(2)))
 
 
-def test_lockstep_with_the_spatial_law_equals_the_offline_loop(graph):
-    """The parity harness of the spatial graph: the test answers each state with the law of
-    coord_nn_control.spatial_loop (adaptive from zero weights) computed from the messages it
-    received, and the run equals spatial_loop.run to 1e-9 (the controller node takes the
-    test's place once a spatial controller exists)."""
-    from coord_nn_control.spatial_loop import SpatialLaw, SpatialScenario, run
-    steps, case = 60, "adaptive-zero"
-    probe, sim = start(graph, duration=steps * 1e-3, actuator_torque_limit=[0.0],
-                       actuator_rate_limit=[0.0])
-    law = SpatialLaw(case, ur5_pair(), SpatialScenario())
-    log = {key: [] for key in ("x_o", "tau", "F_I", "weight_norm")}
+def box_coordinates(msg) -> np.ndarray:
+    """``[p, roll, pitch, yaw]`` of a 3-D PoseStamped."""
+    from coord_sim.spatial.rigid_body import roll_pitch_yaw
+    position, (x, y, z, w) = T.pose3_arrays(msg)
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.concatenate([position, roll_pitch_yaw(R)])
+
+
+def test_lockstep_graph_equals_the_offline_loop(graph):
+    """The simulator node and the controller node (adaptive from zero weights) in lock-step
+    equal coord_nn_control.spatial_loop.run to 1e-9: the controller's pose x_o (Remark 4.1),
+    torques, weight norm and internal forces; the simulator's box pose equals the offline plant
+    stepped with the offline torques."""
+    from coord_nn_control.spatial_loop import run
+    from coord_sim.spatial.rigid_body import pose_coordinates
+    steps = 100
+    controller = graph.controller(scenario="ur5-pair", initial_weights="zero")
+    listener = graph.add(Listener(graph.context))
+    graph.spin_until(listener.hears_controller, 30.0, "the controller's publishers")
+    sim = graph.simulator(scenario="ur5-pair", duration=steps * 1e-3,
+                          actuator_torque_limit=[0.0], actuator_rate_limit=[0.0])
+    graph.spin_until(lambda: sim.done, 120.0, "the end of the run")
+    graph.spin_until(lambda: len(listener.msgs[T.CONTROLLER_DIAGNOSTICS]) >= steps
+                     and len(listener.msgs[T.OBJECT_POSE]) > steps, 30.0, "every message")
+    diags = [T.diagnostics_arrays(m) for m in listener.msgs[T.CONTROLLER_DIAGNOSTICS][:steps]]
+    assert [round(d["t"][0] * 1e3) for d in diags] == list(range(steps))
+    graph_log = {
+        "x_o": np.array([d["x_od"] - d["e_o"] for d in diags]),
+        "tau": np.array([np.concatenate([T.command_array(listener.msgs[T.command_topic(i)][k], 6)
+                                         for i in (1, 2)]) for k in range(steps)]),
+        "weight_norm": np.array([d["norm_weights"][0] for d in diags]),
+        "F_I": np.array([d["F_I"] for d in diags])}
+    offline = run("adaptive-zero", duration=steps * 1e-3)
+    assert offline["error"] is None and len(offline["t"]) == steps
+    worst = {key: float(np.abs(v - offline[key].reshape(v.shape)).max())
+             for key, v in graph_log.items()}
+    plant, _ = offline_plant()
+    box = []
     for k in range(steps):
-        q, dq, _, _, _, _, F = published(probe, k)
-        used = law.weight_norm()
-        tau = law.step(k * 1e-3, q, dq, F, 1e-3).copy()
-        for key, value in (("x_o", law.x), ("tau", tau), ("F_I", law.F_I),
-                           ("weight_norm", used)):
-            log[key].append(value)
-        probe.send_all(tau)
-        graph.spin_until(lambda: probe.has_state(k + 1), what=f"state {k + 1}")
-    offline = run(case, duration=steps * 1e-3)
-    worst = {key: float(np.abs(np.array(log[key]) - offline[key]).max()) for key in log}
-    PARITY.update({f"law {key}": v for key, v in worst.items()})
-    print("law parity (max abs deviation):", worst)
+        plant.step(offline["tau"][k].reshape(2, 6))
+        box.append(box_coordinates(listener.msgs[T.OBJECT_POSE][k + 1])
+                   - pose_coordinates(plant.box_pose))
+    worst["box pose"] = float(np.abs(box).max())
+    PARITY.update({f"graph {key}": v for key, v in worst.items()})
+    print("graph parity (max abs deviation):", worst)
     assert max(worst.values()) <= 1e-9, worst
-    assert offline["weight_norm"][-1] > 0 and sim.done and sim.error is None
+    assert offline["weight_norm"][-1] > 0 and np.abs(offline["tau"]).max() > 1.0
+    assert sim.error is None and controller.steps >= steps
+    assert not controller.dropped and controller.controller.fault_status.first is None
+
+
+def test_spatial_controller_node_refuses_what_the_fixed_trajectory_excludes(graph):
+    """The parameters select the case; no case without model and learning; the reference
+    hold and reference messages are refused (the box follows its fixed trajectory)."""
+    from std_srvs.srv import Trigger
+    with pytest.raises(ParameterError, match="initial_weights 'zero' with adapt false"):
+        graph.controller(scenario="ur5-pair", initial_weights="zero", adapt=False)
+    controller = graph.controller(scenario="ur5-pair", estimator="gravity")
+    assert controller.interface.joint_names == NAMES and controller.fit is None
+    client = controller.create_client(Trigger, "/controller/hold")
+    assert client.wait_for_service(timeout_sec=10.0)
+    response = graph.wait_future(client.call_async(Trigger.Request()))
+    assert not response.success and "fixed trajectory" in response.message
+    events = []
+    controller.create_subscription(T.STATUS_TYPE, T.CONTROLLER_STATUS,
+                                   lambda msg: events.append(T.status_fields(msg)), T.STATUS_QOS)
+    target = controller.create_publisher(T.TARGET_TYPE, controller.settings.target_topic,
+                                         T.STATE_QOS)
+    graph.spin_until(lambda: target.get_subscription_count() > 0, what="target matched")
+    target.publish(T.TARGET_TYPE())
+    graph.spin_until(lambda: any(e["event"] == "reference_rejected" for e in events),
+                     what="the rejection")
+    (rejected,) = [e for e in events if e["event"] == "reference_rejected"]
+    assert rejected["source"] == "target" and "fixed trajectory" in rejected["reason"]
