@@ -15,8 +15,9 @@ two nodes run in one process (:mod:`coord_nn_control.composed`), from the same f
 ``--scenario`` (default: the file's, else ``planar``) gives both nodes the ``scenario``
 parameter (:mod:`coord_sim.scenario`) in the case file's ``/**`` section; ``--scenario
 ur5-pair`` reads ``msg_config/params/ur5_pair.yaml`` unless ``--params`` names another file
-(which must not set another scenario). Its case summary holds the run's times and the
-recording's summary; the figures of merit from a spatial recording are not written yet.
+(which must not set another scenario); it runs the cases of
+:data:`coord_nn_control.spatial_node.NODE_CASES` and writes the offline spatial experiment's
+summary and figures (:mod:`coord_nn_control.spatial_experiment`) from the recording.
 
 Several systems run on one machine (one DDS domain) without cross-talk, each under a namespace
 of its own (``--namespace /pair1``): every node gets ``-r __ns:=/pair1``, which moves the
@@ -59,6 +60,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from coord_nn_control import spatial_node
 from coord_nn_control.experiment import CASE_NOTES, CASES, load_parameters
 from coord_nn_control.inputs import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Interrupted, StopRequest,
                                      check_duration, check_run, fail, output_directory)
@@ -150,7 +152,8 @@ def case_parameter_file(base: Path, case: str, sim: ParamSet, out: Path,
     if duration is not None:
         sim_section["duration"] = float(duration)
     data.setdefault(node_section("controller", namespace), {}).setdefault(
-        "ros__parameters", {}).update(case_overrides(case, sim))
+        "ros__parameters", {}).update(case_overrides(case, sim) if scenario == "planar"
+                                      else spatial_node.CASE_PARAMETERS[case])
     path = out / "params.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100))
     return path
@@ -324,6 +327,47 @@ def run_graph(params_file: Path, out: Path, m: int, timeout: float,
             "exit_codes": codes, "recording": recording_summary(out / "run.mcap")}
 
 
+def recorded_messages(path: Path, m: int, n: int, states: dict[str, Any],
+                      namespace: str | None = None):
+    """The recording of a graph under ``namespace``: the state messages of each topic of
+    ``states`` (graph topic -> conversion of a message) by stamp (ns), the controller's
+    diagnostics (as :func:`msg_config.topics.diagnostics_arrays`) and each arm's commands
+    in order, cut to the steps both have."""
+    by_topic = {topic_name(t, namespace): t for t in states}
+    found: dict[str, dict[int, Any]] = {t: {} for t in states}
+    diags, commands = [], [[] for _ in range(m)]
+    diagnostics = topic_name(T.CONTROLLER_DIAGNOSTICS, namespace)
+    command_topics = {topic_name(T.command_topic(i + 1), namespace): i for i in range(m)}
+    for topic, _, msg in read_messages(path, native=True):
+        if topic in by_topic:
+            t = by_topic[topic]
+            found[t][T.time_nanoseconds(msg.header.stamp)] = states[t](msg)
+        elif topic == diagnostics:
+            diags.append(T.diagnostics_arrays(msg))
+        elif topic in command_topics:
+            commands[command_topics[topic]].append(T.command_array(msg, n))
+    steps = min(len(diags), *(len(c) for c in commands))
+    return found, diags[:steps], [c[:steps] for c in commands]
+
+
+def run_arrays(diags: list[dict], commands: list[list], x, dx, x_d, dx_d, norms, m: int,
+               n: int) -> dict[str, np.ndarray]:
+    """The arrays of :meth:`RunLog.arrays` from the diagnostics and commands of a recording
+    and the object's pose ``x``, rate ``dx``, their references and the model norms."""
+    def series(label: str, default: float) -> np.ndarray:
+        return np.array([d[label][0] if label in d else default for d in diags])
+
+    return {"t": np.array([d["t"][0] for d in diags]), "x_o": x, "dx_o": dx,
+            "holding": series("holding", 0.0), "speed": series("speed", 1.0),
+            "clamped": series("clamped", 0.0), "rate_limited": series("rate_limited", 0.0),
+            "x_d": x_d, "dx_d": dx_d,
+            "tau": np.stack([np.array(c) for c in commands], axis=1),
+            "F_I": np.array([d["F_I"].reshape(m, n) for d in diags]),
+            "e_I": np.array([d["e_I"].reshape(m, n) for d in diags]),
+            "norms": np.array(norms),
+            "weight_norm": np.array([d["norm_weights"][0] for d in diags])}
+
+
 def recorded_run(path: Path, sim: ParamSet,
                  namespace: str | None = None) -> dict[str, np.ndarray]:
     """The run's arrays (as :meth:`RunLog.arrays`) from a recording of the graph under
@@ -332,43 +376,49 @@ def recorded_run(path: Path, sim: ParamSet,
     the simulator's parameters."""
     chain = build_chain(sim)
     m, n = chain.m, chain.n
-    poses, twists, diags, commands = {}, {}, [], [[] for _ in range(m)]
-    pose, twist, diagnostics = (topic_name(t, namespace) for t in
-                                (T.OBJECT_POSE, T.OBJECT_TWIST, T.CONTROLLER_DIAGNOSTICS))
-    command_topics = {topic_name(T.command_topic(i + 1), namespace): i for i in range(m)}
-    for topic, _, msg in read_messages(path, native=True):
-        if topic == pose:
-            poses[T.time_nanoseconds(msg.header.stamp)] = T.pose_array(msg)
-        elif topic == twist:
-            twists[T.time_nanoseconds(msg.header.stamp)] = T.twist_array(msg)
-        elif topic == diagnostics:
-            diags.append(T.diagnostics_arrays(msg))
-        elif topic in command_topics:
-            commands[command_topics[topic]].append(T.command_array(msg, n))
-    steps = min(len(diags), *(len(c) for c in commands))
-    diags = diags[:steps]
+    found, diags, commands = recorded_messages(
+        path, m, n, {T.OBJECT_POSE: T.pose_array, T.OBJECT_TWIST: T.twist_array}, namespace)
     stamps = [T.to_nanoseconds(float(d["t"][0])) for d in diags]
-    x = np.array([poses[s] for s in stamps])
-    dx = np.array([twists[s] for s in stamps])
+    x = np.array([found[T.OBJECT_POSE][s] for s in stamps])
+    dx = np.array([found[T.OBJECT_TWIST][s] for s in stamps])
     norms = []
     for d, xi, dxi in zip(diags, x, dx):
         model = chain.model(chain.state(xi, dxi))
         norms.append([np.linalg.norm(model.D_M), d["norm_D_hat"][0],
                       np.linalg.norm(model.C_M), d["norm_C_hat"][0],
                       np.linalg.norm(model.G_M), d["norm_G_hat"][0]])
-    def series(label: str, default: float) -> np.ndarray:
-        return np.array([d[label][0] if label in d else default for d in diags])
+    return run_arrays(diags, commands, x, dx, x + np.array([d["e_o"] for d in diags]),
+                      dx + np.array([d["de_o"] for d in diags]), norms, m, n)
 
-    return {"t": np.array([d["t"][0] for d in diags]), "x_o": x, "dx_o": dx,
-            "holding": series("holding", 0.0), "speed": series("speed", 1.0),
-            "clamped": series("clamped", 0.0), "rate_limited": series("rate_limited", 0.0),
-            "x_d": x + np.array([d["e_o"] for d in diags]),
-            "dx_d": dx + np.array([d["de_o"] for d in diags]),
-            "tau": np.stack([np.array(c[:steps]) for c in commands], axis=1),
-            "F_I": np.array([d["F_I"].reshape(m, n) for d in diags]),
-            "e_I": np.array([d["e_I"].reshape(m, n) for d in diags]),
-            "norms": np.array(norms),
-            "weight_norm": np.array([d["norm_weights"][0] for d in diags])}
+
+def recorded_spatial_run(path: Path, cell, trajectory, joint_names, steps: int,
+                         namespace: str | None = None) -> dict[str, np.ndarray]:
+    """:func:`recorded_run` of a ur5-pair graph on ``cell`` (joints ``joint_names``, (m,
+    6)) for the run's ``steps`` (the answer to the last state, never applied, is left out,
+    as in :func:`coord_nn_control.spatial_loop.run`): the controller's pose ``x_o = x_od - e_o`` (from arm 1's joints, Remark 4.1) and
+    rate ``x_od' - e_o'`` with ``x_od'`` of the box ``trajectory`` at the stamp (the
+    reference clock while its speed is 1), true model norms of the cell's Pinocchio model
+    at that state and the measured joints."""
+    from coord_sim.spatial.pinocchio_chain import PinocchioChain
+
+    chain = PinocchioChain(cell)
+    m, n = cell.m, chain.n
+    found, diags, commands = recorded_messages(
+        path, m, n, {T.JOINT_STATES: lambda msg: T.joint_state_arrays(msg, joint_names)[0]},
+        namespace)
+    diags, commands = diags[:steps], [c[:steps] for c in commands]
+    x_d = np.array([d["x_od"] for d in diags])
+    x = x_d - np.array([d["e_o"] for d in diags])
+    dx_d = np.array([trajectory(d["t"][0])[1] for d in diags])
+    dx = dx_d - np.array([d["de_o"] for d in diags])
+    norms = []
+    for d, xi, dxi in zip(diags, x, dx):
+        q = found[T.JOINT_STATES][T.to_nanoseconds(float(d["t"][0]))]
+        model = chain.model(chain.state(xi, dxi, q))
+        norms.append([np.linalg.norm(model.D_M), d["norm_D_hat"][0],
+                      np.linalg.norm(model.C_M), d["norm_C_hat"][0],
+                      np.linalg.norm(model.G_M), d["norm_G_hat"][0]])
+    return run_arrays(diags, commands, x, dx, x_d, dx_d, norms, m, n)
 
 
 def lock_output(out: Path) -> TextIO:
@@ -495,6 +545,57 @@ def graph_summary(case: str, out: Path, run_sim: ParamSet, mode: str, info: dict
     return summary
 
 
+def recorded_fit_errors(path: Path, namespace: str | None = None) -> list[float]:
+    """The fit errors the spatial controller reported in its ``configured`` event (zeros
+    when none is recorded)."""
+    status = topic_name(T.CONTROLLER_STATUS, namespace)
+    for topic, _, msg in read_messages(path, native=True):
+        if topic == status:
+            fields = T.status_fields(msg)
+            if fields.get("event") == "configured" and "fit_errors" in fields:
+                return list(fields["fit_errors"])
+    return [0.0, 0.0, 0.0]
+
+
+def spatial_graph_summary(case: str, out: Path, params_file: Path, mode: str,
+                          info: dict[str, Any], namespace: str | None,
+                          interrupted: bool = False) -> dict[str, Any]:
+    """:func:`graph_summary` of a ur5-pair case: the offline spatial experiment's summary
+    (:func:`coord_nn_control.spatial_experiment.case_summary`) of the recording, with the
+    graph's times, and its figures."""
+    from coord_nn_control.spatial_experiment import case_summary, write_case as write_spatial
+    from coord_nn_control.spatial_feasibility import TrajectoryInfeasible, check_trajectory
+    from coord_nn_control.spatial_loop import SpatialScenario
+    from coord_sim.scenario import joint_names, spatial_cell
+    from coord_sim.spatial.pinocchio_chain import PinocchioChain
+
+    sim, _ = load_parameters(params_file, namespace)
+    scenario = file_scenario(params_file, "ur5-pair", namespace)
+    cell, settings = spatial_cell(scenario, sim.gravity), SpatialScenario()
+    trajectory = settings.trajectory(cell.x_o0)
+    recording = out / "run.mcap"
+    arrays = recorded_spatial_run(recording, cell, trajectory, joint_names(scenario),
+                                  round(sim.duration / sim.time_step), namespace)
+    try:
+        feasibility = check_trajectory(PinocchioChain(cell), trajectory, sim.duration)
+    except TrajectoryInfeasible as exc:
+        feasibility = {"infeasible": str(exc)}
+    fault = recorded_fault(recording, namespace)
+    error = info.get("failure") or (f"the controller holds: {fault.get('kind')}: "
+                                    f"{fault.get('message')}" if fault else None)
+    run_time = info.get("run_time_s") or float("nan")
+    summary = case_summary(case, arrays, cell, settings, feasibility,
+                           recorded_fit_errors(recording, namespace),
+                           info.get("wall_time_s"), error, interrupted, f"ros-graph-{mode}")
+    summary.update({"run_time_s": run_time,
+                    "steps_per_second": (len(arrays["t"]) - 1) / run_time,
+                    "real_time_factor": summary.get("duration_s", 0.0) / run_time,
+                    "recording": recording_summary(recording),
+                    "parameter_file": str(params_file)})
+    write_spatial(out, arrays, summary)
+    return summary
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--case", action="append", help=f"one of {', '.join(CASES)} or 'all' "
@@ -526,6 +627,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             args.scenario = file_scenario(args.params, args.scenario).scenario
+            if args.scenario != "planar":
+                if "all" in (args.case or ()):
+                    cases = list(spatial_node.NODE_CASES)
+                offline = [c for c in cases if c not in spatial_node.NODE_CASES]
+                if offline:
+                    raise ParameterError(f"case(s) {offline} run offline only in scenario "
+                                         f"{args.scenario} (python -m coord_nn_control."
+                                         f"experiment --scenario {args.scenario}); the graph "
+                                         f"runs {', '.join(spatial_node.NODE_CASES)}")
             sim, ctrl = load_parameters(args.params)
             if args.scenario == "planar":
                 check_run(sim, ctrl, {c: case_overrides(c, sim) for c in cases}, args.duration)
@@ -586,13 +696,12 @@ def _run_cases(args, cases: list[str], sim: ParamSet, stop: StopRequest) -> int:
                 return fail("launcher", exc)
             info, code = {"failure": str(exc)}, 1
         stop.hold()
-        if args.scenario != "planar" and (out / "run.mcap").exists():
-            summaries[case] = {"case": case, "scenario": args.scenario, "status": (
-                "interrupted" if interrupted or stop.requested else "recorded"), **info}
-            write_json(out / "summary.json", summaries[case])
-        elif (out / "run.mcap").exists():
-            summary = graph_summary(case, out, run_sim, args.mode, info, params_file,
-                                    args.namespace, interrupted or stop.requested is not None)
+        if (out / "run.mcap").exists():
+            summary = (graph_summary(case, out, run_sim, args.mode, info, params_file,
+                                     args.namespace, interrupted or stop.requested is not None)
+                       if args.scenario == "planar" else spatial_graph_summary(
+                           case, out, params_file, args.mode, info, args.namespace,
+                           interrupted or stop.requested is not None))
             summaries[case] = summary
             print(case_line(case, summary, f"{len(summary.get('figures', []))} figures",
                             f"{summary['steps_per_second']:.0f} steps/s"),

@@ -105,6 +105,10 @@ class ControllerNode(ConfiguredNode):
                                    lambda: self._match_timer.reset())
         self.counters = self.session.counters       # what every status event carries
         self._status = StatusReporter(self, T.CONTROLLER_STATUS, self.counters)
+        if self.spatial:
+            self._send(Report("configured", f"scenario {scenario.scenario}, case {info['case']}",
+                              fields={"case": info["case"], "fit_errors": tuple(
+                                  float(v) for v in info["fit_errors"])}))
         self._send(node_services.start_checkpoints(s, self.controller, self.checkpoints))
         qos = T.state_qos(s.state_deadline, s.liveliness_lease)
         self._out = ControllerMessages(self._m, self._n)

@@ -109,21 +109,31 @@ def run_case(case: str, scenario: SpatialScenario, duration: float, feasibility:
     log = run(case, duration, cell, scenario, models=True,
               progress=_Progress(case) if progress else None)
     a = arrays(log, cell.m)
-    diverged_at = float(a["t"][-1]) if log["error"] is not None and len(a["t"]) else None
+    summary = case_summary(case, a, cell, scenario, feasibility, log["fit_errors"],
+                           float(log["seconds"]), log["error"], bool(log["interrupted"]))
+    return a, summary, bool(log["interrupted"])
+
+
+def case_summary(case: str, a: dict[str, np.ndarray], cell, scenario: SpatialScenario,
+                 feasibility: dict, fit_errors, wall_time_s: float, error: str | None,
+                 interrupted: bool, loop: str = "sampled") -> dict[str, Any]:
+    """The summary of one case's arrays ``a`` (:func:`arrays`' layout) on ``cell``: the
+    guards, the figures of merit, the settings; ``error`` (a hold that ended the run, or the
+    plant's failure) makes it diverged at the last step."""
+    diverged_at = float(a["t"][-1]) if error is not None and len(a["t"]) else None
     safety = safety_summary(a, None)
     safety["torque_clamps"] = int(a["clamped"].sum())
-    status = run_status(safety, log["interrupted"], log["error"] is not None)
-    fit = {"fit": {k: {"val_rel_rms": float(v)} for k, v in zip("DCG", log["fit_errors"])}} \
+    status = run_status(safety, interrupted, error is not None)
+    fit = {"fit": {k: {"val_rel_rms": float(v)} for k, v in zip("DCG", fit_errors)}} \
         if case in ("adaptive", "non-adaptive") else {}
-    summary = {"case": case, "note": CASES[case], "scenario": "ur5-pair", "loop": "sampled",
-               "status": status, **safety, **(figures_of_merit(a) if len(a["t"]) else {}),
-               "wall_time_s": float(log["seconds"]), "diverged_at": diverged_at,
-               "error": log["error"], "reference_warnings": [],
-               "metric_definitions": METRIC_DEFINITIONS, "not_applicable": NOT_APPLICABLE,
-               **fit, "feasibility": feasibility,
-               "simulator_parameters": cell_description(cell),
-               "controller_parameters": scenario_description(scenario)}
-    return a, summary, bool(log["interrupted"])
+    return {"case": case, "note": CASES[case], "scenario": "ur5-pair", "loop": loop,
+            "status": status, **safety, **(figures_of_merit(a) if len(a["t"]) else {}),
+            "wall_time_s": wall_time_s, "diverged_at": diverged_at,
+            "error": error, "reference_warnings": [],
+            "metric_definitions": METRIC_DEFINITIONS, "not_applicable": NOT_APPLICABLE,
+            **fit, "feasibility": feasibility,
+            "simulator_parameters": cell_description(cell),
+            "controller_parameters": scenario_description(scenario)}
 
 
 def write_case(out: Path, a: dict[str, np.ndarray], summary: dict[str, Any]) -> None:

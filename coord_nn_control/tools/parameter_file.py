@@ -53,12 +53,18 @@ UR5_PAIR_DURATION = 6.0
 
 def ur5_pair_parameters() -> dict[str, Any]:
     """The ur5-pair file's content: the scenario table, ``time_step`` and ``gravity`` for
-    every node, the run length for the simulator."""
+    every node; for the simulator the run length and, as actuator limits, the UR5's effort
+    limits without a rate limit (the offline spatial loop's plant)."""
+    from coord_nn_control.spatial_loop import UR5_TORQUE_LIMIT
+
     sim = sim_params()
     shared = {**scenario_params({"scenario": "ur5-pair"}).as_dict(),
               "time_step": sim.time_step, "gravity": sim.gravity}
     return {"/**": {"ros__parameters": shared},
-            "simulator": {"ros__parameters": {"duration": UR5_PAIR_DURATION}}}
+            "simulator": {"ros__parameters": {
+                "duration": UR5_PAIR_DURATION,
+                "actuator_torque_limit": list(UR5_TORQUE_LIMIT),
+                "actuator_rate_limit": [0.0]}}}
 
 
 def _write(path: Path, header: str, content: dict[str, Any]) -> Path:

@@ -16,4 +16,7 @@
     time_step: 0.001
     gravity: 9.81
 simulator:
-  ros__parameters: {duration: 6.0}
+  ros__parameters:
+    duration: 6.0
+    actuator_torque_limit: [150.0, 150.0, 150.0, 28.0, 28.0, 28.0]
+    actuator_rate_limit: [0.0]
