@@ -1,6 +1,9 @@
 """The launcher with ``--scenario ur5-pair``: the case file gives both nodes the scenario, the
-controller refuses it cleanly until a spatial controller exists, and the simulator process
-runs the MuJoCo cell from that file in lock-step with a scripted torque source."""
+graph runs a case end to end and its summary from the recording equals the offline spatial
+experiment's, the cases the graph cannot run are refused before anything starts, and the
+simulator process runs the MuJoCo cell from that file in lock-step with a scripted torque
+source."""
+import json
 import os
 
 import numpy as np
@@ -20,22 +23,57 @@ from msg_config.schema import ParameterError
 from conftest import next_domain_id
 
 UP_TIMEOUT = 60.0
+#: Largest deviation of the launcher's summary from the offline one (for the report).
+SUMMARY_PARITY: dict[str, float] = {}
 
 
-def test_launcher_passes_the_scenario_and_the_controller_refuses_it(tmp_path, capsys):
+def test_launcher_summary_equals_the_offline_experiment(tmp_path, capsys):
+    """``--scenario ur5-pair --case adaptive --duration 0.2`` through the graph in lock-step:
+    the summary has the offline experiment's keys and numbers (to 1e-9; times aside), the
+    figures are written, both nodes got the scenario from the case file."""
+    from coord_nn_control.spatial_experiment import check, run_case
+    from coord_nn_control.spatial_loop import SpatialScenario
+    case, duration = "adaptive", 0.2
     os.environ["ROS_DOMAIN_ID"] = str(next_domain_id())
     try:
-        code = main(["--scenario", "ur5-pair", "--case", "adaptive", "--duration", "0.01",
+        code = main(["--scenario", "ur5-pair", "--case", case, "--duration", str(duration),
                      "--out", str(tmp_path), "--discovery-wait", "0"])
     finally:
         os.environ.pop("ROS_DOMAIN_ID")
-    err = capsys.readouterr().err
-    assert code == 2
-    assert "the controller exited with 2" in err and "no spatial controller yet" in err
-    data = yaml.safe_load((tmp_path / "adaptive" / "params.yaml").read_text())
-    shared = data["/**"]["ros__parameters"]
-    assert shared["scenario"] == "ur5-pair" and shared["tip_frame"] == "tool0"
-    assert "Traceback" not in (tmp_path / "adaptive" / "controller.log").read_text()
+    assert code == 0, capsys.readouterr().err
+    data = yaml.safe_load((tmp_path / case / "params.yaml").read_text())
+    assert data["/**"]["ros__parameters"]["scenario"] == "ur5-pair"
+    graph = json.loads((tmp_path / case / "summary.json").read_text())
+    scenario = SpatialScenario()
+    _, offline, _ = run_case(case, scenario, duration, check(scenario, duration))
+    offline = json.loads(json.dumps(offline))
+    assert set(offline) <= set(graph) and graph["loop"] == "ros-graph-lockstep"
+    assert graph["status"] == offline["status"] == "ok"
+    worst = {}
+    for key, value in offline.items():
+        if key in ("wall_time_s", "loop"):
+            continue
+        if isinstance(value, float):
+            worst[key] = abs(graph[key] - value)
+        else:
+            assert graph[key] == value, key
+    SUMMARY_PARITY.update(worst)
+    print("summary parity (max abs deviation):", max(worst.values()), {
+        k: (graph[k], offline[k]) for k in ("rms_e_xy", "rms_e_theta_tail", "max_abs_tau",
+                                           "rms_e_I", "weight_norm_final")})
+    assert max(worst.values()) <= 1e-9, worst
+    assert offline["fit"]["C"]["val_rel_rms"] > 0 and graph["duration_s"] == offline["duration_s"]
+    assert {"position.png", "model_norms.png"} <= set(graph["figures"])
+    assert all((tmp_path / case / name).exists() for name in graph["figures"])
+    for name in ("controller", "simulator"):
+        assert "Traceback" not in (tmp_path / case / f"{name}.log").read_text()
+
+
+def test_offline_only_cases_are_refused(tmp_path, capsys):
+    assert main(["--scenario", "ur5-pair", "--case", "exact-model", "--out", str(tmp_path),
+                 "--discovery-wait", "0"]) == 2
+    assert "run offline only in scenario ur5-pair" in capsys.readouterr().err
+    assert not (tmp_path / "exact-model").exists()
 
 
 def test_file_and_flag_must_agree(tmp_path, capsys):
