@@ -67,7 +67,7 @@ from coord_nn_control.inputs import (EXIT_BAD_INPUT, EXIT_INTERRUPTED, Interrupt
 from coord_nn_control.parameter_file import (SCENARIO_FILES, load_node_parameters,
                                              read_parameter_file)
 from coord_nn_control.report import (METRIC_DEFINITIONS, case_line, figures_of_merit, run_status,
-                                     safety_summary, write_case, write_comparison, write_json)
+                                     safety_summary, write_case, write_comparison)
 from coord_nn_control.tools.recording import TopicRecorder, read_messages
 from coord_nn_control.tools.recording import summary as recording_summary
 from coord_sim.params import build_chain
@@ -395,10 +395,10 @@ def recorded_spatial_run(path: Path, cell, trajectory, joint_names, steps: int,
                          namespace: str | None = None) -> dict[str, np.ndarray]:
     """:func:`recorded_run` of a ur5-pair graph on ``cell`` (joints ``joint_names``, (m,
     6)) for the run's ``steps`` (the answer to the last state, never applied, is left out,
-    as in :func:`coord_nn_control.spatial_loop.run`): the controller's pose ``x_o = x_od - e_o`` (from arm 1's joints, Remark 4.1) and
-    rate ``x_od' - e_o'`` with ``x_od'`` of the box ``trajectory`` at the stamp (the
-    reference clock while its speed is 1), true model norms of the cell's Pinocchio model
-    at that state and the measured joints."""
+    as in :func:`coord_nn_control.spatial_loop.run`): the controller's pose ``x_o = x_od -
+    e_o`` (from arm 1's joints, Remark 4.1) and rate ``x_od' - e_o'`` with ``x_od'`` of the
+    box ``trajectory`` at the stamp (the reference clock while its speed is 1), true model
+    norms of the cell's Pinocchio model at that state and the measured joints."""
     from coord_sim.spatial.pinocchio_chain import PinocchioChain
 
     chain = PinocchioChain(cell)
