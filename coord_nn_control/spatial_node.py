@@ -1,32 +1,19 @@
 """The controller node's spatial core (``scenario: ur5-pair``), without ROS: which case of
 :data:`coord_nn_control.spatial_loop.CASES` the controller parameters select, the controller
-of that case for the scenario's cell (:func:`build_spatial_controller`) and the conversion of
-the 3-D wrench messages.
+of that case for the scenario's cell (:func:`build_spatial_controller`).
 
 The node reads the spatial cell from the scenario parameters (URDF, tip frame, base and grasp
 poses, box; :func:`coord_sim.scenario.spatial_cell`), ``time_step`` and ``gravity`` from the
 shared ones; gains, trajectory, networks and guards are
 :class:`~coord_nn_control.spatial_loop.SpatialScenario`'s (the offline spatial experiment's).
-Of the controller table it reads only what picks the case (:func:`spatial_case`):
-
-=========================================================  ===============
-``estimator``, ``initial_weights``, ``adapt``               case
-=========================================================  ===============
-network, nominal, true                                      adaptive
-network, nominal, false                                     non-adaptive
-network, zero, true                                         adaptive-zero
-model                                                       nominal-model
-gravity                                                     pd-gravity
-=========================================================  ===============
-
-``exact-model`` (the true Pinocchio model as the estimate) has no parameters here and runs
-offline only; network, zero, false (no model and no learning) is refused.
+Of the controller table it reads only what picks the case (:func:`spatial_case`): estimator
+``model`` is nominal-model, ``gravity`` pd-gravity; ``network`` with ``initial_weights``
+nominal is adaptive or, with ``adapt`` false, non-adaptive, and from zero weights
+adaptive-zero (zero without adaptation is refused). ``exact-model`` (the true Pinocchio model
+as the estimate) has no parameters here and runs offline only.
 """
 from __future__ import annotations
 
-import numpy as np
-
-from msg_config import topics as T
 from msg_config.schema import ParameterError, ParamSet
 
 #: The cases the controller node runs in the spatial scenario.
@@ -73,7 +60,3 @@ def build_spatial_controller(params: ParamSet, scenario: ParamSet):
         raise ParameterError(f"the scenario parameters give no valid cell: {exc}") from None
     return controller, {**info, "case": case, "fit": None}
 
-
-def wrench(msg, finite: bool = True) -> np.ndarray:
-    """``[f, n]`` (6,) of a WrenchStamped (the arm's wrench on the box at its tip frame)."""
-    return T.wrench6_array(msg, finite)
