@@ -398,7 +398,8 @@ def recorded_spatial_run(path: Path, cell, trajectory, joint_names, steps: int,
     as in :func:`coord_nn_control.spatial_loop.run`): the controller's pose ``x_o = x_od -
     e_o`` (from arm 1's joints, Remark 4.1) and rate ``x_od' - e_o'`` with ``x_od'`` of the
     box ``trajectory`` at the stamp (the reference clock while its speed is 1), true model
-    norms of the cell's Pinocchio model at that state and the measured joints."""
+    norms of the cell's Pinocchio model at that state and the recorded joints (nan for a
+    step whose joint state the recording lacks)."""
     from coord_sim.spatial.pinocchio_chain import PinocchioChain
 
     chain = PinocchioChain(cell)
@@ -413,11 +414,12 @@ def recorded_spatial_run(path: Path, cell, trajectory, joint_names, steps: int,
     dx = dx_d - np.array([d["de_o"] for d in diags])
     norms = []
     for d, xi, dxi in zip(diags, x, dx):
-        q = found[T.JOINT_STATES][T.to_nanoseconds(float(d["t"][0]))]
-        model = chain.model(chain.state(xi, dxi, q))
-        norms.append([np.linalg.norm(model.D_M), d["norm_D_hat"][0],
-                      np.linalg.norm(model.C_M), d["norm_C_hat"][0],
-                      np.linalg.norm(model.G_M), d["norm_G_hat"][0]])
+        q = found[T.JOINT_STATES].get(T.to_nanoseconds(float(d["t"][0])))
+        model = None if q is None else chain.model(chain.state(xi, dxi, q))
+        true = [np.nan] * 3 if model is None else \
+            [np.linalg.norm(v) for v in (model.D_M, model.C_M, model.G_M)]
+        norms.append([true[0], d["norm_D_hat"][0], true[1], d["norm_C_hat"][0],
+                      true[2], d["norm_G_hat"][0]])
     return run_arrays(diags, commands, x, dx, x_d, dx_d, norms, m, n)
 
 

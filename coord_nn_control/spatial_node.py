@@ -14,6 +14,8 @@ as the estimate) has no parameters here and runs offline only.
 """
 from __future__ import annotations
 
+import numpy as np
+
 from msg_config.schema import ParameterError, ParamSet
 
 #: The cases the controller node runs in the spatial scenario.
@@ -56,7 +58,20 @@ def build_spatial_controller(params: ParamSet, scenario: ParamSet):
     try:
         cell = spatial_cell(scenario, params.gravity)
         controller, info = build(case, cell, dt=params.time_step)
+        warm_up(cell, params.time_step, info["chain"])
     except (OSError, RuntimeError) as exc:
         raise ParameterError(f"the scenario parameters give no valid cell: {exc}") from None
     return controller, {**info, "case": case, "fit": None}
+
+
+def warm_up(cell, dt: float, chain) -> None:
+    """One step of a throwaway adaptive-zero controller of ``cell`` at its initial pose, at
+    rest: the network law compiles now, not in the first control cycle (which a real-time
+    plant would see as a gap in the commands)."""
+    from coord_nn_control.controller import Measurement
+    from coord_nn_control.spatial_loop import build_spatial_controller as build
+
+    controller, _ = build("adaptive-zero", cell, chain=chain, dt=dt)
+    q = chain.joint_positions(np.array(cell.x_o0))
+    controller.step(Measurement(0.0, q, np.zeros_like(q), np.zeros((cell.m, 6))))
 
