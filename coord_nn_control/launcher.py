@@ -15,9 +15,10 @@ two nodes run in one process (:mod:`coord_nn_control.composed`), from the same f
 ``--scenario`` (default: the file's, else ``planar``) gives both nodes the ``scenario``
 parameter (:mod:`coord_sim.scenario`) in the case file's ``/**`` section; ``--scenario
 ur5-pair`` reads ``msg_config/params/ur5_pair.yaml`` unless ``--params`` names another file
-(which must not set another scenario); it runs the cases of
-:data:`coord_nn_control.spatial_node.NODE_CASES` and writes the offline spatial experiment's
-summary and figures (:mod:`coord_nn_control.spatial_experiment`) from the recording.
+(which must not set another scenario); the controller's parameters of each case are
+:data:`coord_nn_control.spatial_node.CASE_PARAMETERS`, and the case's summary and figures are
+the offline spatial experiment's (:mod:`coord_nn_control.spatial_experiment`), from the
+recording.
 
 Several systems run on one machine (one DDS domain) without cross-talk, each under a namespace
 of its own (``--namespace /pair1``): every node gets ``-r __ns:=/pair1``, which moves the
@@ -122,12 +123,12 @@ def case_overrides(case: str, sim: ParamSet) -> dict[str, Any]:
     return overrides
 
 
-def file_scenario(path: Path, scenario: str | None = None,
-                  namespace: str | None = None) -> ParamSet:
-    """The scenario parameters the simulator (under ``namespace``) reads from ``path``, their
+def file_scenario(path: Path, scenario: str | None = None, namespace: str | None = None,
+                  node: str = "simulator") -> ParamSet:
+    """The scenario parameters ``node`` (under ``namespace``) reads from ``path``, their
     ``scenario`` set to ``scenario`` if given; ParameterError when the file sets another."""
     names = {p.name for p in SCENARIO_PARAMS}
-    own = {k: v for k, v in load_node_parameters(path, "simulator", namespace).items()
+    own = {k: v for k, v in load_node_parameters(path, node, namespace).items()
            if k in names}
     if scenario is not None and own.setdefault("scenario", scenario) != scenario:
         raise ParameterError(f"--scenario {scenario}: {path} sets scenario {own['scenario']!r}")
@@ -567,13 +568,14 @@ def spatial_graph_summary(case: str, out: Path, params_file: Path, mode: str,
     graph's times, and its figures."""
     from coord_nn_control.spatial_experiment import case_summary, write_case as write_spatial
     from coord_nn_control.spatial_feasibility import TrajectoryInfeasible, check_trajectory
-    from coord_nn_control.spatial_loop import SpatialScenario
     from coord_sim.scenario import joint_names, spatial_cell
     from coord_sim.spatial.pinocchio_chain import PinocchioChain
 
     sim, _ = load_parameters(params_file, namespace)
     scenario = file_scenario(params_file, "ur5-pair", namespace)
-    cell, settings = spatial_cell(scenario, sim.gravity), SpatialScenario()
+    cell = spatial_cell(scenario, sim.gravity)
+    settings = spatial_node.spatial_settings(
+        file_scenario(params_file, "ur5-pair", namespace, "controller"))
     trajectory = settings.trajectory(cell.x_o0)
     recording = out / "run.mcap"
     arrays = recorded_spatial_run(recording, cell, trajectory, joint_names(scenario),
@@ -629,15 +631,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             args.scenario = file_scenario(args.params, args.scenario).scenario
-            if args.scenario != "planar":
-                if "all" in (args.case or ()):
-                    cases = list(spatial_node.NODE_CASES)
-                offline = [c for c in cases if c not in spatial_node.NODE_CASES]
-                if offline:
-                    raise ParameterError(f"case(s) {offline} run offline only in scenario "
-                                         f"{args.scenario} (python -m coord_nn_control."
-                                         f"experiment --scenario {args.scenario}); the graph "
-                                         f"runs {', '.join(spatial_node.NODE_CASES)}")
             sim, ctrl = load_parameters(args.params)
             if args.scenario == "planar":
                 check_run(sim, ctrl, {c: case_overrides(c, sim) for c in cases}, args.duration)

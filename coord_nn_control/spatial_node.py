@@ -5,12 +5,13 @@ of that case for the scenario's cell (:func:`build_spatial_controller`).
 The node reads the spatial cell from the scenario parameters (URDF, tip frame, base and grasp
 poses, box; :func:`coord_sim.scenario.spatial_cell`), ``time_step`` and ``gravity`` from the
 shared ones; gains, trajectory, networks and guards are
-:class:`~coord_nn_control.spatial_loop.SpatialScenario`'s (the offline spatial experiment's).
+:class:`~coord_nn_control.spatial_loop.SpatialScenario`'s (the offline spatial experiment's),
+with the nominal model's scales of the scenario table.
 Of the controller table it reads only what picks the case (:func:`spatial_case`): estimator
-``model`` is nominal-model, ``gravity`` pd-gravity; ``network`` with ``initial_weights``
-nominal is adaptive or, with ``adapt`` false, non-adaptive, and from zero weights
-adaptive-zero (zero without adaptation is refused). ``exact-model`` (the true Pinocchio model
-as the estimate) has no parameters here and runs offline only.
+``model`` is nominal-model, or exact-model with ``nominal_box_scale`` and
+``nominal_link_scale`` (scenario table) both 1; ``gravity`` is pd-gravity; ``network`` with
+``initial_weights`` nominal is adaptive or, with ``adapt`` false, non-adaptive, and from zero
+weights adaptive-zero (zero without adaptation is refused).
 """
 from __future__ import annotations
 
@@ -18,24 +19,29 @@ import numpy as np
 
 from msg_config.schema import ParameterError, ParamSet
 
-#: The cases the controller node runs in the spatial scenario.
-NODE_CASES = ("adaptive", "non-adaptive", "adaptive-zero", "nominal-model", "pd-gravity")
+#: The cases the controller node runs in the spatial scenario: every case of
+#: :data:`coord_nn_control.spatial_loop.CASES`.
+NODE_CASES = ("adaptive", "non-adaptive", "exact-model", "nominal-model", "pd-gravity",
+              "adaptive-zero")
 
 #: Controller parameters of each case of :data:`NODE_CASES` (the launcher's overrides).
 CASE_PARAMETERS = {
     "adaptive": {},
     "non-adaptive": {"adapt": False},
-    "adaptive-zero": {"initial_weights": "zero"},
+    "exact-model": {"estimator": "model", "nominal_box_scale": 1.0, "nominal_link_scale": 1.0},
     "nominal-model": {"estimator": "model"},
     "pd-gravity": {"estimator": "gravity"},
+    "adaptive-zero": {"initial_weights": "zero"},
 }
 
 
-def spatial_case(params: ParamSet) -> str:
-    """The case of :data:`NODE_CASES` of controller parameters ``params`` (module table);
-    ParameterError for network estimates from zero weights without adaptation."""
+def spatial_case(params: ParamSet, scenario: ParamSet) -> str:
+    """The case of :data:`NODE_CASES` of controller parameters ``params`` (module table)
+    and scenario parameters ``scenario``; ParameterError for network estimates from zero
+    weights without adaptation."""
     if params.estimator == "model":
-        return "nominal-model"
+        exact = scenario.nominal_box_scale == scenario.nominal_link_scale == 1.0
+        return "exact-model" if exact else "nominal-model"
     if params.estimator == "gravity":
         return "pd-gravity"
     if params.initial_weights == "zero":
@@ -46,6 +52,15 @@ def spatial_case(params: ParamSet) -> str:
     return "adaptive" if params.adapt else "non-adaptive"
 
 
+def spatial_settings(scenario: ParamSet):
+    """:class:`~coord_nn_control.spatial_loop.SpatialScenario` with the nominal model's
+    scales of scenario parameters ``scenario``."""
+    from coord_nn_control.spatial_loop import SpatialScenario
+
+    return SpatialScenario(nominal_box=float(scenario.nominal_box_scale),
+                           nominal_links=float(scenario.nominal_link_scale))
+
+
 def build_spatial_controller(params: ParamSet, scenario: ParamSet):
     """The spatial controller of controller parameters ``params`` and scenario parameters
     ``scenario`` (:func:`coord_nn_control.spatial_loop.build_spatial_controller` for the
@@ -54,10 +69,10 @@ def build_spatial_controller(params: ParamSet, scenario: ParamSet):
     from coord_nn_control.spatial_loop import build_spatial_controller as build
     from coord_sim.scenario import spatial_cell
 
-    case = spatial_case(params)
+    case = spatial_case(params, scenario)
     try:
         cell = spatial_cell(scenario, params.gravity)
-        controller, info = build(case, cell, dt=params.time_step)
+        controller, info = build(case, cell, spatial_settings(scenario), dt=params.time_step)
         warm_up(cell, params.time_step, info["chain"])
     except (OSError, RuntimeError) as exc:
         raise ParameterError(f"the scenario parameters give no valid cell: {exc}") from None

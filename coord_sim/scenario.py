@@ -51,6 +51,11 @@ SCENARIO_PARAMS: Table = Table((
     Param("box_initial_pose", [0.0, 0.0, 0.35, 0.0, 0.0, 0.0], "ur5-pair: the box's initial "
           "pose coordinates x_o(0) = (x, y, z, roll, pitch, yaw) of its centre of mass, at "
           "rest", lengths=(6,), read_only=True, unit="m, m, m, rad, rad, rad"),
+    Param("nominal_box_scale", 0.8, "ur5-pair, controller: its nominal model's box mass is "
+          "box_mass times this (with nominal_link_scale 1: the exact model)", low=1e-9,
+          read_only=True),
+    Param("nominal_link_scale", 1.1, "ur5-pair, controller: its nominal model's link masses "
+          "and inertias are the URDF's times this", low=1e-9, read_only=True),
 ), (Rule(("base_poses", "grasp_poses"), "`base_poses` and `grasp_poses` have 6 values per "
          "arm each, for the same m >= 2 arms", _pose_lists),))
 

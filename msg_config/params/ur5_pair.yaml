@@ -13,6 +13,8 @@
     box_mass: 3.0
     box_half_extents: [0.15, 0.1, 0.1]
     box_initial_pose: [0.0, 0.0, 0.35, 0.0, 0.0, 0.0]
+    nominal_box_scale: 0.8
+    nominal_link_scale: 1.1
     time_step: 0.001
     gravity: 9.81
 simulator:

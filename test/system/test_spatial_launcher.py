@@ -1,7 +1,6 @@
 """The launcher with ``--scenario ur5-pair``: the case file gives both nodes the scenario, the
 graph runs a case end to end and its summary from the recording equals the offline spatial
-experiment's, the cases the graph cannot run are refused before anything starts, and the
-simulator process runs the MuJoCo cell from that file in lock-step with a scripted torque
+experiment's, and the simulator process runs the MuJoCo cell from that file in lock-step with a scripted torque
 source."""
 import json
 import os
@@ -67,13 +66,6 @@ def test_launcher_summary_equals_the_offline_experiment(tmp_path, capsys):
     assert all((tmp_path / case / name).exists() for name in graph["figures"])
     for name in ("controller", "simulator"):
         assert "Traceback" not in (tmp_path / case / f"{name}.log").read_text()
-
-
-def test_offline_only_cases_are_refused(tmp_path, capsys):
-    assert main(["--scenario", "ur5-pair", "--case", "exact-model", "--out", str(tmp_path),
-                 "--discovery-wait", "0"]) == 2
-    assert "run offline only in scenario ur5-pair" in capsys.readouterr().err
-    assert not (tmp_path / "exact-model").exists()
 
 
 def test_file_and_flag_must_agree(tmp_path, capsys):
