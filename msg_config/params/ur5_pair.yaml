@@ -13,7 +13,12 @@
     box_mass: 3.0
     box_half_extents: [0.15, 0.1, 0.1]
     box_initial_pose: [0.0, 0.0, 0.35, 0.0, 0.0, 0.0]
+    nominal_box_scale: 0.8
+    nominal_link_scale: 1.1
     time_step: 0.001
     gravity: 9.81
 simulator:
-  ros__parameters: {duration: 6.0}
+  ros__parameters:
+    duration: 6.0
+    actuator_torque_limit: [150.0, 150.0, 150.0, 28.0, 28.0, 28.0]
+    actuator_rate_limit: [0.0]
