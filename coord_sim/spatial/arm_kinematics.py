@@ -85,14 +85,30 @@ class PinocchioArm:
         self.joint_names = [str(name) for name in self.model.names[1:]]
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._lower = np.tril_indices(self.n, -1)
+        self._at: tuple[bytes, np.ndarray, np.ndarray] | None = None   # (q, pose, J_e)
+
+    def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tip pose (4 x 4) and ``J_e`` (6 x n, eq 11) at ``q`` from one Pinocchio pass
+        (``computeJointJacobians``), kept (read-only) for further calls at the same ``q``."""
+        q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        if self._at is None or self._at[0] != key:
+            pin = self.pin
+            pin.computeJointJacobians(self.model, self.data, q)
+            pin.updateFramePlacements(self.model, self.data)
+            pose = self.data.oMf[self.frame].homogeneous.copy()
+            J = pin.getFrameJacobian(self.model, self.data, self.frame, self._lwa)
+            pose.flags.writeable = J.flags.writeable = False
+            self._at = (key, pose, J)
+        return self._at[1], self._at[2]
 
     def tip_pose(self, q: np.ndarray) -> np.ndarray:
         """Tip frame in the world (4 x 4)."""
-        self.pin.framesForwardKinematics(self.model, self.data, q)
-        return self.data.oMf[self.frame].homogeneous.copy()
+        return self.kinematics(q)[0].copy()
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
-        return self.pin.computeFrameJacobian(self.model, self.data, q, self.frame, self._lwa)
+        """``J_e`` (read-only: shared with :meth:`kinematics`)."""
+        return self.kinematics(q)[1]
 
     def jacobian_dot(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         self.pin.computeJointJacobiansTimeVariation(self.model, self.data, q, dq)
@@ -102,23 +118,29 @@ class PinocchioArm:
 
     def object_pose(self, q: np.ndarray) -> np.ndarray:
         """``[p, phi]`` of the object frame ``T_tip grasp^-1``."""
-        return rigid_body.pose_coordinates(self.tip_pose(q) @ self._grasp_inv)
+        return rigid_body.pose_coordinates(self.kinematics(q)[0] @ self._grasp_inv)
 
     def inverse_kinematics(self, target: np.ndarray, q_guess, tol: float = 1e-13,
                            iterations: int = 100) -> np.ndarray:
         """Joint angles putting the tip at ``target`` (4 x 4), by Newton steps on the tip
-        frame's SE(3) error from ``q_guess`` (which picks the branch)."""
-        pin = self.pin
+        frame's SE(3) error from ``q_guess`` (which picks the branch); one Pinocchio pass
+        per step gives the pose and the Jacobian, a square one is solved directly."""
+        pin, model, data = self.pin, self.model, self.data
         goal = pin.SE3(np.asarray(target, dtype=float))
         q = np.array(q_guess, dtype=float)
+        local = pin.ReferenceFrame.LOCAL
         for _ in range(iterations):
-            pin.framesForwardKinematics(self.model, self.data, q)
-            err = pin.log6(self.data.oMf[self.frame].actInv(goal)).vector
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacements(model, data)
+            err = pin.log6(data.oMf[self.frame].actInv(goal)).vector
             if np.abs(err).max() < tol:
                 return q
-            J = pin.computeFrameJacobian(self.model, self.data, q, self.frame,
-                                         pin.ReferenceFrame.LOCAL)
-            q = q + np.linalg.lstsq(J, err, rcond=None)[0]
+            J = pin.getFrameJacobian(model, data, self.frame, local)
+            try:
+                step = np.linalg.solve(J, err) if J.shape[0] == J.shape[1] else None
+            except np.linalg.LinAlgError:
+                step = None
+            q = q + (step if step is not None else np.linalg.lstsq(J, err, rcond=None)[0])
         raise RuntimeError(f"inverse kinematics did not converge (error {np.abs(err).max():.1e})")
 
     # --- joint-space dynamics, eq (5) ---------------------------------------------------
@@ -194,8 +216,9 @@ class ChainKinematics:
     @classmethod
     def spatial(cls, chain, min_singular_value: float = 1e-3) -> "ChainKinematics":
         """The kinematics of a Pinocchio chain (pose ``[p, phi]``, roll-pitch-yaw angles 3-5;
-        inverse kinematics by Newton steps from the last solution)."""
-        last = [None]
+        inverse kinematics by Newton steps from the last solution; the grasp Jacobians of
+        the last pose kept for the next call at the same pose, not to be modified)."""
+        last, at = [None], [b"", None]
 
         def joint_positions(x):
             try:
@@ -206,7 +229,10 @@ class ChainKinematics:
             return q
 
         def grasp_jacobians(x):
-            return np.array([rigid_body.grasp_jacobian(x, r) for r in chain.points])
+            key = np.asarray(x, dtype=float).tobytes()
+            if at[0] != key:
+                at[0], at[1] = key, rigid_body.grasp_jacobians(x, chain.points)
+            return at[1]
 
         return cls(chain.arms, grasp_jacobians, min_singular_value, (3, 4, 5), joint_positions)
 

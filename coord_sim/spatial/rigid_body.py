@@ -91,6 +91,18 @@ def grasp_jacobian(x_o, point) -> np.ndarray:
     return J
 
 
+def grasp_jacobians(x_o, points) -> np.ndarray:
+    """:func:`grasp_jacobian` of every grasp ``points`` (m, 3) at one pose (m, 6, 6), with
+    ``R`` and ``E`` evaluated once."""
+    E, R = euler_rates(x_o[3:]), rotation(x_o[3:])
+    J = np.zeros((len(points), 6, 6))
+    J[:, :3, :3] = J[:, 3:, 3:] = np.eye(3)
+    for Ji, point in zip(J, points):
+        Ji[:3, 3:] = -skew(R @ point) @ E
+        Ji[3:, 3:] = E
+    return J
+
+
 def grasp_jacobian_dot(x_o, dx_o, point) -> np.ndarray:
     """``J_oi'`` along ``x_o'``: ``[[0, -S(l') E - S(l) E'], [0, E']]``, ``l' = omega x l``."""
     E, Ed = euler_rates(x_o[3:]), euler_rates_dot(x_o[3:], dx_o[3:])
