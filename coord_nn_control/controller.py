@@ -392,15 +392,25 @@ class AdaptiveController:
         """The active source and its state at the current clock: ``started`` (a tracking step
         since the clock began), ``done`` (trajectory ended / target or hold reached by the
         reference) and ``target_reached`` (the target source done and the measured object
-        within ``target_tolerance`` of it at the last tracking step)."""
+        within ``target_tolerance`` of it at the last tracking step: :meth:`within_tolerance`)."""
         st = self.reference.status(self.clock)
         reached = False
         if st.source == "target" and st.done and st.target is not None \
                 and self.state.x_tracked is not None:
-            err = self.state.x_tracked - np.asarray(st.target)
-            tol_t, tol_r = self.params.target_tolerance
-            reached = bool(math.hypot(err[0], err[1]) <= tol_t and abs(err[2]) <= tol_r)
+            reached = self.within_tolerance(self.state.x_tracked, st.target)
         return replace(st, started=self.state.tracked, target_reached=reached)
+
+    def within_tolerance(self, x, target) -> bool:
+        """Whether pose ``x`` is within ``target_tolerance = (translation, rotation)`` of
+        ``target``, in any dimension: the Euclidean norm of the position coordinates (those
+        not in ``kinematics.angles``) within the first, every angle coordinate's wrapped
+        difference within the second."""
+        err = np.asarray(x, dtype=float) - np.asarray(target, dtype=float)
+        angles = list(self.kinematics.angles)
+        position = np.delete(err, angles)
+        rotation = np.abs(self.kinematics.wrap(err)[angles])
+        tol_t, tol_r = self.params.target_tolerance
+        return bool(math.hypot(*position) <= tol_t and (rotation <= tol_r).all())
 
     def check_run(self, x0, dx0, duration: float, schedule=(),
                   start: bool = True) -> FeasibilityReport | None:

@@ -94,6 +94,31 @@ def test_spatial_step_tracks_from_the_reference_arm(spatial):
     assert 1.0 < out.safety.condition < ctrl.safety.singular_slowdown
 
 
+def test_spatial_target_tolerance_splits_position_and_angles(spatial, monkeypatch):
+    from coord_nn_control.reference_generator import ReferenceStatus
+
+    ctrl, chain, q0 = spatial
+    tol_t, tol_r = ctrl.params.target_tolerance
+    x = np.array(chain.cell.x_o0)
+    # position: the norm of the three translations; angles: each wrapped roll, pitch, yaw
+    assert ctrl.within_tolerance(x + [0.6 * tol_t, 0.0, -0.6 * tol_t, 0.9 * tol_r,
+                                      -0.9 * tol_r, 2 * math.pi + 0.9 * tol_r], x)
+    assert not ctrl.within_tolerance(x + [0.8 * tol_t, 0.0, 0.8 * tol_t, 0.0, 0.0, 0.0], x)
+    for k in (3, 4, 5):
+        assert not ctrl.within_tolerance(x + 1.1 * tol_r * np.eye(6)[k], x), k
+    ctrl.reset()
+    ctrl.clear_faults()
+    out = ctrl.step(Measurement(0.0, q0, np.zeros((2, 6)), np.zeros((2, 6))))
+    assert not out.safety.holding
+
+    def status(target):
+        return lambda clock: ReferenceStatus("target", clock, True, False, 0.0, tuple(target))
+    monkeypatch.setattr(ctrl.reference, "status", status(out.x_o + 0.5 * tol_r * np.eye(6)[4]))
+    assert ctrl.reference_status().target_reached
+    monkeypatch.setattr(ctrl.reference, "status", status(out.x_o + 1.5 * tol_r * np.eye(6)[4]))
+    assert not ctrl.reference_status().target_reached
+
+
 def test_spatial_non_finite_measurement_holds_with_a_fault(spatial):
     ctrl, chain, q0 = spatial
     ctrl.reset()
