@@ -5,14 +5,13 @@ internal-force law, (32) and the weight update) and, in the same run with
 the batches interleaved, per ``AdaptiveController.step`` of the planar Section 5 at 200 nodes,
 with their ratio; seconds per 1 ms hold of the MuJoCo UR5 pair (``MujocoPlant.step``: 10 RK4
 substeps and ``mj_forward``) and per wrench read-out (``MujocoPlant.wrenches``), at the
-static-hold torque; and the real-time factor of the offline closed loop
-(``spatial_loop.run("adaptive-zero")``, law and plant, 2 s; 0.5 s with ``--quick``). The law
-steps cycle through the measurements of the first 200 steps of that loop (planar: of the
-sampled Section 5 loop).
+static-hold torque; and the real-time factor of the offline closed loop of the adaptive
+case (``spatial_loop.run("adaptive")``, law and plant, 2 s, 0.5 s with ``--quick``; the loop's
+own wall time, without building the controller and fitting its weights). The law
+steps cycle through the measurements of the first 200 steps of the adaptive-zero loop (planar:
+of the sampled Section 5 loop).
 """
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
@@ -72,9 +71,7 @@ def run(quick: bool) -> list[Figure]:
     duration = 0.5 if quick else 2.0
     rtf = []
     for _ in range(1 if quick else 3):
-        start = time.perf_counter()
-        run_loop("adaptive-zero", duration)
-        rtf.append(duration / (time.perf_counter() - start))
+        rtf.append(duration / float(run_loop("adaptive", duration, cell, scenario)["seconds"]))
     nodes = [f.n_nodes for f in law.estimator.families]
     spatial = figure(f"{NAME}.law_step.n{NODES}",
                      f"AdaptiveController.step at n = 6, 3 networks of {NODES} nodes",
@@ -90,5 +87,5 @@ def run(quick: bool) -> list[Figure]:
                    r["hold"], 1e6),
             figure(f"{NAME}.wrenches", "  MujocoPlant.wrenches (weld rows of efc_force)", "us",
                    r["wrenches"], 1e6),
-            figure(f"{NAME}.loop_real_time_factor", "spatial_loop adaptive-zero, law + plant", "x",
+            figure(f"{NAME}.loop_real_time_factor", "spatial_loop adaptive, law + plant", "x",
                    rtf)]
