@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,6 +111,21 @@ def _weight_norm(weights) -> float:
     return weights.norm() if weights is not None else 0.0
 
 
+@contextmanager
+def run_guard(log, dt: float, step):
+    """The ending of a sampled run: a CoordSimError becomes ``log.error`` (with the time of
+    the step ``step()`` names), a KeyboardInterrupt ``log.interrupted``; the wall and thread
+    CPU time of the block go to ``log.wall_time_s`` and ``log.cpu_time_s``."""
+    start, cpu = time.perf_counter(), time.thread_time()
+    try:
+        yield
+    except CoordSimError as exc:
+        log.error = f"{type(exc).__name__} at t={step() * dt:.3f}: {exc}"
+    except KeyboardInterrupt:
+        log.interrupted = True
+    log.wall_time_s, log.cpu_time_s = time.perf_counter() - start, time.thread_time() - cpu
+
+
 def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: float,
                 label: str = "run", progress: bool = False, schedule=(),
                 check: bool = True) -> RunLog:
@@ -126,10 +142,11 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
     if check:
         report = ctrl.check_run(x0, dx0, steps * dt, pending)
         log.warnings = report.warnings if report is not None else ()
-    tick, start, cpu = _Progress(label, steps, progress), time.perf_counter(), time.thread_time()
+    tick = _Progress(label, steps, progress)
     s = chain.state(x0, dx0)
     F_e, model = chain.forward_dynamics(s, np.zeros((chain.m, chain.n))).F_e, None
-    try:
+    k = 0
+    with run_guard(log, dt, lambda: k):
         for k in range(steps + 1):
             while pending and pending[0].at <= k * dt + 1e-9:
                 pending.pop(0).apply(ctrl)
@@ -147,11 +164,6 @@ def run_sampled(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration:
             step = zoh_step(chain, s.x_o, s.dx_o, out.tau, dt)
             s, F_e, model = step.state, step.dynamics.F_e, step.model
             tick(k)
-    except CoordSimError as exc:
-        log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
-    except KeyboardInterrupt:
-        log.interrupted = True
-    log.wall_time_s, log.cpu_time_s = time.perf_counter() - start, time.thread_time() - cpu
     return log
 
 

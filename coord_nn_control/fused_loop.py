@@ -17,20 +17,19 @@ it. Blocks are at most :data:`BLOCK` steps, so an interrupt ends the run between
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 from numba import njit
 
 from coord_nn_control import kernels
-from coord_nn_control.closed_loop import DIVERGENCE_FORCE, _Progress, _weight_norm
+from coord_nn_control.closed_loop import DIVERGENCE_FORCE, _Progress, _weight_norm, \
+    run_guard
 from coord_nn_control.controller import AdaptiveController, ControlOutput, Measurement
 from coord_nn_control.estimators import Weights
 from coord_nn_control.kernels import (LawGains, StepInput, StepOutput, _tracking_step,
                                       paper_reference)
 from coord_sim import kernels as plant
 from coord_sim.closed_chain import ClosedChain
-from coord_sim.errors import CoordSimError
 from coord_sim.integrate import SampledStep, zoh_step
 
 #: Steps per compiled block at most (an interrupt waits for the block: ~30 ms).
@@ -164,7 +163,7 @@ def run_fused(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: f
     if check:
         report = ctrl.check_run(x0, dx0, steps * dt, pending)
         log.warnings = report.warnings if report is not None else ()
-    tick, start, cpu = _Progress(label, steps, progress), time.perf_counter(), time.thread_time()
+    tick = _Progress(label, steps, progress)
     s = chain.state(x0, dx0)
     zero = np.zeros((chain.m, chain.n))
     st = _Plant(chain)
@@ -172,7 +171,7 @@ def run_fused(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: f
             chain.sampled(np.concatenate([s.x_o, s.dx_o]), zero)[2])
     compiled = chain.kernel_parameters is not None
     k = 0
-    try:
+    with run_guard(log, dt, lambda: k):
         while k <= steps:
             while pending and pending[0].at <= k * dt + 1e-9:
                 pending.pop(0).apply(ctrl)
@@ -210,11 +209,6 @@ def run_fused(chain: ClosedChain, ctrl: AdaptiveController, x0, dx0, duration: f
             st.load(zoh_step(chain, meas.x_o, meas.dx_o, out.tau, dt))
             tick(k)
             k += 1
-    except CoordSimError as exc:
-        log.error = f"{type(exc).__name__} at t={k * dt:.3f}: {exc}"
-    except KeyboardInterrupt:
-        log.interrupted = True
-    log.wall_time_s, log.cpu_time_s = time.perf_counter() - start, time.thread_time() - cpu
     return log
 
 
