@@ -14,7 +14,7 @@ with plain Python floats and explicit loops, the way the paper writes the law do
 It is built from an existing :class:`AdaptiveController` (its centres, variance, weights,
 gains, kinematics and internal-force filter state are copied) and then runs on its own: it is
 the yardstick that any optimisation of the vectorised core must keep matching
-(``test/unit/test_reference.py``) and the per-element baseline of the benchmarks. Only the
+(``test/loop/test_reference.py``) and the per-element baseline of the benchmarks. Only the
 singular-configuration guard falls back to the chain's SVD check, when the cheap determinant
 bound (computed here per element) does not already settle it.
 """

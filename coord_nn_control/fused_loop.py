@@ -1,7 +1,7 @@
 """The sampled loop of :func:`coord_nn_control.closed_loop.run_sampled`, stepped in compiled
 blocks.
 
-:func:`run_fused` gives the same run as ``run_sampled`` (``test/unit/test_fused_loop.py``: every
+:func:`run_fused` gives the same run as ``run_sampled`` (``test/loop/test_fused_loop.py``: every
 logged quantity to 1e-12) with the controller step and the plant step of whole blocks of
 steps in one compiled call, :func:`_block`: the controller's compiled tracking step
 (:func:`coord_nn_control.kernels._tracking_step`, the law of :mod:`coord_nn_control.law`) and

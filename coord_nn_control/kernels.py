@@ -9,7 +9,7 @@ packed in named tuples (:class:`Chain`, :class:`Network`, :class:`Guard`, :class
 singularity guard and the torque limits, for the usual case: every number finite and every
 arm far from a singularity. Anything else (a non-finite input, gain, reference, result or
 weight, an arm near the slowdown or the singular-value threshold) returns a status other than OK and the caller runs its checked
-path, which finds and reports the fault exactly as before; ``test/unit/test_fast_step.py``
+path, which finds and reports the fault exactly as before; ``test/loop/test_fast_step.py``
 checks that both agree.
 """
 from __future__ import annotations

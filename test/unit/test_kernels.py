@@ -6,9 +6,9 @@ from coord_sim.errors import SingularConfigurationError, UnreachablePoseError
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
 
-THREE_ARMS = {"arm_bases": [-1.3, 0.0, 1.3, 0.0, 0.0, 2.2], "elbows": [-1.0, 1.0, 1.0],
-              "grasp_points": [-0.2, 0.0, 0.2, 0.0, 0.0, 0.15],
-              "grasp_angles": [0.0, np.pi, np.pi / 2]}
+from cells import THREE_ARMS
+
+
 CHAINS = {"paper": {}, "physical": {"arm_model": "physical"},
           "printed": {"coriolis": "printed"}, "three-arms": THREE_ARMS,
           "no-gravity": {"gravity": 0.0}}

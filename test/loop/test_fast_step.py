@@ -16,7 +16,8 @@ from coord_nn_control.safety import FaultKind
 from coord_sim.errors import CoordSimError
 from coord_sim.integrate import zoh_step
 from coord_sim.params import build_chain, sim_params
-from test_kernels import THREE_ARMS
+
+from cells import THREE_ARMS
 
 SIM = sim_params()
 CHAIN = build_chain(SIM)
