@@ -24,13 +24,17 @@ each with ``theta0`` the initial weights (the fit to the nominal model, or zero)
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
 from coord_nn_control import law
 from coord_nn_control.rbf import FitReport, RBFFamily, box_samples, fit_weights
+from coord_sim.arm import PaperArm, PhysicalArm
 from coord_sim.closed_chain import ClosedChain
+from coord_sim.rigid_object import RigidObject
 from msg_config.schema import ParamSet
 
 
@@ -221,10 +225,78 @@ def input_boxes(p: ParamSet, chain: ClosedChain, samples: int = 2000):
     return (q.min(axis=0), q.max(axis=0)), (z.min(axis=0), z.max(axis=0))
 
 
+def _values(*values) -> tuple:
+    """Exact, hashable images of numbers, arrays and strings (bit patterns and shapes)."""
+    out = []
+    for v in values:
+        if isinstance(v, str):
+            out.append(v)
+        else:
+            a = np.ascontiguousarray(v, dtype=float)
+            out.append((a.shape, a.tobytes()))
+    return tuple(out)
+
+
+def chain_key(chain: ClosedChain) -> tuple | None:
+    """Every value the kinematics and model of ``chain`` depend on, as a hashable key; None
+    unless the chain, its arms and its object are the known classes (nothing is memoised)."""
+    if type(chain) is not ClosedChain or type(chain.obj) is not RigidObject:
+        return None
+    arms = []
+    for arm in chain.arms:
+        if type(arm) is PaperArm:
+            own = _values(arm.P, arm._p, arm._pg, arm.coriolis)
+        elif type(arm) is PhysicalArm:
+            own = _values(arm.masses, arm.coms, arm.inertias, arm.gravity, arm._lever)
+        else:
+            return None
+        arms.append((type(arm).__name__, own, _values(arm.lengths, arm.base, arm.elbow)))
+    o = chain.obj
+    return tuple(arms), _values(o.mass, o.inertia, o.gravity, o.points, o.angles,
+                                chain.min_singular_value)
+
+
+#: Memo of the model evaluations of the weight fit (joint samples and targets), keyed by the
+#: values they depend on (:func:`chain_key`, the sample points); read-only arrays, handed out
+#: as copies; the least recently used entries are dropped beyond ``_MEMO_SIZE``.
+_MEMO: OrderedDict = OrderedDict()
+_MEMO_SIZE = 256
+_MEMO_LOCK = threading.Lock()
+
+
+def _memoised(key, compute) -> tuple[np.ndarray, ...]:
+    """``compute()`` (a tuple of arrays), memoised under ``key`` (None: not memoised)."""
+    if key is None:
+        return compute()
+    with _MEMO_LOCK:
+        hit = _MEMO.get(key)
+        if hit is not None:
+            _MEMO.move_to_end(key)
+    if hit is None:
+        hit = tuple(np.array(a, dtype=float) for a in compute())
+        for a in hit:
+            a.flags.writeable = False
+        with _MEMO_LOCK:
+            _MEMO[key] = hit
+            while len(_MEMO) > _MEMO_SIZE:
+                _MEMO.popitem(last=False)
+    return tuple(a.copy() for a in hit)
+
+
+def _points_key(chain: ClosedChain, *parts, z: np.ndarray) -> tuple | None:
+    key = chain_key(chain)
+    return None if key is None else (key, parts, _values(z))
+
+
 def joint_samples(chain: ClosedChain, arm: int, z: np.ndarray):
     """Joint states ``q, q'`` of ``arm`` at object states ``z = [x_o, x_o']`` (S, 6)."""
-    states = [chain.state(zi[:3], zi[3:]) for zi in z]
-    return np.array([s.q[arm] for s in states]), np.array([s.dq[arm] for s in states])
+    z = np.asarray(z, dtype=float)
+
+    def compute():
+        states = [chain.state(zi[:3], zi[3:]) for zi in z]
+        return np.array([s.q[arm] for s in states]), np.array([s.dq[arm] for s in states])
+
+    return _memoised(_points_key(chain, "joints", int(arm), z=z), compute)
 
 
 def build_families(p: ParamSet, boxes):
@@ -263,9 +335,14 @@ def fit_to_model(families, chain: ClosedChain, p: ParamSet) -> tuple[Weights, di
                                                  else np.zeros(3)) for zi in z]
         return [chain.model(chain.state(x, v)) for x, v in pairs]
 
-    targets = (lambda z: np.array([M.D_M for M in models(z)]),
-               lambda z: np.array([M.C_M for M in models(z)]),
-               lambda z: np.array([M.G_M for M in models(z)]))
+    def target(name):
+        def evaluate(z):
+            z = np.asarray(z, dtype=float)
+            key = _points_key(chain, "target", name, p.network_input, arm, z=z)
+            return _memoised(key, lambda: (np.array([getattr(M, name) for M in models(z)]),))[0]
+        return evaluate
+
+    targets = (target("D_M"), target("C_M"), target("G_M"))
     weights, reports = [], {}
     for k, (key, fam, target) in enumerate(zip("DCG", families, targets)):
         train = to_inputs(box_samples(lo, hi, p.fit_samples, seed=p.centre_seed + 2 + k))
