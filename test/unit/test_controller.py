@@ -131,6 +131,51 @@ def test_weight_fit_reports_errors_per_family(section5):
     assert np.isfinite(ctrl.weights.norm())
 
 
+def test_weight_fit_memo_is_keyed_by_values_and_hands_out_copies():
+    """The fit's model evaluations are memoised by the chain's values and the sample points:
+    equal chains share entries, a changed model does not, a repeat build (other node counts
+    too) gives the weights of a build without the memo bit for bit, and writing into a
+    returned array leaves the memo intact."""
+    from coord_nn_control import estimators
+    from coord_nn_control.rbf import box_samples
+    chain, twin = build_chain(sim_params()), build_chain(sim_params())
+    heavier = build_chain(sim_params().replace(object_mass=3.5))
+    assert estimators.chain_key(chain) == estimators.chain_key(twin)
+    assert estimators.chain_key(chain) != estimators.chain_key(heavier)
+
+    z = box_samples([-0.4, 0.5, -0.1, -0.1, -0.1, -0.1], [0.4, 0.9, 0.1, 0.1, 0.1, 0.1], 20,
+                    seed=3)
+    estimators._MEMO.clear()
+    q, dq = estimators.joint_samples(chain, 0, z)
+    assert len(estimators._MEMO) == 1
+    q[:] = dq[:] = np.nan
+    again = estimators.joint_samples(twin, 0, z)
+    assert np.isfinite(again[0]).all() and np.isfinite(again[1]).all()
+    assert len(estimators._MEMO) == 1
+    estimators.joint_samples(heavier, 0, z)
+    assert len(estimators._MEMO) == 2
+
+    small = {"fit_samples": 40, "nodes_D": 27, "nodes_C": 20, "nodes_G": 27}
+    estimators._MEMO.clear()
+    first = build_controller(controller_params(small))[0].estimator.initial
+    entries = len(estimators._MEMO)
+    second = build_controller(controller_params(small))[0].estimator.initial
+    other = build_controller(controller_params({**small, "nodes_G": 8}))[0].estimator.initial
+    assert len(estimators._MEMO) == entries
+    size = estimators._MEMO_SIZE
+    try:
+        estimators._MEMO.clear()
+        estimators._MEMO_SIZE = 0                      # nothing kept: every build evaluates
+        fresh = build_controller(controller_params(small))[0].estimator.initial
+        assert not estimators._MEMO
+    finally:
+        estimators._MEMO_SIZE = size
+    for a, b, c in zip((first.D, first.C, first.G), (second.D, second.C, second.G),
+                       (fresh.D, fresh.C, fresh.G)):
+        assert np.array_equal(a, b) and np.array_equal(a, c)
+    assert np.array_equal(other.D, first.D) and other.G.shape[-1] == 8
+
+
 def test_motion_law_and_torque_distribution(section5):
     sim, chain, ctrl, _ = section5
     ctrl.reset()
