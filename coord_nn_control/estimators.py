@@ -335,14 +335,14 @@ def fit_to_model(families, chain: ClosedChain, p: ParamSet) -> tuple[Weights, di
                                                  else np.zeros(3)) for zi in z]
         return [chain.model(chain.state(x, v)) for x, v in pairs]
 
-    def target(name):
+    def memoised_target(name):
         def evaluate(z):
             z = np.asarray(z, dtype=float)
             key = _points_key(chain, "target", name, p.network_input, arm, z=z)
             return _memoised(key, lambda: (np.array([getattr(M, name) for M in models(z)]),))[0]
         return evaluate
 
-    targets = (target("D_M"), target("C_M"), target("G_M"))
+    targets = tuple(memoised_target(name) for name in ("D_M", "C_M", "G_M"))
     weights, reports = [], {}
     for k, (key, fam, target) in enumerate(zip("DCG", families, targets)):
         train = to_inputs(box_samples(lo, hi, p.fit_samples, seed=p.centre_seed + 2 + k))
