@@ -208,6 +208,16 @@ class ControllerState:
     x_tracked: np.ndarray | None = None     # pose of the last tracking step
     tau_prev: np.ndarray | None = None      # the last limited command (rate limit)
 
+    def evolve(self, **changes) -> "ControllerState":
+        """A copy with ``changes``: :func:`dataclasses.replace` without re-running
+        ``__init__`` (called several times per control step)."""
+        if not changes.keys() <= self.__dict__.keys():
+            raise TypeError(f"ControllerState has no fields "
+                            f"{sorted(changes.keys() - self.__dict__.keys())}")
+        new = object.__new__(ControllerState)
+        new.__dict__.update(self.__dict__, **changes)
+        return new
+
     @classmethod
     def initial(cls, estimator, m: int, n: int) -> "ControllerState":
         """The state before the first step: the estimator's initial weights, nothing
@@ -298,7 +308,7 @@ class AdaptiveController:
 
     @weights.setter
     def weights(self, weights: Weights | None) -> None:
-        self.state = replace(self.state, weights=weights)
+        self.state = self.state.evolve(weights=weights)
 
     # --- runtime changes ------------------------------------------------------------------
     def warm_up(self) -> None:
@@ -309,7 +319,7 @@ class AdaptiveController:
             zeros, zero = np.zeros((self.kin.m, self.kin.n)), np.zeros(self.kin.n)
             # the clock and start wait for real input; the state built is dropped
             self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero, zero)),
-                            replace(self.state, clock_pending=False, start_pending=False))
+                            self.state.evolve(clock_pending=False, start_pending=False))
 
     def set_params(self, **changes) -> None:
         """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes."""
@@ -331,9 +341,8 @@ class AdaptiveController:
         memory and the reference clock cleared (a fresh start). Latched faults stay until
         :meth:`clear_faults`."""
         st = self.state
-        self.state = replace(ControllerState.initial(self.estimator, self.kin.m, self.kin.n),
-                             last_state=st.last_state, last_good=st.last_good,
-                             hold_target=st.hold_target)
+        self.state = ControllerState.initial(self.estimator, self.kin.m, self.kin.n).evolve(
+            last_state=st.last_state, last_good=st.last_good, hold_target=st.hold_target)
         self.reference.reset()
 
     def clear_faults(self) -> None:
@@ -342,7 +351,7 @@ class AdaptiveController:
         state (:meth:`ReferenceGenerator.start`: the measured pose and velocity, blended into
         the source within the limits), as after every hold."""
         self.faults.clear()
-        self.state = replace(self.state, hold_target=None)
+        self.state = self.state.evolve(hold_target=None)
 
     def new_source(self, restarted: bool) -> None:
         """The measurements come from a new source (the old one was lost, e.g. a restarted
@@ -352,7 +361,7 @@ class AdaptiveController:
         ``reference_start`` and a trajectory, target or hold carries on in the new clock;
         the reference re-enters from the measured state unless the paper starts by its stamp.
         Latched faults stay."""
-        state = replace(self.state, last_state=None, last_good=None, hold_target=None)
+        state = self.state.evolve(last_state=None, last_good=None, hold_target=None)
         self.state = reference_clock.restarted(state) if restarted else state
 
     # --- the reference (coord_nn_control.reference_generator, docs/reference.md) -----------
@@ -447,7 +456,7 @@ class AdaptiveController:
                 raise ValueError(f"weights {name}: shape {np.shape(w)}, expected {w0.shape}")
             if not np.isfinite(w).all():
                 raise ValueError(f"weights {name}: non-finite values")
-        self.state = replace(self.state, weights=Weights(
+        self.state = self.state.evolve(weights=Weights(
             *(np.array(getattr(weights, k), dtype=float) for k in "DCG")))
 
     # --- the law --------------------------------------------------------------------------
@@ -500,10 +509,10 @@ class AdaptiveController:
         the new ``weights`` (None: unchanged), the clock and the limited command ``tau``; the
         limiter counts its changed elements."""
         state = MeasuredState(q, dq, x, dx)
-        st = self._commit_tracking(replace(st, last_state=state, t_last=t,
+        st = self._commit_tracking(st.evolve(last_state=state, t_last=t,
                                            tau_prev=np.array(tau, dtype=float)), state, F_Ic, G)
         if weights is not None:
-            st = replace(st, weights=weights)
+            st = st.evolve(weights=weights)
         self.limiter.count(rate_limited, clamped)
         return st
 
@@ -597,14 +606,14 @@ class AdaptiveController:
             faults.append(Fault(FaultKind.NON_FINITE_WEIGHTS, t_f,
                                 "the weight update gave non-finite weights; not applied"))
             return "frozen", projected, st
-        return "on", projected, replace(st, weights=new)
+        return "on", projected, st.evolve(weights=new)
 
     @staticmethod
     def _commit_tracking(st: ControllerState, state: MeasuredState, F_Ic: np.ndarray,
                          G: np.ndarray) -> ControllerState:
         """``st`` after a tracking step: the internal-force filter state and the pose (with
         G^_M) a later hold holds at."""
-        return replace(st, F_Ic_prev=F_Ic,
+        return st.evolve(F_Ic_prev=F_Ic,
                        last_good=HoldTarget(state.q.copy(), state.x.copy(), G.copy()),
                        hold_target=None, start_pending=False, tracked=True, x_tracked=state.x)
 
@@ -687,7 +696,7 @@ class AdaptiveController:
             parts, st = self._hold(st, None, None, faults, t_f)
             self.supervisor.report(faults, latch)
             if math.isfinite(t_f):
-                st = replace(st, t_last=t_f)
+                st = st.evolve(t_last=t_f)
             return self._finish(st, parts, t_f, elapsed, 0.0, math.nan, tuple(faults), True,
                                 "frozen", False)
 
@@ -733,7 +742,7 @@ class AdaptiveController:
                 except (CoordSimError, np.linalg.LinAlgError) as exc:
                     faults.append(Fault(FaultKind.INVALID_STATE, t_f, str(exc)))
         if state is not None:
-            st = replace(st, last_state=state)
+            st = st.evolve(last_state=state)
             if st.clock_pending and math.isfinite(t):
                 st = self._begin_clock(st, t, state.x)
         if not (g.finite() and self.reference.finite()):
@@ -780,7 +789,7 @@ class AdaptiveController:
                                    t_f)
         self.supervisor.report(faults)
         if math.isfinite(t):
-            st = replace(st, t_last=t)
+            st = st.evolve(t_last=t)
         return self._finish(st, parts, t_f, elapsed, 0.0 if holding else speed, kappa,
                             tuple(faults), holding, adaptation, projected, kappa_ref)
 
@@ -843,7 +852,7 @@ class AdaptiveController:
             tau = np.zeros_like(tau)
         tau, rate_limited, clamped = self.limiter.limited(tau, st.tau_prev)
         self.limiter.count(rate_limited, clamped)
-        st = replace(reference_clock.advanced(st, speed, elapsed), tau_prev=tau.copy())  # at s
+        st = reference_clock.advanced(st, speed, elapsed).evolve(tau_prev=tau.copy())  # at s
         report = SafetyReport(holding, faults, self.faults.latched, speed, kappa, kappa_ref,
                               clamped, rate_limited, adaptation, projected)
         return ControlOutput(tau, parts["u_M"], parts["F_Ic"], parts["x"], parts["dx"],

@@ -4,7 +4,7 @@ with the new state (the hold target captured, F_Ic(k-1), the reference to re-ent
 measured state); the controller (:mod:`coord_nn_control.controller`) only installs it."""
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -101,7 +101,7 @@ def safe_hold(ctrl: AdaptiveController, st: ControllerState, state: MeasuredStat
         st.last_state.q, np.zeros((m, n)), st.last_state.x, np.zeros(n)))
     target = hold_target(ctrl, st, current)
     # tracking resumes with the reference from the measured state
-    new = replace(st, start_pending=True, hold_target=target)
+    new = st.evolve(start_pending=True, hold_target=target)
     if target is None or current is None:
         faults.append(Fault(FaultKind.NO_HOLD_POSE, t_f, "no usable state to hold at: zero "
                             "torque"))
@@ -125,4 +125,4 @@ def safe_hold(ctrl: AdaptiveController, st: ControllerState, state: MeasuredStat
                 ref=Reference(target.x, np.zeros(n), np.zeros(n)), e=target.x - x, de=-dx,
                 r=-dx, F_I=F_I, e_I=F_Ic - F_I,
                 estimate=Estimate(np.zeros((n, n)), np.zeros((n, n)), target.G)), \
-        replace(new, F_Ic_prev=F_Ic)
+        new.evolve(F_Ic_prev=F_Ic)

@@ -7,7 +7,6 @@ the new one (:class:`~coord_nn_control.controller.ControllerState`: ``t_last``, 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,19 +52,19 @@ def begin(state: ControllerState, p: ParamSet, reference: ReferenceGenerator, t:
     measured = measured_start(p, reference, t, x)
     if state.restart_clock is not None:
         reference.shift((0.0 if measured else t) - state.restart_clock)
-    state = replace(state, clock_pending=False, restart_clock=None)
-    return replace(state, lag=t, start_pending=True) if measured else state
+    state = state.evolve(clock_pending=False, restart_clock=None)
+    return state.evolve(lag=t, start_pending=True) if measured else state
 
 
 def advanced(state: ControllerState, speed: float, elapsed: float) -> ControllerState:
     """After a step of ``elapsed`` s at rate ``speed`` (the lag grows by (1 - s) elapsed)."""
     lag = state.lag + (1.0 - speed) * elapsed if speed != 1.0 else state.lag
-    return replace(state, lag=lag, speed_prev=speed)
+    return state.evolve(lag=lag, speed_prev=speed)
 
 
 def restarted(state: ControllerState) -> ControllerState:
     """A new source whose time began again: the clock waits for its first usable
     measurement, keeping where it stood."""
-    return replace(state, restart_clock=clock(state) if not state.clock_pending else
+    return state.evolve(restart_clock=clock(state) if not state.clock_pending else
                    state.restart_clock, t_last=None, lag=0.0, speed_prev=1.0,
                    clock_pending=True, tracked=False)
