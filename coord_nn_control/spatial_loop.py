@@ -330,10 +330,11 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
             "clamped", "norms")
     log: dict[str, list] = {k: [] for k in keys}
     error, interrupted = None, False
+    hold_ns = round(plant.hold * 1e9)       # measurement times as the graph stamps them
     start = time.perf_counter()
     try:
         for k in range(steps):
-            t = k * plant.hold
+            t = k * hold_ns / 1e9
             q, dq = plant.q, plant.dq
             used = ctrl.weights.norm() if ctrl.weights is not None else 0.0
             out = ctrl.step(Measurement(t, q, dq, plant.wrenches()))

@@ -13,7 +13,8 @@ import numpy as np
 from coord_sim import kernels
 from coord_sim.arm import (PaperArm, PhysicalArm, PlanarArm, inverse_kinematics_3r,
                            paper_parameters, tip_jacobians, tip_jacobians_dot, wrap_angle)
-from coord_sim.errors import (InvalidInputError, SingularConfigurationError, finite_array)
+from coord_sim.errors import (InvalidInputError, SingularConfigurationError, check_singular_values,
+                              finite_array)
 from coord_sim.rigid_object import RigidObject
 
 
@@ -196,12 +197,7 @@ class ClosedChain:
         bound = 2.0 * np.abs(np.linalg.det(J_e)) / np.einsum("ijk,ijk->i", J_e, J_e)
         if np.all(bound >= self.min_singular_value):
             return
-        sigma = np.linalg.svd(J_e, compute_uv=False).min(axis=-1)
-        bad = np.flatnonzero(sigma < self.min_singular_value)
-        if bad.size:
-            raise SingularConfigurationError(
-                f"arm(s) {(bad + 1).tolist()} singular: smallest singular values of J_e "
-                f"{sigma[bad].tolist()} < {self.min_singular_value}")
+        check_singular_values(J_e, self.min_singular_value)
 
     def min_singular_values(self, x_o) -> np.ndarray:
         """Smallest singular value of each arm's J_e at ``x_o``."""

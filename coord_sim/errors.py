@@ -20,6 +20,17 @@ class SingularConfigurationError(CoordSimError, ArithmeticError):
     """A Jacobian or inertia matrix is (numerically) singular."""
 
 
+def check_singular_values(J_e: np.ndarray, floor: float) -> None:
+    """SingularConfigurationError naming every arm whose J_e (stacked, (m, n, n)) has a
+    smallest singular value below ``floor``."""
+    sigma = np.linalg.svd(J_e, compute_uv=False).min(axis=-1)
+    bad = np.flatnonzero(sigma < floor)
+    if bad.size:
+        raise SingularConfigurationError(
+            f"arm(s) {(bad + 1).tolist()} singular: smallest singular values of J_e "
+            f"{sigma[bad].tolist()} < {floor}")
+
+
 def float_array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     """Return ``value`` as a float array of ``shape`` (finite or not), or raise
     InvalidInputError."""

@@ -5,6 +5,7 @@ from collections import defaultdict
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -149,3 +150,46 @@ class StatusLog(Node):
 
     def named(self, event: str) -> list[dict]:
         return [e for e in self.events if e["event"] == event]
+
+
+#: The simulator's state topics, one message each per state.
+SIMULATOR_SENSORS = [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST, T.wrench_topic(1),
+                     T.wrench_topic(2)]
+
+
+class SimulatorProbe(Node):
+    """Records every simulator topic (by relative name) and publishes arm commands."""
+
+    def __init__(self, context: Context):
+        super().__init__("probe", context=context)
+        self.msgs = defaultdict(list)
+        for msg_type, topic, qos in [
+                (T.JOINT_STATE_TYPE, T.JOINT_STATES, T.STATE_QOS),
+                (T.POSE_TYPE, T.OBJECT_POSE, T.STATE_QOS),
+                (T.TWIST_TYPE, T.OBJECT_TWIST, T.STATE_QOS),
+                (T.WRENCH_TYPE, T.wrench_topic(1), T.STATE_QOS),
+                (T.WRENCH_TYPE, T.wrench_topic(2), T.STATE_QOS),
+                (T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS),
+                (T.MARKER_TYPE, T.MARKERS, T.STATE_QOS),
+                (T.STATUS_TYPE, T.SIMULATOR_STATUS, T.STATUS_QOS)]:
+            self.create_subscription(msg_type, topic,
+                                     lambda msg, topic=topic: self.msgs[topic].append(msg), qos)
+        self.commands = [self.create_publisher(T.COMMAND_TYPE, T.command_topic(i), T.COMMAND_QOS)
+                         for i in (1, 2)]
+
+    def send(self, arm: int, tau) -> None:
+        self.commands[arm - 1].publish(T.command_msg(tau))
+
+    def send_all(self, tau) -> None:
+        for arm, tau_i in enumerate(tau, 1):
+            self.send(arm, tau_i)
+
+    def has_state(self, k: int, dt_ns: int = 1_000_000) -> bool:
+        """Every sensor topic has its message of state k."""
+        return all(len(self.msgs[t]) > k and
+                   T.time_nanoseconds(self.msgs[t][k].header.stamp) == k * dt_ns
+                   for t in SIMULATOR_SENSORS)
+
+    def events(self, event: str) -> list[dict]:
+        fields = (T.status_fields(m) for m in self.msgs[T.SIMULATOR_STATUS])
+        return [f for f in fields if f["event"] == event]

@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from coord_sim.arm import PlanarArm, wrap_angle
-from coord_sim.errors import SingularConfigurationError, UnreachablePoseError
+from coord_sim.errors import UnreachablePoseError, check_singular_values
 from coord_sim.rigid_object import Grasp
 from coord_sim.spatial import rigid_body
 
@@ -279,9 +279,4 @@ class ChainKinematics:
     def check_singular(self, J_e: np.ndarray) -> None:
         """SingularConfigurationError if an arm's smallest singular value of J_e is below
         ``min_singular_value``."""
-        sigma = np.linalg.svd(J_e, compute_uv=False).min(axis=-1)
-        bad = np.flatnonzero(sigma < self.min_singular_value)
-        if bad.size:
-            raise SingularConfigurationError(
-                f"arm(s) {(bad + 1).tolist()} singular: smallest singular values of J_e "
-                f"{sigma[bad].tolist()} < {self.min_singular_value}")
+        check_singular_values(J_e, self.min_singular_value)

@@ -3,11 +3,9 @@ in-process executor on a context (and DDS domain) of their own per test (the ``g
 fixture of conftest.py)."""
 import math
 import time
-from collections import defaultdict
 
 import numpy as np
 import pytest
-from rclpy.context import Context
 from rclpy.node import Node
 
 from coord_nn_control.params import CONTROLLER_PARAMS, controller_params
@@ -20,46 +18,9 @@ from coord_nn_control.parameter_file import DEFAULT_PARAMETER_FILE
 from msg_config.ros_parameters import declare_table
 from msg_config.schema import ParameterError
 
+from probes import SimulatorProbe as Probe
+
 NAMES = T.joint_names(2, 3)
-SENSORS = [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST, T.wrench_topic(1), T.wrench_topic(2)]
-
-
-class Probe(Node):
-    """Records every simulator topic (by relative name) and publishes arm commands."""
-
-    def __init__(self, context: Context):
-        super().__init__("probe", context=context)
-        self.msgs = defaultdict(list)
-        for msg_type, topic, qos in [
-                (T.JOINT_STATE_TYPE, T.JOINT_STATES, T.STATE_QOS),
-                (T.POSE_TYPE, T.OBJECT_POSE, T.STATE_QOS),
-                (T.TWIST_TYPE, T.OBJECT_TWIST, T.STATE_QOS),
-                (T.WRENCH_TYPE, T.wrench_topic(1), T.STATE_QOS),
-                (T.WRENCH_TYPE, T.wrench_topic(2), T.STATE_QOS),
-                (T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS),
-                (T.MARKER_TYPE, T.MARKERS, T.STATE_QOS),
-                (T.STATUS_TYPE, T.SIMULATOR_STATUS, T.STATUS_QOS)]:
-            self.create_subscription(msg_type, topic,
-                                     lambda msg, topic=topic: self.msgs[topic].append(msg), qos)
-        self.commands = [self.create_publisher(T.COMMAND_TYPE, T.command_topic(i), T.COMMAND_QOS)
-                         for i in (1, 2)]
-
-    def send(self, arm: int, tau) -> None:
-        self.commands[arm - 1].publish(T.command_msg(tau))
-
-    def send_all(self, tau) -> None:
-        for arm, tau_i in enumerate(tau, 1):
-            self.send(arm, tau_i)
-
-    def has_state(self, k: int, dt_ns: int = 1_000_000) -> bool:
-        """Every sensor topic has its message of state k."""
-        return all(len(self.msgs[t]) > k and
-                   T.time_nanoseconds(self.msgs[t][k].header.stamp) == k * dt_ns
-                   for t in SENSORS)
-
-    def events(self, event: str) -> list[dict]:
-        fields = (T.status_fields(m) for m in self.msgs[T.SIMULATOR_STATUS])
-        return [f for f in fields if f["event"] == event]
 
 
 def start(graph, **overrides):

@@ -16,49 +16,13 @@ from coord_sim.spatial.pinocchio_chain import PinocchioChain
 from msg_config import topics as T
 from msg_config.schema import ParameterError
 
+from probes import SimulatorProbe as Probe
+
 URDF_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
                "wrist_2_joint", "wrist_3_joint")
 NAMES = tuple(tuple(f"arm{i}_{j}" for j in URDF_JOINTS) for i in (1, 2))
-SENSORS = [T.JOINT_STATES, T.OBJECT_POSE, T.OBJECT_TWIST, T.wrench_topic(1), T.wrench_topic(2)]
 #: Largest deviation from the offline plant the parity test found (for the report).
 PARITY: dict[str, float] = {}
-
-
-class Probe(Node):
-    """Records the simulator's topics and publishes arm commands."""
-
-    def __init__(self, context: Context):
-        super().__init__("probe", context=context)
-        self.msgs = defaultdict(list)
-        for msg_type, topic, qos in [
-                (T.JOINT_STATE_TYPE, T.JOINT_STATES, T.STATE_QOS),
-                (T.POSE_TYPE, T.OBJECT_POSE, T.STATE_QOS),
-                (T.TWIST_TYPE, T.OBJECT_TWIST, T.STATE_QOS),
-                (T.WRENCH_TYPE, T.wrench_topic(1), T.STATE_QOS),
-                (T.WRENCH_TYPE, T.wrench_topic(2), T.STATE_QOS),
-                (T.CLOCK_TYPE, T.CLOCK, T.CLOCK_QOS),
-                (T.MARKER_TYPE, T.MARKERS, T.STATE_QOS),
-                (T.STATUS_TYPE, T.SIMULATOR_STATUS, T.STATUS_QOS)]:
-            self.create_subscription(msg_type, topic,
-                                     lambda msg, topic=topic: self.msgs[topic].append(msg), qos)
-        self.commands = [self.create_publisher(T.COMMAND_TYPE, T.command_topic(i),
-                                               T.COMMAND_QOS) for i in (1, 2)]
-
-    def send(self, arm: int, tau) -> None:
-        self.commands[arm - 1].publish(T.command_msg(tau))
-
-    def send_all(self, tau) -> None:
-        for arm, tau_i in enumerate(tau, 1):
-            self.send(arm, tau_i)
-
-    def has_state(self, k: int) -> bool:
-        return all(len(self.msgs[t]) > k and
-                   T.time_nanoseconds(self.msgs[t][k].header.stamp) == k * 1_000_000
-                   for t in SENSORS)
-
-    def events(self, event: str) -> list[dict]:
-        fields = (T.status_fields(m) for m in self.msgs[T.SIMULATOR_STATUS])
-        return [f for f in fields if f["event"] == event]
 
 
 def offline_plant():
