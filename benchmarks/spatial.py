@@ -30,9 +30,8 @@ def spatial_measurements(cell, scenario, steps: int = 200) -> list[tuple]:
     from coord_sim.spatial.mujoco_plant import MujocoPlant
 
     ctrl, info = build_spatial_controller("adaptive-zero", cell, scenario)
-    x0 = np.array(cell.x_o0)
     plant = MujocoPlant(cell)
-    plant.reset(info["chain"].joint_positions(x0), x0)
+    plant.start(info["chain"])
     out = []
     for k in range(steps):
         meas = Measurement(k * plant.hold, plant.q, plant.dq, plant.wrenches())
@@ -50,11 +49,8 @@ def run(quick: bool) -> list[Figure]:
 
     cell, scenario = ur5_pair(), SpatialScenario(nodes=NODES)
     chain = PinocchioChain(cell)
-    x0 = np.array(cell.x_o0)
-    q0 = chain.joint_positions(x0)
-    tau = chain.static_torque(x0, q0)
     plant = MujocoPlant(cell)
-    plant.reset(q0, x0)
+    tau = chain.static_torque(np.array(cell.x_o0), plant.start(chain))
     spatial_meas = spatial_measurements(cell, scenario)
     law = build_spatial_controller("adaptive-zero", cell, scenario, chain)[0]
     sim, overrides = section5()

@@ -323,8 +323,7 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
     plant = MujocoPlant(cell)
     ctrl, info = build_spatial_controller(case, cell, scenario, dt=plant.hold)
     chain = info["chain"]
-    x0 = np.array(cell.x_o0)
-    plant.reset(chain.joint_positions(x0), x0)
+    plant.start(chain)
     steps = int(round(duration / plant.hold))
     keys = ("t", "x_o", "dx_o", "x_d", "dx_d", "F_I", "F_Id", "tau", "weight_norm",
             "clamped", "norms")

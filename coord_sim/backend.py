@@ -98,8 +98,7 @@ class MujocoBackend:
             self.cell = cell = spatial_cell(scenario, params.gravity)
             self.chain = PinocchioChain(cell)
             self.plant = plant = MujocoPlant(cell, hold=params.time_step)
-            x0 = np.array(cell.x_o0)
-            plant.reset(self.chain.joint_positions(x0), x0)
+            plant.start(self.chain)
         except (OSError, ValueError, RuntimeError) as exc:
             raise ParameterError(f"the scenario parameters give no valid cell: {exc}") from None
         self.m, self.n, self.dt = cell.m, self.chain.n, params.time_step

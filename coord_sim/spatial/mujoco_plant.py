@@ -130,6 +130,15 @@ class MujocoPlant:
         d.qpos[self.box_qpos + 3:self.box_qpos + 7] = _quat(rigid_body.rotation(x_o[3:]))
         self.mujoco.mj_forward(self.model, d)
 
+    def start(self, chain) -> np.ndarray:
+        """:meth:`reset` to the cell's initial box pose ``x_o0`` with the arms at ``chain``'s
+        inverse kinematics of it (a :class:`~coord_sim.spatial.pinocchio_chain.PinocchioChain`
+        of the cell); returns those joint angles (m, n)."""
+        x0 = np.array(self.cell.x_o0)
+        q0 = chain.joint_positions(x0)
+        self.reset(q0, x0)
+        return q0
+
     def step(self, tau) -> None:
         """Hold joint torques ``tau`` (m, n) for one hold period, then evaluate the end state."""
         self.data.ctrl[self.actuators] = tau

@@ -29,11 +29,8 @@ def offline_plant():
     """The offline plant as coord_nn_control.spatial_loop.run builds and starts it."""
     cell = ur5_pair()
     chain = PinocchioChain(cell)
-    x0 = np.array(cell.x_o0)
     plant = MujocoPlant(cell)
-    q0 = chain.joint_positions(x0)
-    plant.reset(q0, x0)
-    return plant, chain.static_torque(x0, q0)
+    return plant, chain.static_torque(np.array(cell.x_o0), plant.start(chain))
 
 
 def start(graph, **overrides):
