@@ -59,6 +59,10 @@ from msg_config.schema import ParamSet, runtime_names
 #: marked read_only.
 RUNTIME_GAINS = runtime_names(CONTROLLER_PARAMS)
 
+#: Runtime parameters that set how the reference clock starts, not the law: a controller
+#: built with explicit gains takes them too (:meth:`AdaptiveController.set_params`).
+CLOCK_SETTINGS = frozenset({"reference_start"})
+
 
 #: The reference's look-ahead condition number (:meth:`AdaptiveController._reference_condition`)
 #: is computed once the measured one reaches this fraction of ``singular_slowdown`` (it costs
@@ -243,7 +247,8 @@ class AdaptiveController:
     ``dt`` is the control period. ``gains`` and ``safety`` replace the ones built from ``p``
     (whose table sizes are the planar n = 3), ``reference`` the reference generator built
     from ``p`` (any object with its ``__call__``, ``at``, ``start``, ``finite``, ``reset``,
-    ``shift`` and ``status``); with explicit ``gains`` :meth:`set_params` refuses changes.
+    ``shift`` and ``status``); with explicit ``gains`` :meth:`set_params` refuses changes
+    but :data:`CLOCK_SETTINGS`.
 
     The checked path (numpy and :mod:`coord_nn_control.law`) serves every dimension. The
     compiled path (:mod:`coord_nn_control.kernels`) is specialised to the planar chain of
@@ -322,15 +327,16 @@ class AdaptiveController:
                             self.state.evolve(clock_pending=False, start_pending=False))
 
     def set_params(self, **changes) -> None:
-        """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes."""
+        """Change runtime gains (names in RUNTIME_GAINS); validated before anything changes.
+        A controller with explicit gains takes only :data:`CLOCK_SETTINGS`."""
         bad = sorted(set(changes) - set(RUNTIME_GAINS))
         if bad:
             raise ValueError(f"{bad} cannot change while the controller runs")
-        if not self._table_gains:
+        if not (self._table_gains or changes.keys() <= CLOCK_SETTINGS):
             raise ValueError("this controller's gains were given explicitly, not by its "
                              "parameters: they cannot change while it runs")
         p = self.params.replace(**changes)
-        gains = Gains.from_params(p)
+        gains = Gains.from_params(p) if self._table_gains else self.gains
         reference = changed_reference(self.reference, p, changes, self.clock,
                                       not self.state.clock_pending
                                       or self.state.restart_clock is not None)
@@ -372,7 +378,8 @@ class AdaptiveController:
         return reference_clock.clock(self.state)
 
     def _begin_clock(self, st: ControllerState, t: float, x: np.ndarray) -> ControllerState:
-        return reference_clock.begin(st, self.params, self.reference, t, x)
+        return reference_clock.begin(st, self.params, self.reference, t, x,
+                                     self.kinematics.angles)
 
     def set_trajectory(self, times, poses, vels=None, accs=None) -> FeasibilityReport | None:
         """Follow waypoints: ``times`` in s from now (increasing, > 0), ``poses`` (k, 3), optional
@@ -432,7 +439,8 @@ class AdaptiveController:
         evaluates the law at the clock t directly)."""
         gen = copy.copy(self.reference)
         x0, dx0 = np.asarray(x0, dtype=float), np.asarray(dx0, dtype=float)
-        if start and reference_clock.measured_start(self.params, gen, 0.0, x0):
+        if start and reference_clock.measured_start(self.params, gen, 0.0, x0,
+                                                    self.kinematics.angles):
             gen.start(0.0, x0, dx0)
         for item in sorted(schedule, key=lambda i: i.at):
             item.apply(gen, max(math.ceil(item.at / self.dt - 1e-9) - 1, 0) * self.dt)

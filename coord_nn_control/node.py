@@ -240,10 +240,8 @@ class ControllerNode(ConfiguredNode):
             fields = T.status_fields(msg)
         except T.MessageError:
             return
-        # spatial: the trajectory starts by its stamps (spatial_loop.spatial_parameters)
-        start = self.controller.params.reference_start if self.spatial \
-            else self.get_parameter("reference_start").value
-        self.session.plant_status(fields["event"], fields.get("mode"), start)
+        self.session.plant_status(fields["event"], fields.get("mode"),
+                                  self.get_parameter("reference_start").value)
 
     def _on_incompatible(self, topic: str, info) -> None:
         policy = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))

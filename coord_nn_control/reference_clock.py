@@ -27,29 +27,30 @@ def clock(state: ControllerState) -> float:
 
 
 def measured_start(p: ParamSet, reference: ReferenceGenerator, t: float,
-                   x: np.ndarray) -> bool:
+                   x: np.ndarray, angles: tuple[int, ...]) -> bool:
     """Whether the reference starts from the measured state at a first measurement at ``t``
     with the object at ``x`` (``reference_start``; a non-paper source always does; 'auto'
     does unless the object is at the paper's start at t = 0, within
-    ``reference_start_tolerance``)."""
+    ``reference_start_tolerance``: the Euclidean distance of the position coordinates, those
+    not in ``angles``, and every angle coordinate's difference)."""
     mode = p.reference_start
     if reference.source != "paper" or mode == "measured":
         return True
     if mode == "stamp":
         return False
-    x0 = reference.paper(0.0).x
+    err = np.asarray(x, dtype=float) - reference.paper(0.0).x
     tol_t, tol_r = p.reference_start_tolerance
-    return not (t == 0.0 and math.hypot(x[0] - x0[0], x[1] - x0[1]) <= tol_t
-                and abs(x[2] - x0[2]) <= tol_r)
+    return not (t == 0.0 and math.hypot(*np.delete(err, angles)) <= tol_t
+                and bool((np.abs(err[list(angles)]) <= tol_r).all()))
 
 
 def begin(state: ControllerState, p: ParamSet, reference: ReferenceGenerator, t: float,
-          x: np.ndarray) -> ControllerState:
-    """At the first usable measurement (finite ``t``, object pose ``x``): the clock starts by
-    ``reference_start`` (measured: 0 now, and the reference starts from the measured state
-    at the next tracking step); after a restarted source the reference carries on in the new
-    clock (``reference`` shifted)."""
-    measured = measured_start(p, reference, t, x)
+          x: np.ndarray, angles: tuple[int, ...]) -> ControllerState:
+    """At the first usable measurement (finite ``t``, object pose ``x``, its angle
+    coordinates ``angles``): the clock starts by ``reference_start`` (measured: 0 now, and
+    the reference starts from the measured state at the next tracking step); after a
+    restarted source the reference carries on in the new clock (``reference`` shifted)."""
+    measured = measured_start(p, reference, t, x, angles)
     if state.restart_clock is not None:
         reference.shift((0.0 if measured else t) - state.restart_clock)
     state = state.evolve(clock_pending=False, restart_clock=None)

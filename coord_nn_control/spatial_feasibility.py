@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from coord_sim.errors import UnreachablePoseError
+
 
 class TrajectoryInfeasible(ValueError):
     """The desired box trajectory leaves the cell's workspace or nears a singularity."""
@@ -52,7 +54,7 @@ def check_trajectory(chain, trajectory, duration: float, limits: Limits = Limits
                                        f"{limits.pitch} rad (roll-pitch-yaw singular at pi/2)")
         try:
             q = chain.joint_positions(x, q_prev)
-        except RuntimeError:
+        except UnreachablePoseError:
             raise TrajectoryInfeasible(f"{where}: out of reach of the arms (inverse "
                                        "kinematics has no solution)") from None
         for i, (arm, qi) in enumerate(zip(chain.arms, q), start=1):

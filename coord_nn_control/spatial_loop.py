@@ -171,37 +171,52 @@ UR5_TORQUE_LIMIT = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
 
 
 class TrajectoryReference:
-    """A fixed :class:`BoxTrajectory` behind the reference-generator interface the
-    controller uses: the desired motion at the reference clock, no re-planning (``start``
-    after a hold keeps the trajectory's time stamps; ``shift`` moves its time origin)."""
+    """A :class:`BoxTrajectory` behind the reference-generator interface the controller
+    uses: the desired motion at the reference clock, no re-planning.
+
+    The measured start (``reference_start`` 'measured', or 'auto' away from the
+    trajectory's start; :func:`coord_nn_control.reference_clock.measured_start`) is the
+    first ``start(tau, x, dx)`` before the trajectory was read: the box trajectory begins
+    then, at rest at the measured pose (``x_0 = x``, time origin ``tau``, the clock at the
+    first tracking step; ``dx`` is not used, the trajectory starts at rest). Any later
+    ``start`` (the re-entry after a hold) keeps the trajectory and its time stamps;
+    ``shift`` moves its time origin, ``reset`` restores the trajectory it was built with."""
 
     source = "paper"
     checker = None
     last_report = None
 
     def __init__(self, traj: BoxTrajectory) -> None:
-        self.traj, self.offset = traj, 0.0
+        self.initial = traj
+        self.reset()
 
     def __call__(self, t: float) -> Reference:
-        x, dx, ddx = self.traj(t - self.offset)
+        x, dx, ddx = self.at(t)
         return Reference(x, dx, ddx)
 
     def at(self, t: float) -> np.ndarray:
         """``(x_od, x_od', x_od'')`` (3, n) at clock ``t``."""
+        self.read = True
         return self.traj(t - self.offset)
 
     def paper(self, t: float) -> Reference:
-        return self(t)
+        """The trajectory at clock ``t``, without marking it read (the 'auto' start's test)."""
+        x, dx, ddx = self.traj(t - self.offset)
+        return Reference(x, dx, ddx)
 
     def finite(self) -> bool:
         return all(math.isfinite(v) for v in (*self.traj.x0, *self.traj.amplitude,
                                               self.traj.omega, self.offset))
 
-    def start(self, t: float, x, dx) -> None:
-        """The trajectory is followed by its time stamps: nothing to re-plan."""
+    def start(self, tau: float, x, dx) -> None:
+        """The measured start at clock ``tau`` from pose ``x`` if the trajectory was not read
+        yet, else nothing (it is followed by its time stamps)."""
+        if not self.read:
+            self.traj = replace(self.traj, x0=tuple(float(v) for v in x))
+            self.offset = float(tau)
 
     def reset(self) -> None:
-        self.offset = 0.0
+        self.traj, self.offset, self.read = self.initial, 0.0, False
 
     def shift(self, dt: float) -> None:
         self.offset += dt
@@ -212,12 +227,13 @@ class TrajectoryReference:
 
 def spatial_parameters(**overrides):
     """The controller parameters of the spatial cell besides its gains (explicit, n = 6):
-    arm 1's joints give the object state (Remark 4.1), the trajectory starts by its stamps,
-    1 ms period, faults latch."""
+    arm 1's joints give the object state (Remark 4.1), the reference starts 'auto' (by its
+    stamps at t = 0 from the trajectory's start, else from the measured pose:
+    :class:`TrajectoryReference`), 1 ms period, faults latch; ``overrides`` replace any."""
     from coord_nn_control.params import controller_params
 
     return controller_params({"object_state_source": "kinematics", "reference_arm": 1,
-                              "reference_start": "stamp", "time_step": 1e-3,
+                              "reference_start": "auto", "time_step": 1e-3,
                               "latch_faults": True, **overrides})
 
 
@@ -251,26 +267,18 @@ def spatial_safety(cell: SpatialCell, torque_limit=UR5_TORQUE_LIMIT, latch: bool
                         latch=latch)
 
 
-def warm_inverse_kinematics(chain):
-    """Inverse kinematics ``x_o -> q`` of ``chain`` by Newton steps from the last solution
-    (the cell's guess the first time)."""
-    last = [None]
-
-    def joint_positions(x):
-        last[0] = chain.joint_positions(x, last[0])
-        return last[0]
-    return joint_positions
-
-
 def build_spatial_controller(case: str = "adaptive", cell: SpatialCell | None = None,
                              scenario: "SpatialScenario | None" = None, chain=None,
-                             dt: float = 1e-3, torque_limit=UR5_TORQUE_LIMIT):
+                             dt: float = 1e-3, torque_limit=UR5_TORQUE_LIMIT,
+                             parameters: dict | None = None):
     """The spatial controller of one case of :data:`CASES` for ``cell`` (default
     :func:`~coord_sim.spatial.cell.ur5_pair`) and ``scenario`` (default
     :class:`SpatialScenario`): an :class:`~coord_nn_control.controller.AdaptiveController`
     on the cell's :class:`~coord_sim.spatial.arm_kinematics.ChainKinematics` (``chain``: a
     :class:`~coord_sim.spatial.pinocchio_chain.PinocchioChain` of the cell, built if None),
-    period ``dt``, joint torques limited to ``torque_limit`` (per joint, N m).
+    period ``dt``, joint torques limited to ``torque_limit`` (per joint, N m), controller
+    parameters :func:`spatial_parameters` with ``parameters`` (e.g. the node's
+    ``reference_start``).
 
     Returns ``(controller, info)``; ``info`` has ``chain`` (the true Pinocchio chain),
     ``fit_errors`` (relative validation RMS of the D, C, G fits; 0 when not fitted) and
@@ -297,8 +305,8 @@ def build_spatial_controller(case: str = "adaptive", cell: SpatialCell | None = 
         estimator = NetworkEstimator(*fams, Weights(*(f.zeros() for f in fams)))
     else:
         model = chain if case == "exact-model" else nominal_chain(cell, scenario)
-        estimator = ModelEstimator(model, case == "pd-gravity", warm_inverse_kinematics(model))
-    p = spatial_parameters(time_step=dt)
+        estimator = ModelEstimator(model, case == "pd-gravity", model.warm_inverse_kinematics())
+    p = spatial_parameters(**(parameters or {}), time_step=dt)
     ctrl = AdaptiveController(p, estimator, ChainKinematics.spatial(chain), dt,
                               gains=spatial_gains(cell, scenario,
                                                   case in ("adaptive", "adaptive-zero")),

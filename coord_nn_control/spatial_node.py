@@ -7,7 +7,8 @@ poses, box; :func:`coord_sim.scenario.spatial_cell`), ``time_step`` and ``gravit
 shared ones; gains, trajectory, networks and guards are
 :class:`~coord_nn_control.spatial_loop.SpatialScenario`'s (the offline spatial experiment's),
 with the nominal model's scales of the scenario table.
-Of the controller table it reads only what picks the case (:func:`spatial_case`): estimator
+Of the controller table it reads what picks the case (:func:`spatial_case`) and how the
+reference starts (``reference_start``, ``reference_start_tolerance``): estimator
 ``model`` is nominal-model, or exact-model with ``nominal_box_scale`` and
 ``nominal_link_scale`` (scenario table) both 1; ``gravity`` is pd-gravity; ``network`` with
 ``initial_weights`` nominal is adaptive or, with ``adapt`` false, non-adaptive, and from zero
@@ -17,12 +18,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from coord_sim.errors import UnreachablePoseError
 from msg_config.schema import ParameterError, ParamSet
 
 #: The cases the controller node runs in the spatial scenario: every case of
 #: :data:`coord_nn_control.spatial_loop.CASES`.
 NODE_CASES = ("adaptive", "non-adaptive", "exact-model", "nominal-model", "pd-gravity",
               "adaptive-zero")
+
+#: The controller parameters the spatial controller takes from the node's table: how its
+#: reference starts (the rest are :func:`coord_nn_control.spatial_loop.spatial_parameters`).
+START_PARAMETERS = ("reference_start", "reference_start_tolerance")
 
 #: Controller parameters of each case of :data:`NODE_CASES` (the launcher's overrides).
 CASE_PARAMETERS = {
@@ -64,17 +70,20 @@ def spatial_settings(scenario: ParamSet):
 def build_spatial_controller(params: ParamSet, scenario: ParamSet):
     """The spatial controller of controller parameters ``params`` and scenario parameters
     ``scenario`` (:func:`coord_nn_control.spatial_loop.build_spatial_controller` for the
-    scenario's cell at period ``time_step``, the UR5's effort limits); returns
-    ``(controller, info)`` with ``info["case"]``. ParameterError when the cell is invalid."""
+    scenario's cell at period ``time_step``, the UR5's effort limits, the reference start of
+    ``params``: :data:`START_PARAMETERS`); returns ``(controller, info)`` with
+    ``info["case"]``. ParameterError when the cell is invalid."""
     from coord_nn_control.spatial_loop import build_spatial_controller as build
     from coord_sim.scenario import spatial_cell
 
     case = spatial_case(params, scenario)
+    start = {name: params[name] for name in START_PARAMETERS}
     try:
         cell = spatial_cell(scenario, params.gravity)
-        controller, info = build(case, cell, spatial_settings(scenario), dt=params.time_step)
+        controller, info = build(case, cell, spatial_settings(scenario), dt=params.time_step,
+                                 parameters=start)
         warm_up(cell, params.time_step, info["chain"])
-    except (OSError, RuntimeError) as exc:
+    except (OSError, RuntimeError, UnreachablePoseError) as exc:
         raise ParameterError(f"the scenario parameters give no valid cell: {exc}") from None
     return controller, {**info, "case": case, "fit": None}
 

@@ -124,7 +124,8 @@ class PinocchioArm:
                            iterations: int = 100) -> np.ndarray:
         """Joint angles putting the tip at ``target`` (4 x 4), by Newton steps on the tip
         frame's SE(3) error from ``q_guess`` (which picks the branch); one Pinocchio pass
-        per step gives the pose and the Jacobian, a square one is solved directly."""
+        per step gives the pose and the Jacobian, a square one is solved directly.
+        UnreachablePoseError when Newton does not converge (the target out of reach)."""
         pin, model, data = self.pin, self.model, self.data
         goal = pin.SE3(np.asarray(target, dtype=float))
         q = np.array(q_guess, dtype=float)
@@ -141,7 +142,8 @@ class PinocchioArm:
             except np.linalg.LinAlgError:
                 step = None
             q = q + (step if step is not None else np.linalg.lstsq(J, err, rcond=None)[0])
-        raise RuntimeError(f"inverse kinematics did not converge (error {np.abs(err).max():.1e})")
+        raise UnreachablePoseError(f"inverse kinematics did not converge (error "
+                                   f"{np.abs(err).max():.1e})")
 
     # --- joint-space dynamics, eq (5) ---------------------------------------------------
     def inertia(self, q: np.ndarray) -> np.ndarray:
@@ -216,17 +218,10 @@ class ChainKinematics:
     @classmethod
     def spatial(cls, chain, min_singular_value: float = 1e-3) -> "ChainKinematics":
         """The kinematics of a Pinocchio chain (pose ``[p, phi]``, roll-pitch-yaw angles 3-5;
-        inverse kinematics by Newton steps from the last solution; the grasp Jacobians of
-        the last pose kept for the next call at the same pose, not to be modified)."""
-        last, at = [None], [b"", None]
-
-        def joint_positions(x):
-            try:
-                q = chain.joint_positions(x, last[0])
-            except RuntimeError as exc:               # Newton did not converge: out of reach
-                raise UnreachablePoseError(str(exc)) from None
-            last[0] = q
-            return q
+        inverse kinematics from the last solution, ``chain.warm_inverse_kinematics()``; the
+        grasp Jacobians of the last pose kept for the next call at the same pose, not to
+        be modified)."""
+        at = [b"", None]
 
         def grasp_jacobians(x):
             key = np.asarray(x, dtype=float).tobytes()
@@ -234,7 +229,8 @@ class ChainKinematics:
                 at[0], at[1] = key, rigid_body.grasp_jacobians(x, chain.points)
             return at[1]
 
-        return cls(chain.arms, grasp_jacobians, min_singular_value, (3, 4, 5), joint_positions)
+        return cls(chain.arms, grasp_jacobians, min_singular_value, (3, 4, 5),
+                   chain.warm_inverse_kinematics())
 
     def tip_jacobians(self, q: np.ndarray) -> np.ndarray:
         """``J_e`` of every arm (m, dim, n) at joints ``q`` (m, n)."""

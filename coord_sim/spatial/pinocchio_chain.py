@@ -14,6 +14,8 @@ integrated joints drift from the grasps.
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from coord_sim.closed_chain import ChainState, ObjectSpaceModel, distribute
@@ -43,11 +45,24 @@ class PinocchioChain:
 
     def joint_positions(self, x_o, q_guess=None) -> np.ndarray:
         """Joint angles (m, n) holding the box at ``x_o`` (Newton IK from ``q_guess``, by
-        default the cell's)."""
+        default the cell's); UnreachablePoseError when an arm's Newton iteration does not
+        converge (out of reach)."""
         T = rigid_body.pose_matrix(np.asarray(x_o, dtype=float))
         guess = self.cell.q_guess if q_guess is None else q_guess
         return np.array([arm.inverse_kinematics(T @ arm.grasp, g)
                          for arm, g in zip(self.arms, guess)])
+
+    def warm_inverse_kinematics(self) -> Callable[[np.ndarray], np.ndarray]:
+        """Inverse kinematics ``x_o -> q`` (m, n) by :meth:`joint_positions` from the last
+        solution (the cell's guess the first time; a failed call leaves it), so a path keeps
+        its branch from one pose to the next; UnreachablePoseError as
+        :meth:`joint_positions`."""
+        last = [None]
+
+        def joint_positions(x_o) -> np.ndarray:
+            last[0] = self.joint_positions(x_o, last[0])
+            return last[0]
+        return joint_positions
 
     def state(self, x_o, dx_o, q) -> ChainState:
         """Arm Jacobians at ``q``, grasp Jacobians at ``x_o``, ``q' = A x_o'`` (eq 14) and
