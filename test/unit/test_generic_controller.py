@@ -163,3 +163,71 @@ def test_spatial_torque_limits_apply():
     assert not out.safety.holding
     assert out.safety.clamped > 0                        # gravity alone needs more
     assert np.abs(out.tau).max() == pytest.approx(5.0)
+
+
+def test_spatial_reference_starts_at_the_measured_pose_unless_at_its_start(spatial):
+    """'auto': a first stamp other than 0, or the box beyond reference_start_tolerance
+    (0.1 m, 0.1 rad) of x_0, begins the box trajectory at rest at the measured pose at that
+    step; at t = 0 within the tolerance it runs by the stamps from x_0; 'stamp' runs by the
+    stamps wherever the box is."""
+    from coord_nn_control.spatial_loop import BoxTrajectory
+
+    ctrl, chain, q0 = spatial
+    zeros = np.zeros((2, 6))
+    x_0 = np.array(chain.cell.x_o0)
+    x_m = x_0 + [0.02, -0.01, 0.015, 0.05, -0.03, 0.02]       # within the tolerance
+    x_far = x_0 + [0.0, 0.0, 0.0, 0.0, 0.12, 0.0]            # pitch beyond it
+    stamped = BoxTrajectory(tuple(x_0), ctrl.reference.traj.amplitude, ctrl.reference.traj.omega)
+    for t0, x, start in ((1.3, x_m, "measured"), (0.0, x_far, "measured"),
+                         (1.3, x_0, "measured"), (0.0, x_m, "stamp"), (0.0, x_0, "stamp")):
+        ctrl.reset()
+        ctrl.clear_faults()
+        q = chain.joint_positions(x)
+        traj = BoxTrajectory(tuple(x), stamped.amplitude, stamped.omega) \
+            if start == "measured" else stamped
+        origin = t0 if start == "measured" else 0.0
+        for k in range(3):
+            t = t0 + k * 1e-3
+            out = ctrl.step(Measurement(t, q, zeros, zeros))
+            assert not out.safety.holding, (t0, x, start)
+            np.testing.assert_allclose(np.stack([out.ref.x, out.ref.dx, out.ref.ddx]),
+                                       traj(t - origin), rtol=0, atol=1e-12, err_msg=start)
+        np.testing.assert_allclose(out.x_o, x, atol=1e-9)
+    # 'stamp': the trajectory's phase at the first stamp, 1.3 s in, wherever the box is
+    ctrl.set_params(reference_start="stamp")
+    ctrl.reset()
+    out = ctrl.step(Measurement(1.3, chain.joint_positions(x_m), zeros, zeros))
+    np.testing.assert_allclose(out.ref.x, stamped(1.3)[0], atol=1e-12)
+    assert np.abs(out.ref.x - x_m).max() > 0.03
+    ctrl.set_params(reference_start="auto")
+    ctrl.reset()
+
+
+def test_spatial_set_params_takes_the_reference_start_only(spatial):
+    ctrl, _, _ = spatial
+    ctrl.set_params(reference_start="measured")
+    assert ctrl.params.reference_start == "measured"
+    ctrl.set_params(reference_start="auto")
+    with pytest.raises(ValueError, match="explicitly"):
+        ctrl.set_params(K_D=[1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="explicitly"):
+        ctrl.set_params(reference_start="stamp", k_s=2.0)
+    assert ctrl.params.reference_start == "auto"
+
+
+def test_trajectory_reference_moves_only_at_its_first_start():
+    """The measured start moves the trajectory (x_0 and time origin) before it was read; a
+    start after it was read (tracking resumes after a hold) keeps it; reset restores it."""
+    from coord_nn_control.spatial_loop import BoxTrajectory, TrajectoryReference
+
+    traj = BoxTrajectory((0.0, 0.0, 0.35, 0.0, 0.0, 0.0))
+    ref = TrajectoryReference(traj)
+    x = np.array([0.1, 0.0, 0.3, 0.0, 0.1, 0.0])
+    ref.start(0.5, x, np.ones(6))
+    np.testing.assert_array_equal(ref.at(0.5), np.stack([x, np.zeros(6),
+                                                         traj(0.0)[2]]))
+    np.testing.assert_array_equal(ref.at(1.5), BoxTrajectory(tuple(x))(1.0))
+    ref.start(2.0, x + 0.05, np.zeros(6))
+    np.testing.assert_array_equal(ref.at(1.5), BoxTrajectory(tuple(x))(1.0))
+    ref.reset()
+    np.testing.assert_array_equal(ref.at(1.5), traj(1.5))
