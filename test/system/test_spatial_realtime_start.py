@@ -46,8 +46,8 @@ DELAY, TRACKED, TAIL = 1.5, 1.0, 0.5
 #: Largest fraction of steps that may hold the previous command (an answer later than the
 #: next tick) for the tracking to be judged: beyond it the run measures the machine's load.
 LATE_LIMIT = 0.05
-#: rms position error of the box over the tail (m): 5e-6 offline; the bound has margin for
-#: late answers.
+#: rms position error of the box over the tail (m): 5e-6 offline, 1e-5 in a run with 2.4 % of
+#: the steps late; the bound has margin for late answers.
 TRACKING_BOUND = 5e-3
 START = 120.0
 
