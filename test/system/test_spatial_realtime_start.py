@@ -14,8 +14,9 @@ The simulator runs at RATE steps of 1 ms per wall second (real-time factor 0.1):
 machine shared with other work does not hold 1 kHz for the spatial pair (the controller step
 about 1 ms, the MuJoCo hold about 0.8 ms, both in Python), and an answer that misses the next
 tick makes the simulator apply the previous command again; the law's period stays 1 ms.
-The start is checked in every run; the tracking only when at most LATE_LIMIT of the steps
-held the previous command (else the test is skipped, naming the fraction).
+The start is checked in every run; the tracking only when at most LATE_LIMIT of the steps,
+and at most LATE_RUN in a row, held the previous command (else the test is skipped, naming
+the figures).
 """
 import numpy as np
 import pytest
@@ -44,8 +45,11 @@ CASE = "exact-model"
 #: tracked after the reference starts, and the tail the tracking error is taken over.
 DELAY, TRACKED, TAIL = 1.5, 1.0, 0.5
 #: Largest fraction of steps that may hold the previous command (an answer later than the
-#: next tick) for the tracking to be judged: beyond it the run measures the machine's load.
-LATE_LIMIT = 0.05
+#: next tick), and most such steps in a row, for the tracking to be judged: isolated late
+#: answers are what a machine that holds the rate gives (offline, 20 % independent late steps
+#: track to 2e-5 m); beyond them the run measures the machine's load (a run of 13 late steps
+#: took the box 2.4 cm and 0.36 rad off).
+LATE_LIMIT, LATE_RUN = 0.05, 3
 #: rms position error of the box over the tail (m): 5e-6 offline, 1e-5 in a run with 2.4 % of
 #: the steps late; the bound has margin for late answers.
 TRACKING_BOUND = 5e-3
@@ -122,16 +126,18 @@ def test_a_late_controller_tracks_the_box_from_where_it_is(graph, params_file, t
     again = np.all(np.diff(effort, axis=0) == 0.0, axis=1)
     repeated = int(again.sum())
     runs = np.diff(np.flatnonzero(np.diff(np.r_[0, again.astype(int), 0])))[::2]
+    longest = int(runs.max()) if runs.size else 0
     print(f"\nreference from t = {t_start:.3f} s at the measured pose ({start_gap:.1e}); "
           f"{len(t)} answers over {t[-1] - t_start:.2f} s, {holding.sum()} holds, "
           f"{(speed < 1.0).sum()} slowed; rms position error over the last {TAIL} s "
           f"{rms:.2e} m, rpy {rms_rpy:.2e} rad; condition numbers {kappa.min():.1f} to "
           f"{kappa.max():.1f}; {repeated} of {len(joints) - 1} steps held the previous "
-          f"command (late answers; longest run {runs.max() if runs.size else 0})")
-    if repeated > LATE_LIMIT * (len(joints) - 1):
+          f"command (late answers), {longest} in a row")
+    if repeated > LATE_LIMIT * (len(joints) - 1) or longest > LATE_RUN:
         pytest.skip(f"the machine did not hold {RATE:g} steps per second: {repeated} of "
                     f"{len(joints) - 1} steps held the previous command (a late answer), "
-                    f"more than {LATE_LIMIT:.0%}; the tracking is not judged")
+                    f"{longest} in a row (limits {LATE_LIMIT:.0%}, {LATE_RUN}); the tracking "
+                    "is not judged")
     assert not holding.any() and not status.named("fault")
     assert (speed == 1.0).all() and kappa.max() < SINGULAR_SLOWDOWN
     assert rms < TRACKING_BOUND
