@@ -180,7 +180,11 @@ class TrajectoryReference:
     then, at rest at the measured pose (``x_0 = x``, time origin ``tau``, the clock at the
     first tracking step; ``dx`` is not used, the trajectory starts at rest). Any later
     ``start`` (the re-entry after a hold) keeps the trajectory and its time stamps;
-    ``shift`` moves its time origin, ``reset`` restores the trajectory it was built with."""
+    ``shift`` moves its time origin, ``reset`` restores the trajectory it was built with.
+
+    Public attributes: ``initial`` (the trajectory it was built with), ``traj`` and
+    ``offset`` (the one followed and its time origin on the clock), ``read`` (whether the
+    controller read it since the last reset)."""
 
     source = "paper"
     checker = None
