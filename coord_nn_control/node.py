@@ -1,12 +1,9 @@
 """The controller node: :class:`~coord_nn_control.controller.AdaptiveController` behind the
 topics of :mod:`msg_config.topics` (docs/ros_graph.md, "The controller node"; the watch of
 the inputs: docs/safety.md). It creates the subscriptions, publishers, services and timers
-and forwards to the ROS-free decisions of :mod:`coord_nn_control.node_logic`: the pairing of
-measurements (:class:`MeasurementPairing`), the start handshake (:class:`StartGate`, the
-``ready`` event), the source watch (:class:`SourceWatch`), the checkpoints
-(:class:`CheckpointWriter`) and the reference switches (:class:`ReferenceSwitch`); what it
-reports comes from :mod:`coord_nn_control.node_status`, what its services and parameter
-callback decide from :mod:`coord_nn_control.node_services`."""
+and hands what they receive to a :class:`~coord_nn_control.node_session.NodeSession`, which
+decides without ROS (with :mod:`coord_nn_control.node_logic`, ``node_status`` and
+``node_services``)."""
 from __future__ import annotations
 
 import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
@@ -20,14 +17,14 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 from std_srvs.srv import Trigger
 
-from coord_nn_control import checkpoint, node_services
+from coord_nn_control import node_services
 from coord_nn_control.controller import ControlOutput, build_controller
 from coord_nn_control.estimators import Weights
-from coord_nn_control.node_logic import CheckpointWriter, Dropped, MeasurementPairing
-from coord_nn_control.node_session import NodeSession, required_keys, topic_of
-from coord_nn_control.node_status import NodeCounts, Report, diagnostics, status_report
+from coord_nn_control.node_logic import Dropped
+from coord_nn_control.node_session import NodeSession
+from coord_nn_control.node_status import Report, configured_report, diagnostics, status_report
 from coord_nn_control.params import CONTROLLER_PARAMS
-from coord_nn_control.spatial_node import build_spatial_controller
+from coord_nn_control.spatial_node import FIXED_REFERENCE, build_spatial_controller
 from coord_sim.errors import CoordSimError
 from coord_sim.scenario import SCENARIO_PARAMS, joint_names
 from msg_config import topics as T
@@ -43,21 +40,16 @@ MATCH_POLL = 0.005
 
 
 class ControllerNode(ConfiguredNode):
-    """The adaptive controller as a ROS 2 node (docs/ros_graph.md).
-
-    ``scenario`` (SCENARIO_PARAMS values) picks the core: ``planar`` builds it with
-    :func:`~coord_nn_control.controller.build_controller`, ``ur5-pair`` with
-    :func:`coord_nn_control.spatial_node.build_spatial_controller` (the case its parameters
-    select; joints and 6-D wrenches in, the object state from arm 1's joints; the reference
-    is the fixed box trajectory: ``~/hold``, trajectory and target messages are refused).
+    """The adaptive controller as a ROS 2 node (docs/ros_graph.md). ``scenario`` picks the
+    core: ``planar`` :func:`~coord_nn_control.controller.build_controller`, ``ur5-pair``
+    :func:`coord_nn_control.spatial_node.build_spatial_controller` (joints and 6-D wrenches
+    in; the fixed box trajectory: ``~/hold``, trajectory and target messages are refused).
 
     Public attributes: ``controller`` (the core), ``fit`` (weight-fit errors), ``session``
-    (the :class:`~coord_nn_control.node_session.NodeSession`) and its ``steps`` (control
-    steps answered), ``dropped`` (Counter of dropped inputs by reason), ``holds``,
-    ``qos_events``, ``checkpoints`` (Counters), ``last_output``, ``pairing``, ``gate``,
-    ``watch``, ``writer``, ``reference`` (the :mod:`~coord_nn_control.node_logic` objects);
-    ``state_subscriptions``, ``watchdog_timer``, ``counters()`` (the fields of every status
-    event)."""
+    (the :class:`~coord_nn_control.node_session.NodeSession`) and its ``steps``, ``dropped``
+    (by reason), ``holds``, ``qos_events``, ``checkpoints`` (Counters), ``last_output``,
+    ``pairing``, ``gate``, ``watch``, ``writer``, ``reference``; ``state_subscriptions``,
+    ``watchdog_timer``, ``counters()`` (the fields of every status event)."""
 
     steps = property(lambda self: self.counts.steps)
     dropped = property(lambda self: self.counts.dropped)
@@ -80,10 +72,9 @@ class ControllerNode(ConfiguredNode):
         self.scenario = scenario = declare_table(self, SCENARIO_PARAMS)
         self.settings = s = declare_table(self, CONTROLLER_NODE_PARAMS)
         self.spatial = scenario.scenario != "planar"
-        build = (lambda p: build_spatial_controller(p, scenario)) if self.spatial \
-            else build_controller
         try:
-            self.controller, info = build(params)
+            self.controller, info = build_spatial_controller(params, scenario) \
+                if self.spatial else build_controller(params)
         except (CoordSimError, ValueError) as exc:
             raise ParameterError(f"the controller parameters are invalid: {exc}") from None
         self.controller.warm_up()            # not in the first control cycle
@@ -92,29 +83,23 @@ class ControllerNode(ConfiguredNode):
         self.interface = names = T.interface(declare_table(self, INTERFACE_PARAMS), self._m,
                                              self._n, joint_names(scenario))
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.pairing = MeasurementPairing(
-            lambda: required_keys(self._m, self.controller.gains.measured_object),
-            lambda key: topic_of(names, key), s.max_future_stamp * 1e9,
-            s.max_measurement_age * 1e9, self._warn_drop)
-        self.counts = NodeCounts(self.pairing.dropped)
-        self.writer = CheckpointWriter(checkpoint.save, s.checkpoint_period, self.checkpoints,
-                                       lambda exc: self.get_logger().error(
-                                           f"periodic checkpoint failed: {exc}",
-                                           throttle_duration_sec=1.0))
-        self.session = NodeSession(self.controller, s, self.pairing, self.writer, self.counts,
-                                   self._publish, self._send, lambda: self._match_timer.cancel(),
-                                   lambda: self._match_timer.reset())
+        self.session = ses = NodeSession.for_interface(
+            self.controller, s, names, self._publish, self._send,
+            lambda: self._match_timer.cancel(), lambda: self._match_timer.reset(),
+            self._warn_drop, lambda exc: self.get_logger().error(
+                f"periodic checkpoint failed: {exc}", throttle_duration_sec=1.0),
+            FIXED_REFERENCE if self.spatial else None)
+        self.pairing, self.writer, self.counts = ses.pairing, ses.writer, ses.counts
         self.counters = self.session.counters       # what every status event carries
         self._status = StatusReporter(self, T.CONTROLLER_STATUS, self.counters)
-        if self.spatial:
-            self._send(Report("configured", f"scenario {scenario.scenario}, case {info['case']}",
-                              fields={"case": info["case"], "fit_errors": tuple(
-                                  float(v) for v in info["fit_errors"])}))
-        self._send(node_services.start_checkpoints(s, self.controller, self.checkpoints))
+        self._send(configured_report(scenario.scenario, info) if self.spatial else None,
+                   node_services.start_checkpoints(s, self.controller, self.checkpoints))
         qos = T.state_qos(s.state_deadline, s.liveliness_lease)
         self._out = ControllerMessages(self._m, self._n)
 
         def state_sub(msg_type, topic: str, key):
+            decode = DECODERS[msg_type]
+            kind = key if isinstance(key, str) else "wrench6" if self.spatial else "wrench"
             events = SubscriptionEventCallbacks(
                 deadline=lambda i: self.session.deadline(topic, i.total_count,
                                                          i.total_count_change),
@@ -124,7 +109,7 @@ class ControllerNode(ConfiguredNode):
                 incompatible_qos=lambda info: self._on_incompatible(topic, info))
             try:
                 return self.create_subscription(
-                    msg_type, topic, lambda data: self._on_raw(key, DECODERS[msg_type], data),
+                    msg_type, topic, lambda data: self._on_raw(key, topic, kind, decode, data),
                     qos, event_callbacks=events, raw=True)
             except InvalidTopicNameException as exc:
                 raise ParameterError(f"invalid topic name {topic!r}: {exc}") from None
@@ -141,11 +126,10 @@ class ControllerNode(ConfiguredNode):
                                  lambda msg: self._on_reference("trajectory", msg), T.STATE_QOS)
         self.create_subscription(T.TARGET_TYPE, s.target_topic,
                                  lambda msg: self._on_reference("target", msg), T.STATE_QOS)
-        hold = self._refuse_hold if self.spatial else self.session.hold
-        for name, decide in (("hold", hold), ("reset_weights", self.session.reset),
+        for name, decide in (("hold", self.session.hold), ("reset_weights", self.session.reset),
                              ("save_weights", self.session.save),
                              ("rearm", lambda: self.session.rearm(self._now()))):
-            self.create_service(Trigger, f"~/{name}", self._service(decide))
+            self.create_service(Trigger, f"~/{name}", node_services.trigger(decide))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # publishers last: a lock-step simulator starts once it sees the command publishers,
         # and by then every subscription above exists
@@ -167,11 +151,6 @@ class ControllerNode(ConfiguredNode):
         what = f"case {info['case']}" if self.spatial else f"estimator {params.estimator}"
         self.get_logger().info(f"ready: {self._m} arms, {scenario.scenario}, {what}")
 
-    @staticmethod
-    def _refuse_hold() -> tuple[bool, str]:
-        return False, ("scenario ur5-pair: the box follows its fixed trajectory; no reference "
-                       "hold (the safe hold on stale inputs still acts)")
-
     def _send(self, *reports: Report | None) -> None:
         for r in reports:
             if r is not None:
@@ -186,39 +165,26 @@ class ControllerNode(ConfiguredNode):
         self.get_logger().warning(f"dropped input ({reason}): {text} [{sum(self.dropped.values())}"
                                   f" dropped so far]", throttle_duration_sec=1.0)
 
-    def _convert(self, key, msg):
-        """A message's arrays; NaN and infinity pass (the core holds on them in this cycle and
-        reports the fault); a foreign frame or malformed structure is Dropped."""
-        try:
-            if key == "joints":
-                return T.joint_state_arrays(msg, self.interface.joint_names, finite=False,
-                                            fields=("position", "velocity"))
-            T.check_frame(msg, self.interface.world_frame, self.pairing.name(key))
-        except T.MessageError as exc:
-            raise Dropped("frame" if key != "joints" else "malformed", str(exc)) from None
-        wrench = T.wrench6_array if self.spatial else T.wrench_array
-        try:
-            return {"pose": T.pose_array, "twist": T.twist_array}.get(key, wrench)(
-                msg, finite=False)
-        except T.MessageError as exc:
-            raise Dropped("malformed", str(exc)) from None
-
-    def _on_raw(self, key, decode, data: bytes) -> None:
-        """A state message as CDR bytes (a raw subscription): decoded, or dropped as
-        malformed."""
+    def _on_raw(self, key, topic: str, kind: str, decode, data: bytes) -> None:
+        """A state message on ``topic`` as CDR bytes (a raw subscription): offered to the
+        session as instant key ``key``, converted as ``kind`` (:func:`msg_config.topics.state_arrays`); the
+        session drops what is malformed or in a foreign frame."""
         try:
             msg = decode(data)
         except T.MessageError as exc:
-            self.pairing.drop("malformed", f"{self._topic(key)}: {exc}")
+            self.pairing.drop("malformed", f"{topic}: {exc}")
             return
-        self._on(key, msg)
 
-    def _on(self, key, msg) -> None:
+        def convert():
+            try:
+                return T.state_arrays(msg, kind, self.interface, topic)
+            except T.MessageError as exc:
+                raise Dropped("frame" if isinstance(exc, T.FrameError) else "malformed",
+                              str(exc)) from None
         # the node clock: under use_sim_time the simulation's (0 before the first /clock)
         clock = self.get_clock()
         self.session.offer(key, T.time_nanoseconds(msg.header.stamp), clock.now().nanoseconds,
-                           lambda: self._convert(key, msg), clock.ros_time_is_active,
-                           self._now(), self._matched)
+                           convert, clock.ros_time_is_active, self._now(), self._matched)
 
     def _matched(self) -> bool:
         """Every command publisher matched, and every publisher to each subscriber the graph
@@ -227,12 +193,11 @@ class ControllerNode(ConfiguredNode):
             pub.get_subscription_count() >= self.count_subscribers(pub.topic_name)
             for pub in (*self._cmd_pubs, self._diag_pub))
 
-    def _publish(self, out: ControlOutput, t: float, weights: Weights | None = None) -> None:
+    def _publish(self, out: ControlOutput, t: float, weights: Weights | None) -> None:
         """The command and the diagnostics of ``out``, the output for measurement time ``t``
-        computed with ``weights`` (default: the current ones)."""
+        computed with ``weights``."""
         for pub, tau in zip(self._cmd_pubs, out.tau):
             pub.publish(self._out.command(tau))
-        weights = weights if weights is not None else self.controller.weights
         self._diag_pub.publish(self._out.diagnostics(diagnostics(out, t, weights)))
 
     def _on_plant_status(self, msg) -> None:
@@ -256,21 +221,9 @@ class ControllerNode(ConfiguredNode):
     def _on_reference(self, source: str, msg) -> None:
         """A trajectory or target message: queued for the next step, or rejected now."""
         frame = self.interface.world_frame
-        if self.spatial:
-            self.reference.reject(source, "scenario ur5-pair: the box follows its fixed "
-                                  "trajectory (spatial_loop.BoxTrajectory)")
-            self.session.report_reference()
-            return
-        try:
-            if source == "trajectory":
-                args = T.trajectory_arrays(msg, frame)
-                self.reference.request(source, lambda: self.controller.set_trajectory(*args))
-            else:
-                pose = T.target_array(msg, frame)
-                self.reference.request(source, lambda: self.controller.set_target(pose))
-        except T.MessageError as exc:
-            self.reference.reject(source, str(exc))
-            self.session.report_reference()
+        self.session.reference_message(source, (lambda: T.trajectory_arrays(msg, frame))
+                                       if source == "trajectory"
+                                       else lambda: (T.target_array(msg, frame),))
 
     def destroy_node(self) -> None:
         """Write the last checkpoint (if any is configured), then destroy the node."""
@@ -286,14 +239,6 @@ class ControllerNode(ConfiguredNode):
             self.controller, [(p.name, p.value) for p in parameters],
             self.session.effective_start)
         return SetParametersResult(successful=ok, reason=reason)
-
-    @staticmethod
-    def _service(decide):
-        """A Trigger service answering with ``decide()``'s (success, message)."""
-        def call(request, response):
-            response.success, response.message = decide()
-            return response
-        return call
 
 
 def main(args: list[str] | None = None) -> int:

@@ -18,6 +18,15 @@ from msg_config.schema import ParameterError, ParamSet
 _CONTROLLER_NAMES = frozenset(p.name for p in CONTROLLER_PARAMS)
 
 
+def trigger(decide: Callable[[], tuple[bool, str]]) -> Callable[[Any, Any], Any]:
+    """A Trigger service callback ``(request, response)`` answering with ``decide()``'s
+    (success, message)."""
+    def call(request: Any, response: Any) -> Any:
+        response.success, response.message = decide()
+        return response
+    return call
+
+
 def set_parameters(controller: AdaptiveController, parameters: Iterable[tuple[str, Any]],
                    start: Callable[[str], str]) -> tuple[bool, str]:
     """Parameters ``(name, value)`` set at run time: a controller parameter that is not a

@@ -22,7 +22,7 @@ from coord_nn_control.safety import Fault, FaultKind
 from msg_config.schema import ParamSet
 
 #: ``publish(out, t, weights)``: the command and diagnostics of ``out``, the output for
-#: measurement time ``t`` (s) computed with ``weights`` (None: the current ones).
+#: measurement time ``t`` (s) computed with ``weights`` (None for estimators without).
 Publish = Callable[[ControlOutput, float, "Weights | None"], None]
 
 
@@ -44,16 +44,18 @@ class NodeSession:
 
     ``settings`` are the CONTROLLER_NODE_PARAMS values; ``pairing`` pairs the messages;
     ``publish`` sends an output, ``send`` status reports, ``ready`` is called when the start
-    gate opens and ``lost`` when the source is lost (the gate closed again). Public: the
-    ``controller``, ``pairing``, ``gate``, ``watch``, ``reference``, ``writer``, ``counts``,
-    ``qos`` and ``last_output``."""
+    gate opens and ``lost`` when the source is lost (the gate closed again).
+    ``fixed_reference``: why the reference cannot be changed (trajectory and target messages
+    are rejected with it, ``~/hold`` refused), None when it can. Public: the ``controller``,
+    ``pairing``, ``gate``, ``watch``, ``reference``, ``writer``, ``counts``, ``qos``,
+    ``fixed_reference`` and ``last_output``."""
 
     def __init__(self, controller: AdaptiveController, settings: ParamSet,
                  pairing: MeasurementPairing, writer: CheckpointWriter, counts: NodeCounts,
                  publish: Publish, send: Callable[..., None], ready: Callable[[], None],
-                 lost: Callable[[], None]):
+                 lost: Callable[[], None], fixed_reference: str | None = None):
         self.controller, self.settings, self.pairing = controller, settings, pairing
-        self.writer, self.counts = writer, counts
+        self.writer, self.counts, self.fixed_reference = writer, counts, fixed_reference
         self._publish_out, self.send, self._ready, self._lost = publish, send, ready, lost
         self.gate = StartGate()
         self.watch = SourceWatch(settings.stale_timeout, settings.fault_timeout, controller.dt)
@@ -61,6 +63,28 @@ class NodeSession:
                              settings.liveliness_lease)
         self.reference = ReferenceSwitch()
         self.last_output: ControlOutput | None = None
+
+    @classmethod
+    def for_interface(cls, controller: AdaptiveController, settings: ParamSet, interface: Any,
+                      publish: Publish, send: Callable[..., None], ready: Callable[[], None],
+                      lost: Callable[[], None], on_drop: Callable[[str, str], None],
+                      on_checkpoint_error: Callable[[BaseException], None],
+                      fixed_reference: str | None = None) -> "NodeSession":
+        """The session of a node on the topics of ``interface``
+        (:func:`msg_config.topics.interface`): the pairing by the stamp limits of
+        ``settings`` (each drop passed to ``on_drop(reason, text)``), the counters and the
+        writer of :func:`coord_nn_control.checkpoint.save` every ``checkpoint_period``
+        (a failed periodic write passed to ``on_checkpoint_error``)."""
+        m = controller.kin.m
+        pairing = MeasurementPairing(
+            lambda: required_keys(m, controller.gains.measured_object),
+            lambda key: topic_of(interface, key), settings.max_future_stamp * 1e9,
+            settings.max_measurement_age * 1e9, on_drop)
+        counts = NodeCounts(pairing.dropped)
+        writer = CheckpointWriter(checkpoint.save, settings.checkpoint_period,
+                                  counts.checkpoints, on_checkpoint_error)
+        return cls(controller, settings, pairing, writer, counts, publish, send, ready, lost,
+                   fixed_reference)
 
     # --- measurements ---------------------------------------------------------------------
     def offer(self, key: Hashable, stamp: int, clock: int, convert: Callable[[], Any],
@@ -121,8 +145,26 @@ class NodeSession:
             self.writer.measured(meas.t, self.checkpoint_args)
 
     def _publish(self, out: ControlOutput, t: float, weights: Weights | None = None) -> None:
-        self._publish_out(out, t, weights)
+        self._publish_out(out, t, self.controller.weights if weights is None else weights)
         self.last_output = out
+
+    def reference_message(self, source: str, parse: Callable[[], tuple]) -> None:
+        """A ``trajectory`` or ``target`` message (``source``): ``parse()`` gives the arguments
+        of the controller's ``set_trajectory`` or ``set_target`` (ValueError when the message
+        is malformed); the change is queued for the next step, or rejected now."""
+        reason = self.fixed_reference
+        if reason is None:
+            try:
+                args = parse()
+            except ValueError as exc:
+                reason = str(exc)
+        if reason is not None:
+            self.reference.reject(source, reason)
+            self.report_reference()
+            return
+        change = self.controller.set_trajectory if source == "trajectory" \
+            else self.controller.set_target
+        self.reference.request(source, lambda: change(*args))
 
     def report_reference(self) -> None:
         """The events of the reference switch since the last call."""
@@ -189,7 +231,11 @@ class NodeSession:
 
     # --- services (their texts: node_services) -------------------------------------------
     def hold(self) -> tuple[bool, str]:
-        """``~/hold``: the reference holds from the next step."""
+        """``~/hold``: the reference holds from the next step (refused under a fixed
+        reference: the safe hold on stale inputs still acts)."""
+        if self.fixed_reference is not None:
+            return False, f"{self.fixed_reference}; no reference hold (the safe hold on " \
+                "stale inputs still acts)"
         self.reference.request("hold", self.controller.hold_reference)
         return True, "the reference holds from the next step"
 

@@ -64,6 +64,14 @@ def diagnostics(out: ControlOutput, t: float, weights: Weights | None) -> dict[s
             "clamped": safety.clamped, "rate_limited": safety.rate_limited, "x_od": out.ref.x}
 
 
+def configured_report(scenario: str, info: dict) -> Report:
+    """The ``configured`` event of a spatial controller: its ``scenario``, the case and the
+    fit errors of its build ``info``."""
+    return Report("configured", f"scenario {scenario}, case {info['case']}",
+                  fields={"case": info["case"],
+                          "fit_errors": tuple(float(v) for v in info["fit_errors"])})
+
+
 def status_report(counts: NodeCounts, watch: SourceWatch) -> Report:
     """The periodic ``status`` event."""
     return Report("status", f"{counts.steps} steps served of {watch.cycles} cycles", "debug")

@@ -24,6 +24,11 @@ from msg_config.schema import ParameterError, ParamSet
 NODE_CASES = ("adaptive", "non-adaptive", "exact-model", "nominal-model", "pd-gravity",
               "adaptive-zero")
 
+#: Why the spatial controller's reference cannot be changed (trajectory and target messages
+#: are rejected, ``~/hold`` refused: :class:`~coord_nn_control.node_session.NodeSession`).
+FIXED_REFERENCE = ("scenario ur5-pair: the box follows its fixed trajectory "
+                   "(spatial_loop.BoxTrajectory)")
+
 #: Controller parameters of each case of :data:`NODE_CASES` (the launcher's overrides).
 CASE_PARAMETERS = {
     "adaptive": {},

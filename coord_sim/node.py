@@ -1,7 +1,8 @@
 """The simulator node: the plant of the ``scenario`` parameter (:mod:`coord_sim.backend`)
 behind the topics of :mod:`msg_config.topics` (docs/ros_graph.md, "The simulator node"). The
-decisions come from :mod:`coord_sim.run`, :mod:`coord_sim.authority` and
-:mod:`coord_sim.commands`; this module creates the publishers, subscriptions and timers.
+run is a :class:`~coord_sim.session.SimulatorSession` (its decisions from :mod:`coord_sim.run`,
+:mod:`coord_sim.authority` and :mod:`coord_sim.commands`); this module creates the
+publishers, subscriptions and timers and moves messages to and from it.
 
 State k (time ``k * time_step``, every message stamped with it) goes out as ``/clock``, the
 object pose and twist, the arms' wrenches, every ``marker_period`` steps the markers, and last
@@ -20,20 +21,17 @@ import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is
 import sys
 from fractions import Fraction
 
-import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidTopicNameException
 
-from coord_sim.authority import CommandGate, qualified_name
+from coord_sim.authority import qualified_name
 from coord_sim.backend import open_backend
-from coord_sim.commands import LockstepAnswers
 from coord_sim.params import SIM_PARAMS
-from coord_sim.run import (Counters, Event, LockstepStart, RealtimeTick, StartGraph,
-                           configured_event, lockstep_offer, lockstep_torque, rejected,
-                           state_events, verdict_event)
+from coord_sim.run import Event, StartGraph, rejected, verdict_event
 from coord_sim.scenario import SCENARIO_PARAMS
+from coord_sim.session import SimulatorSession
 from msg_config import topics as T
 from msg_config.node_params import INTERFACE_PARAMS, SIMULATOR_NODE_PARAMS
 from msg_config.node_main import ConfiguredNode, run_node
@@ -46,7 +44,8 @@ __all__ = ["SimulatorNode", "main"]
 
 
 class SimulatorNode(ConfiguredNode):
-    """The simulator as a ROS 2 node (see the module docstring for topics and modes).
+    """The simulator as a ROS 2 node (see the module docstring for topics and modes); its run
+    is a :class:`~coord_sim.session.SimulatorSession` (``session``).
 
     Public attributes: ``params`` (SIM_PARAMS values), ``scenario`` (SCENARIO_PARAMS values),
     ``settings`` (SIMULATOR_NODE_PARAMS values), ``interface`` (the topic and joint names),
@@ -67,7 +66,12 @@ class SimulatorNode(ConfiguredNode):
     chain = property(lambda self: self.backend.chain)
     state = property(lambda self: self.backend.state)
     wrenches = property(lambda self: self.backend.wrenches)
-    done = property(lambda self: self._done,
+    step = property(lambda self: self.session.step)
+    tau = property(lambda self: self.session.tau)
+    gate = property(lambda self: self.session.gate)
+    counters = property(lambda self: self.session.counters)
+    error = property(lambda self: self.session.error)
+    done = property(lambda self: self.session.done,
                     doc="True once the run ended (its last state published, or a physics error).")
 
     def __init__(self, node_name: str = "simulator", **node_kwargs):
@@ -79,14 +83,10 @@ class SimulatorNode(ConfiguredNode):
         self.settings = s = declare_table(self, SIMULATOR_NODE_PARAMS)
         interface = declare_table(self, INTERFACE_PARAMS)
         self.backend = run = open_backend(self.params, self.scenario, s, self.get_namespace())
-        m, n, authority, self.steps = run.m, run.n, run.authority, run.steps
-        self._hold = lambda: run.hold(s.hold_damping)
-        self.tau, self.dt = np.zeros((m, n)), self.params.time_step
-        realtime = s.mode == "realtime"
-        self.gate = CommandGate(m, authority, round(s.resume_quiet * 1e9), not realtime)
-        self.step, self.counters = -1, Counters()
-        self.error, self._done, self._timer = None, False, None
-        self.interface = names = T.interface(interface, m, n, run.joint_names)
+        self.steps, self.dt, self._timer = run.steps, self.params.time_step, None
+        self.session = SimulatorSession(run, s, self.dt, self._emit, self._publish_state,
+                                        self._stop)
+        self.interface = names = T.interface(interface, run.m, run.n, run.joint_names)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._status = StatusReporter(self, T.SIMULATOR_STATUS, lambda: self.counters.fields(
             self.step, self.dt, run.limits.limited))
@@ -104,7 +104,6 @@ class SimulatorNode(ConfiguredNode):
         self._marker_pub = self.create_publisher(T.MARKER_TYPE, T.MARKERS, T.OFFERED_QOS)
         self._sensor_pubs = [self._pose_pub, self._twist_pub, *self._wrench_pubs, self._joint_pub]
         self._out = StateMessages(names.joint_names, names.world_frame)
-        self._emit(configured_event(run, s, self.dt))
         try:
             self.command_subscriptions = [self.create_subscription(
                 T.COMMAND_TYPE, topic, lambda data, i=i: self._on_command(i, data),
@@ -113,15 +112,9 @@ class SimulatorNode(ConfiguredNode):
                 for i, topic in enumerate(names.commands)]
         except InvalidTopicNameException as exc:
             raise ParameterError(f"invalid command topic name: {exc}") from None
-        self._answers = LockstepAnswers(m)
-        self._start = LockstepStart(authority, s.start_subscribers, s.resume_quiet)
-        self._realtime = RealtimeTick(m, authority, s.command_timeout) if realtime else None
-
-        if realtime:
-            self._emit(self._realtime.holding())
-        if realtime or self.steps == 0:
-            self._publish_state()
+        self.session.begin()
         if not self.done:
+            realtime = s.mode == "realtime"
             self._timer = self.create_timer(1.0 / s.rate if realtime else 0.02,
                                             self._tick if realtime else self._watch,
                                             clock=self._steady)
@@ -129,17 +122,13 @@ class SimulatorNode(ConfiguredNode):
     def _now(self) -> int:
         return self._steady.now().nanoseconds
 
-    def _emit(self, *events: Event) -> None:
-        """Count each event and publish it with the counters; one that ends the run ends it
-        first (``done``, ``error``, the timer stopped)."""
-        for e in events:
-            if e.ends:
-                self._done = True
-                self.error = e.text if e.name == "error" else self.error
-                if self._timer is not None:
-                    self._timer.cancel()
-            self.counters.count(e)
-            self._status.report(e.name, e.text, e.level, e.throttle, **e.fields)
+    def _emit(self, e: Event) -> None:
+        self._status.report(e.name, e.text, e.level, e.throttle, **e.fields)
+
+    def _stop(self) -> None:
+        """The run ended: no more ticks."""
+        if self._timer is not None:
+            self._timer.cancel()
 
     def _judge(self, i: int | None = None, force: bool = False) -> None:
         """Judge command topic ``i`` (all if None) again if its match count changed (or
@@ -153,7 +142,7 @@ class SimulatorNode(ConfiguredNode):
             verdict = self.gate.update(j, [(x.node_namespace, x.node_name) for x in infos],
                                        matched, self._now())
             if verdict is not None:
-                self._emit(verdict_event(sub.topic_name, self.gate.authority, verdict))
+                self.session.report(verdict_event(sub.topic_name, self.gate.authority, verdict))
 
     def _start_graph(self) -> StartGraph:
         """The graph data of the lock-step start (see :class:`~coord_sim.run.LockstepStart`)."""
@@ -167,63 +156,29 @@ class SimulatorNode(ConfiguredNode):
                            for x in self.get_subscriptions_info_by_topic(topic)])
 
     def _watch(self) -> None:
-        """Lockstep timer: judge the command topics, start the run when connected, and after
-        a foreign publisher take the step from the state it interrupted."""
+        """Lockstep timer: judge the command topics, then the session's start or step."""
         self._judge()
-        if self.step >= 0:
-            self._try_advance()
-            return
-        start, waiting = self._start.poll(self._start_graph(), self.gate, self._now())
-        if start:
-            self._publish_state()
-        elif waiting is not None:
-            self._emit(waiting)
+        self.session.watch(self._start_graph, self._now())
+
+    def _tick(self) -> None:
+        """Realtime timer: judge the command topics, then one step of the session."""
+        self._judge()
+        self.session.tick(self._now())
 
     def _on_command(self, i: int, data: bytes) -> None:
         """Arm ``i``'s command, as CDR bytes (a raw subscription)."""
         self._judge(i)
-        if not self.gate.message(i, self._now()):
-            self.counters.foreign_commands += 1
+        if not self.session.admit(i, self._now()):
             return
         try:
             tau_i = T.command_array(DECODERS[T.COMMAND_TYPE](data), self.backend.n)
         except T.MessageError as exc:
-            self._emit(rejected(i, str(exc)))
+            self.session.report(rejected(i, str(exc)))
             return
-        if self._realtime is not None and not self.done:
-            self._realtime.latest.receive(i, tau_i, self._now())
-        elif (event := lockstep_offer(self._answers, i, tau_i, self.step, self.done)) is not None:
-            self._emit(event)
-        else:
-            self._try_advance()
-
-    def _try_advance(self) -> None:
-        """Lockstep: the step from the current state once it is due (see
-        :func:`~coord_sim.run.lockstep_torque`)."""
-        if self.done:
-            return
-        tau, events = lockstep_torque(self._answers, self.gate, self._now(), self.step, self._hold)
-        self._emit(*events)
-        if tau is not None:
-            self._advance(tau)
-
-    def _tick(self) -> None:
-        """Realtime: one step (see :class:`~coord_sim.run.RealtimeTick`)."""
-        self._judge()
-        tau, events = self._realtime.tick(self.gate, self._now(), self._hold)
-        self._emit(*events)
-        self._advance(tau)
-
-    def _advance(self, tau: np.ndarray) -> None:
-        tau, events = self.backend.advance(tau, self.step)
-        self._emit(*events)
-        if tau is not None:
-            self.tau = tau
-            self._publish_state()
+        self.session.command(i, tau_i, self._now())
 
     def _publish_state(self) -> None:
-        self.step += 1
-        self.gate.tainted.clear()
+        """State ``step`` of the backend, every message stamped with its time."""
         ns, b, out = T.to_nanoseconds(self.step * Fraction(self.dt)), self.backend, self._out
         self._clock_pub.publish(out.clock(ns))
         self._pose_pub.publish(out.pose_quaternion(ns, *b.pose()))
@@ -234,7 +189,6 @@ class SimulatorNode(ConfiguredNode):
             self._marker_pub.publish(T.markers_msg(*b.markers(), T.time_msg(
                 self.step * Fraction(self.dt)), self.interface.world_frame))
         self._joint_pub.publish(out.joint_state(ns, b.q, b.dq, self.tau))
-        self._emit(*state_events(self.step, b, self.settings.mode, self.dt))
 
     def finish(self) -> int:
         """Exit status of a run that ended: what was sent is delivered first (if done), then

@@ -188,6 +188,10 @@ class MessageError(ValueError):
     """A message does not have the content its topic promises; the text says what is wrong."""
 
 
+class FrameError(MessageError):
+    """A stamped message in another frame than the one its topic promises."""
+
+
 def _floats(values) -> array.array:
     return array.array("d", np.asarray(values, dtype=float).ravel().tobytes())
 
@@ -280,7 +284,7 @@ def check_frame(msg, frame: str, what: str) -> None:
     """MessageError unless the header's frame_id is ``frame`` (this package transforms
     nothing: a pose, twist or wrench in another frame would be read wrong)."""
     if msg.header.frame_id != frame:
-        raise MessageError(f"{what} is in frame {msg.header.frame_id!r}, expected {frame!r}")
+        raise FrameError(f"{what} is in frame {msg.header.frame_id!r}, expected {frame!r}")
 
 
 # --- object pose, twist, wrenches --------------------------------------------------------
@@ -361,6 +365,23 @@ def wrench6_array(msg: WrenchStamped, finite: bool = True) -> np.ndarray:
     w = msg.wrench
     return _finite([w.force.x, w.force.y, w.force.z, w.torque.x, w.torque.y, w.torque.z],
                    "wrench", finite)
+
+
+def state_arrays(msg, kind: str, names: Interface, what: str):
+    """The arrays of a state message for the controller, NaN and infinity passed through (it
+    holds on them in that cycle): of ``kind`` ``joints`` (q, dq) in the order of
+    ``names.joint_names``, else one array of a ``pose``, ``twist``, ``wrench`` (planar) or
+    ``wrench6`` in ``names.world_frame`` (FrameError otherwise; ``what`` names the message).
+    MessageError when malformed."""
+    if kind == "joints":
+        return joint_state_arrays(msg, names.joint_names, finite=False,
+                                  fields=("position", "velocity"))
+    check_frame(msg, names.world_frame, what)
+    return _STATE_ARRAYS[kind](msg, finite=False)
+
+
+_STATE_ARRAYS = {"pose": pose_array, "twist": twist_array, "wrench": wrench_array,
+                 "wrench6": wrench6_array}
 
 
 # --- object references -----------------------------------------------------------------

@@ -242,6 +242,18 @@ def test_non_finite_values_get_the_hold_in_the_same_cycle(graph, cached_controll
     assert log.named("fault")[0]["kind"] == "non_finite_input"
 
 
+def test_bytes_that_are_no_message_are_dropped_as_malformed(graph, cached_controller_build):
+    """A state topic's bytes that do not decode (a truncated CDR message) are counted as a
+    malformed input naming the topic; the next measurement set is answered."""
+    node, sensors, _ = setup(graph, mode="lockstep")
+    feed(graph, node, sensors, [1])
+    sensors.pubs["joints"].publish(b"\x00\x01\x00\x00\x07")
+    graph.spin_until(lambda: node.dropped["malformed"] == 1, TIMEOUT, "the bytes dropped")
+    assert node.pairing.last_drop.startswith("malformed: joint_states: ")
+    feed(graph, node, sensors, [2])
+    assert node.dropped == {"malformed": 1} and node.steps == 2
+
+
 def test_checkpoints_periodic_restored_and_rejected(graph, cached_controller_build, tmp_path):
     path = tmp_path / "weights.npz"
     node, sensors, _ = setup(graph, mode="lockstep", weights_file=str(path),

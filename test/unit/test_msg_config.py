@@ -272,3 +272,23 @@ def test_spatial_pose_twist_and_wrench_conversions():
     w.wrench.force.x = math.nan
     with pytest.raises(T.MessageError, match="wrench"):
         T.wrench6_array(w)
+
+
+def test_state_arrays_pass_non_finite_values_and_name_a_foreign_frame():
+    names, stamp = T.interface(INTERFACE_DEFAULTS, 2, 3), T.time_msg(0.5)
+    q = np.array([[0.1, 0.2, 0.3], [0.4, 0.5, math.nan]])
+    js = T.joint_state_msg(names.joint_names, q, -q, np.zeros((2, 3)), stamp)
+    got_q, got_dq = T.state_arrays(js, "joints", names, T.JOINT_STATES)
+    assert np.array_equal(got_q, q, equal_nan=True) and np.array_equal(got_dq, -q, equal_nan=True)
+    w = T.wrench_msg([1.0, math.inf, 3.0], stamp)
+    assert np.array_equal(T.state_arrays(w, "wrench", names, "arm1/wrench"), [1.0, math.inf, 3.0])
+    assert T.state_arrays(w, "wrench6", names, "arm1/wrench").shape == (6,)
+    assert np.allclose(T.state_arrays(T.pose_msg([0.1, 0.2, 0.3], stamp), "pose", names, "p"),
+                       [0.1, 0.2, 0.3], rtol=0, atol=1e-12)
+    twist = T.twist_msg([1.0, 2.0, 3.0], stamp, frame_id="base")
+    with pytest.raises(T.FrameError, match="object/twist is in frame 'base', expected 'world'"):
+        T.state_arrays(twist, "twist", names, T.OBJECT_TWIST)
+    js.velocity = js.velocity[:-1]
+    with pytest.raises(T.MessageError, match="velocity has 5 values for 6 joints") as err:
+        T.state_arrays(js, "joints", names, T.JOINT_STATES)
+    assert not isinstance(err.value, T.FrameError)

@@ -9,10 +9,10 @@ import pytest
 
 from coord_nn_control.controller import build_controller
 from coord_nn_control.node_logic import CheckpointWriter, MeasurementPairing, SourceWatch
-from coord_nn_control.node_services import rearm, save_weights, set_parameters
+from coord_nn_control.node_services import rearm, save_weights, set_parameters, trigger
 from coord_nn_control.node_session import NodeSession, required_keys, topic_of
-from coord_nn_control.node_status import (NodeCounts, QosEvents, Report, effective_start,
-                                          plant_report, watch_report)
+from coord_nn_control.node_status import (NodeCounts, QosEvents, Report, configured_report,
+                                          effective_start, plant_report, watch_report)
 from coord_nn_control.node_logic import WatchEvent
 from coord_nn_control.params import controller_params
 from coord_nn_control.safety import FaultStatus
@@ -193,3 +193,57 @@ def test_save_and_rearm_refusals(controller):
         (False, "not re-armed: the last measurement is 0.200 s old")
     assert rearm(controller, watch, 50 * MS) == (True, "re-armed")
     writer.shutdown()
+
+
+def test_reference_messages_are_queued_for_the_next_step_or_rejected(controller):
+    ses, g = session(controller)
+    offer(ses, controller, 1 * MS, 0)
+
+    def malformed():
+        raise ValueError("trajectory: no points")
+    ses.reference_message("trajectory", malformed)
+    assert g.events()[-1] == "reference_rejected" and g.reports[-1].level == "error"
+    assert g.reports[-1].fields == {"source": "trajectory", "reason": "trajectory: no points"}
+    target = X0 + np.array([0.01, 0.005, 0.0])
+    ses.reference_message("target", lambda: (target,))
+    assert g.events()[-1] == "reference_rejected"                # nothing until the next step
+    offer(ses, controller, 2 * MS, 1 * MS)
+    assert g.events()[-1] == "reference_started" and g.reports[-1].fields["source"] == "target"
+    assert controller.reference_status().source == "target"
+    assert ses.hold() == (True, "the reference holds from the next step")
+    controller.use_paper()
+
+
+def test_a_fixed_reference_refuses_messages_and_the_hold(controller):
+    ses, g = session(controller)
+    ses.fixed_reference = "the box follows its fixed trajectory"
+    ses.reference_message("target", lambda: pytest.fail("a fixed reference parses nothing"))
+    assert g.reports[-1].fields == {"source": "target",
+                                    "reason": "the box follows its fixed trajectory"}
+    assert ses.hold() == (False, "the box follows its fixed trajectory; no reference hold "
+                                 "(the safe hold on stale inputs still acts)")
+
+
+def test_the_session_of_an_interface_names_its_topics_and_limits(controller):
+    controller.reset()
+    names = SimpleNamespace(joint_states="js", object_pose="p", object_twist="t",
+                            wrenches=["w1", "w2"])
+    drops, g = [], Graph()
+    s = ParamSet(CONTROLLER_NODE_PARAMS, {"max_future_stamp": 0.2, "checkpoint_period": 2.5})
+    ses = NodeSession.for_interface(controller, s, names, g.publish, g.send, lambda: None,
+                                    lambda: None, lambda *drop: drops.append(drop),
+                                    lambda exc: None, "fixed")
+    assert ses.fixed_reference == "fixed" and ses.writer.period == 2.5
+    assert ses.counts.dropped is ses.pairing.dropped and ses.pairing.name(1) == "w2"
+    ses.offer("pose", 400 * MS, 100 * MS, lambda: X0, False, 0, lambda: True)
+    assert drops == [("future", "p stamped 0.3 s ahead of the clock (max_future_stamp 0.2 s)")]
+    assert ses.counts.dropped == Counter(future=1)
+    ses.writer.shutdown()
+
+
+def test_trigger_fills_the_response_and_configured_names_the_case():
+    response = trigger(lambda: (False, "refused"))(None, SimpleNamespace())
+    assert (response.success, response.message) == (False, "refused")
+    r = configured_report("ur5-pair", {"case": "adaptive", "fit_errors": np.array([0.5, 2])})
+    assert r == Report("configured", "scenario ur5-pair, case adaptive",
+                       fields={"case": "adaptive", "fit_errors": (0.5, 2.0)})
