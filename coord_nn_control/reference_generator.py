@@ -313,11 +313,8 @@ class _Plan:
     def sample(self, taus: np.ndarray) -> np.ndarray:
         if self.poly is not None:
             return self.poly.sample(taus)
-        p = self.paper
-        arg = p.omega * taus[:, None] + p.phase
-        c, s = np.cos(arg), np.sin(arg)
-        return np.stack([p.offset + p.amplitude * c, -p.amplitude * p.omega * s,
-                         -p.amplitude * p.omega**2 * c], axis=1)
+        ref = self.paper(taus[:, None])            # the sinusoids, one row per time
+        return np.stack([ref.x, ref.dx, ref.ddx], axis=1)
 
 
 @dataclass

@@ -33,8 +33,9 @@ class SinusoidTrajectory:
         return cls(np.array([0.0, 0.75, 0.0]), np.array([-0.25, -0.25, 0.10]),
                    np.full(3, np.pi), np.array([0.0, 0.0, -np.pi / 2]))
 
-    def __call__(self, t: float) -> Reference:
-        """``x_od(t)``, ``x_od'(t)``, ``x_od''(t)``.
+    def __call__(self, t: float | np.ndarray) -> Reference:
+        """``x_od(t)``, ``x_od'(t)``, ``x_od''(t)``; for a column of times (k, 1), one row per
+        time.
 
         >>> ref = SinusoidTrajectory.section5()(0.5)
         >>> np.round(ref.x, 12)

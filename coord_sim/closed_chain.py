@@ -163,13 +163,10 @@ class ClosedChain:
         return self._state(finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o"))
 
     def _state(self, x_o: np.ndarray, dx_o: np.ndarray) -> ChainState:
-        q = inverse_kinematics_3r(self._lengths, self._bases, self._elbows,
-                                  self.obj._grasp_poses(x_o))
+        poses, J_o, dJ_o = self.obj.grasp_frames(x_o, dx_o)
+        q = inverse_kinematics_3r(self._lengths, self._bases, self._elbows, poses)
         J_e = tip_jacobians(self._lengths, q)
         self.check_singular(J_e)
-        lever = self.obj._lever(x_o[2])
-        J_o = self.obj._grasp_jacobians(lever)
-        dJ_o = self.obj._grasp_jacobians_dot(lever, dx_o[2])
         A = np.linalg.solve(J_e, J_o)
         dq = A @ dx_o
         dJ_e = tip_jacobians_dot(self._lengths, q, dq)
@@ -183,10 +180,9 @@ class ClosedChain:
         arm = self.arms[i]
         tip = arm.forward_kinematics(q_i)
         theta = float(wrap_angle(tip[2] - self.obj.angles[i]))
-        c, s = np.cos(theta), np.sin(theta)
-        rx, ry = self.obj.points[i]
-        x_o = np.array([tip[0] - (c * rx - s * ry), tip[1] - (s * rx + c * ry), theta])
-        J_oi = self.obj._grasp_jacobians(self.obj._lever(theta))[i]
+        lx, ly = kernels.grasp_lever(self.obj.points[i], np.cos(theta), np.sin(theta))
+        x_o = np.array([tip[0] - lx, tip[1] - ly, theta])
+        J_oi = self.obj.grasp_jacobians(x_o)[i]
         return x_o, np.linalg.solve(J_oi, arm.jacobian(q_i) @ finite_array(dq_i, (3,), "dq_i"))
 
     def check_singular(self, J_e: np.ndarray) -> None:

@@ -4,8 +4,11 @@ The same mathematics as :mod:`coord_sim.closed_chain` (eqs 5, 13-21), written fo
 links in the P form of Section 5 (a physical 3-link arm maps to P exactly, NOTES.md), so that an
 RK4 step costs microseconds instead of a millisecond of small numpy calls. The numpy
 implementation stays the reference and the public API; ``test_kernels.py`` checks that both
-agree. Errors come back as a status code; the caller re-evaluates with numpy to raise the
-detailed error.
+agree. The grasp frames (eq 12) and the tip Jacobian (eq 11) are written once, here:
+:class:`coord_sim.rigid_object.RigidObject` and :mod:`coord_sim.arm` call them (:func:`chain`
+unrolls :func:`tip_jacobian` for 3 links, sharing its sines and cosines with J_e' and G).
+Errors come back as a status code; the caller re-evaluates with numpy to raise the detailed
+error.
 """
 from __future__ import annotations
 
@@ -86,6 +89,44 @@ def inverse_kinematics(lengths, base, elbow, px, py, phi, q):
     q1 = _wrap(math.atan2(wy, wx) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2)))
     q[0], q[1], q[2] = q1, q2, _wrap(phi - q1 - q2)
     return True
+
+
+@njit(cache=True)
+def grasp_lever(point, ct, st):
+    """``R(theta) r_i`` (eq 12): the grasp point ``r_i`` (2,) of the object frame in world
+    axes, at ``ct, st = cos theta, sin theta``; the tip sits at ``p_o + R(theta) r_i``."""
+    return ct * point[0] - st * point[1], st * point[0] + ct * point[1]
+
+
+@njit(cache=True)
+def grasp_jacobian(lx, ly, J):
+    """``J_oi`` (eq 12) of the grasp at lever ``(lx, ly)`` (:func:`grasp_lever`) into ``J``
+    (3, 3): ``x_ei' = J_oi x_o'``, ``J_oi = [[1, 0, -ly], [0, 1, lx], [0, 0, 1]]``."""
+    J[:, :] = 0.0
+    J[0, 0] = J[1, 1] = J[2, 2] = 1.0
+    J[0, 2], J[1, 2] = -ly, lx
+
+
+@njit(cache=True)
+def grasp_jacobian_dot(lx, ly, omega, dJ):
+    """``J_oi'`` of the grasp at lever ``(lx, ly)`` at object angular rate ``omega`` into
+    ``dJ`` (3, 3): zero but for the last column ``(-lx omega, -ly omega, 0)``."""
+    dJ[:, :] = 0.0
+    dJ[0, 2], dJ[1, 2] = -lx * omega, -ly * omega
+
+
+@njit(cache=True)
+def grasp_frames(points, angles, x_o, omega, poses, J, dJ):
+    """Every grasp of the object at ``x_o`` (3,) turning at ``omega``: the tip poses
+    ``[p_o + R(theta) r_i, theta + alpha_i]`` into ``poses`` (m, 3), ``J_oi`` into ``J`` and
+    ``J_oi'`` into ``dJ`` (m, 3, 3), of grasp points ``points`` (m, 2) and tip angles
+    ``angles`` (m,)."""
+    ct, st = math.cos(x_o[2]), math.sin(x_o[2])
+    for i in range(points.shape[0]):
+        lx, ly = grasp_lever(points[i], ct, st)
+        poses[i, 0], poses[i, 1], poses[i, 2] = x_o[0] + lx, x_o[1] + ly, x_o[2] + angles[i]
+        grasp_jacobian(lx, ly, J[i])
+        grasp_jacobian_dot(lx, ly, omega, dJ[i])
 
 
 @njit(cache=True)
@@ -185,13 +226,11 @@ def grasp_maps(points, theta, pinv_T, P):
     ``theta`` (grasp points (m, 2) in the object frame); False if J_o^T J_o is singular."""
     m = points.shape[0]
     mn = 3 * m
-    J = np.zeros((mn, 3))
+    J = np.empty((mn, 3))
     ct, st = math.cos(theta), math.sin(theta)
     for i in range(m):
-        lx = points[i, 0] * ct + points[i, 1] * -st
-        ly = points[i, 0] * st + points[i, 1] * ct
-        J[3 * i, 0] = J[3 * i + 1, 1] = J[3 * i + 2, 2] = 1.0
-        J[3 * i, 2], J[3 * i + 1, 2] = -ly, lx
+        lx, ly = grasp_lever(points[i], ct, st)
+        grasp_jacobian(lx, ly, J[3 * i:3 * i + 3])
     return stacked_grasp_maps(J, pinv_T, P)
 
 
@@ -225,8 +264,7 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     for i in range(m):
         l1, l2, l3 = lengths[i, 0], lengths[i, 1], lengths[i, 2]
         # grasp pose and grasp Jacobians (eq 12)
-        lx = ct * points[i, 0] - st * points[i, 1]
-        ly = st * points[i, 0] + ct * points[i, 1]
+        lx, ly = grasp_lever(points[i], ct, st)
         if not inverse_kinematics(lengths[i], bases[i], elbows[i], y[0] + lx, y[1] + ly,
                                   th + angles[i], q[i]):
             return UNREACHABLE
@@ -252,13 +290,9 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
         if 2.0 * abs(det) / fro < min_sv:                # sigma_min >= 2 |det| / |J|_F^2
             if np.linalg.svd(J)[1].min() < min_sv:
                 return SINGULAR
-        Jo = J_o[i]
-        Jo[:, :] = 0.0
-        Jo[0, 0] = Jo[1, 1] = Jo[2, 2] = 1.0
-        Jo[0, 2], Jo[1, 2] = -ly, lx
-        dJo = dJ_o[i]
-        dJo[:, :] = 0.0
-        dJo[0, 2], dJo[1, 2] = -lx * w, -ly * w
+        Jo, dJo = J_o[i], dJ_o[i]
+        grasp_jacobian(lx, ly, Jo)
+        grasp_jacobian_dot(lx, ly, w, dJo)
         # A = J_e^-1 J_o, q' = A x_o' (eq 14)
         Ai = A[i]
         _mm(Jinv, Jo, Ai)

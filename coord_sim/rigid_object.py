@@ -7,11 +7,11 @@ i-th tip pose is ``[p_o + R(theta) r_i, theta + alpha_i]``. Section 5's grasps a
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from coord_sim import kernels
 from coord_sim.errors import InvalidInputError, finite_array
 
 
@@ -38,7 +38,6 @@ class RigidObject:
         self.angles = finite_array([g.angle for g in self.grasps], (len(self.grasps),),
                                    "grasp angles")
         self.m = len(self.grasps)
-        self._eye = np.tile(np.eye(3), (self.m, 1, 1))
 
     def inertia_matrix(self) -> np.ndarray:
         """``D_o = diag(m_o, m_o, I_o)``."""
@@ -59,40 +58,30 @@ class RigidObject:
         dx_o = np.asarray(dx_o, dtype=float)
         return 0.5 * float(dx_o @ self.inertia_matrix() @ dx_o)
 
-    def _lever(self, theta: float) -> np.ndarray:
-        """``R(theta) r_i`` for every grasp, (m, 2)."""
-        c, s = math.cos(theta), math.sin(theta)
-        return self.points @ np.array([[c, s], [-s, c]])
+    def grasp_frames(self, x_o, dx_o) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """At the object state ``x_o``, ``dx_o``: the tip poses ``x_ei`` (m, 3) that hold it,
+        ``J_oi`` (m, 3, 3) with ``x_ei' = J_oi x_o'`` (eq 12; stacked they form ``J_o``) and
+        ``J_oi'`` (m, 3, 3) (the compiled :func:`coord_sim.kernels.grasp_frames`, which the
+        compiled chain uses too)."""
+        x_o, dx_o = finite_array(x_o, (3,), "x_o"), finite_array(dx_o, (3,), "dx_o")
+        poses, J, dJ = np.empty((self.m, 3)), np.empty((self.m, 3, 3)), np.empty((self.m, 3, 3))
+        kernels.grasp_frames(self.points, self.angles, x_o, float(dx_o[2]), poses, J, dJ)
+        return poses, J, dJ
 
     def grasp_poses(self, x_o) -> np.ndarray:
         """Tip poses ``x_ei`` (m, 3) that hold the object at ``x_o``."""
-        return self._grasp_poses(finite_array(x_o, (3,), "x_o"))
+        return self.grasp_frames(x_o, _AT_REST)[0]
 
     def grasp_jacobians(self, x_o) -> np.ndarray:
         """``J_oi`` (m, 3, 3) with ``x_ei' = J_oi x_o'`` (eq 12); stacked they form ``J_o``."""
-        return self._grasp_jacobians(self._lever(finite_array(x_o, (3,), "x_o")[2]))
+        return self.grasp_frames(x_o, _AT_REST)[1]
 
     def grasp_jacobians_dot(self, x_o, dx_o) -> np.ndarray:
         """``J_oi'`` (m, 3, 3) along the object velocity."""
-        lever = self._lever(finite_array(x_o, (3,), "x_o")[2])
-        return self._grasp_jacobians_dot(lever, finite_array(dx_o, (3,), "dx_o")[2])
+        return self.grasp_frames(x_o, dx_o)[2]
 
-    def _grasp_poses(self, x_o: np.ndarray) -> np.ndarray:
-        poses = np.empty((self.m, 3))
-        poses[:, :2] = x_o[:2] + self._lever(x_o[2])
-        poses[:, 2] = x_o[2] + self.angles
-        return poses
 
-    def _grasp_jacobians(self, lever: np.ndarray) -> np.ndarray:
-        J = self._eye.copy()
-        J[:, 0, 2] = -lever[:, 1]
-        J[:, 1, 2] = lever[:, 0]
-        return J
-
-    def _grasp_jacobians_dot(self, lever: np.ndarray, omega: float) -> np.ndarray:
-        Jd = np.zeros((self.m, 3, 3))
-        Jd[:, :2, 2] = -omega * lever
-        return Jd
+_AT_REST = np.zeros(3)
 
 
 def section5_grasps(a1: float = 0.2, a2: float = 0.2) -> tuple[Grasp, Grasp]:

@@ -64,6 +64,22 @@ def test_joint_velocities_satisfy_the_velocity_constraint(chain):
             np.testing.assert_allclose(arm.jacobian(q) @ dq, Jo @ ref.dx, atol=1e-12)   # eq 13
 
 
+def test_grasp_jacobians_are_the_derivatives_of_the_grasp_poses(chain):
+    """J_oi (eq 12) by central differences of the tip poses, J_oi' of J_oi along x_o'; the
+    compiled chain's J_o and J_o' are the object's to the last bit (one formula)."""
+    obj, h = chain.obj, 1e-6
+    for _, ref, s in states(chain):
+        fd = np.stack([(obj.grasp_poses(ref.x + h * e) - obj.grasp_poses(ref.x - h * e))
+                       / (2 * h) for e in np.eye(3)], axis=-1)
+        np.testing.assert_allclose(obj.grasp_jacobians(ref.x), fd, rtol=0, atol=1e-9)
+        dfd = (obj.grasp_jacobians(ref.x + h * ref.dx) - obj.grasp_jacobians(
+            ref.x - h * ref.dx)) / (2 * h)
+        np.testing.assert_allclose(obj.grasp_jacobians_dot(ref.x, ref.dx), dfd, rtol=0,
+                                   atol=1e-9)
+        compiled = chain.sampled(np.concatenate([ref.x, ref.dx]), np.zeros((2, 3)))[0]
+        assert np.array_equal(compiled.J_o, s.J_o) and np.array_equal(compiled.dJ_o, s.dJ_o)
+
+
 def full_system(chain, s, tau):
     """The 6 arm equations (5), the 3 object equations (7)-(8) and the 6 acceleration
     constraints J_e q'' + J_e' q' = J_o x'' + J_o' x' solved together for (q'', x'', F_e)."""

@@ -158,7 +158,8 @@ def test_spatial_state_messages_serialise_as_rclpy_does():
     t = T.time_msg(1.234)
     q, dq, tau = (np.linspace(-1.0, 1.0, 12) * s for s in (1.0, 2.0, 30.0))
     js = T.joint_state_msg(names, q.reshape(2, 6), dq.reshape(2, 6), tau.reshape(2, 6), t)
-    same_bytes(out.joint_state(stamp, q, dq, tau), serialize_message(js), out._joints)
+    same_bytes(out.joint_state(stamp, q, dq, tau), serialize_message(js),
+               C.joint_state_template([name for arm in names for name in arm]))
     quat = np.array([0.1, -0.2, 0.3, 0.9])
     quat /= np.linalg.norm(quat)
     pose = T.POSE_TYPE()
@@ -167,11 +168,11 @@ def test_spatial_state_messages_serialise_as_rclpy_does():
     p.x, p.y, p.z = 0.1, -0.2, 0.35
     o.x, o.y, o.z, o.w = (float(v) for v in quat)
     ours = out.pose_quaternion(stamp, (0.1, -0.2, 0.35), quat)
-    same_bytes(ours, serialize_message(pose), out._pose)
+    same_bytes(ours, serialize_message(pose), C.pose_template("world"))
     assert np.array_equal(T.pose3_arrays(C.pose(ours))[1], quat)
     v = np.array([1.0, -2.0, 3.0, 0.4, -0.5, 0.6])
-    for kind, fill, template in (("twist", out.twist6, out._twist),
-                                 ("wrench", out.wrench6, out._wrench)):
+    for kind, fill, template in (("twist", out.twist6, C.twist_template("world")),
+                                 ("wrench", out.wrench6, C.wrench_template("world"))):
         msg = (T.TWIST_TYPE if kind == "twist" else T.WRENCH_TYPE)()
         msg.header.stamp, msg.header.frame_id = t, "world"
         first, second = vars_of(msg.twist if kind == "twist" else msg.wrench)

@@ -14,6 +14,18 @@ CHAINS = {"paper": {}, "physical": {"arm_model": "physical"},
           "no-gravity": {"gravity": 0.0}}
 
 
+def numpy_rk4(chain, y, tau, dt):
+    """The classical RK4 step of the numpy chain (state, forward dynamics)."""
+    def f(z):
+        return np.concatenate([z[3:], chain.forward_dynamics(chain.state(z[:3], z[3:]),
+                                                             tau).ddx_o])
+    k1 = f(y)
+    k2 = f(y + 0.5 * dt * k1)
+    k3 = f(y + 0.5 * dt * k2)
+    k4 = f(y + dt * k3)
+    return y + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
 @pytest.mark.parametrize("overrides", CHAINS.values(), ids=CHAINS.keys())
 def test_compiled_state_and_dynamics_equal_numpy(overrides):
     chain = build_chain(sim_params(overrides))
@@ -36,7 +48,7 @@ def test_compiled_state_and_dynamics_equal_numpy(overrides):
         for name in ("ddx_o", "ddq", "F_e", "F_I"):
             np.testing.assert_allclose(getattr(d_k, name), getattr(d, name), rtol=1e-11,
                                        atol=1e-11, err_msg=name)
-        np.testing.assert_allclose(chain.rk4(y, tau, 1e-3), chain._rk4_numpy(y, tau, 1e-3),
+        np.testing.assert_allclose(chain.rk4(y, tau, 1e-3), numpy_rk4(chain, y, tau, 1e-3),
                                    rtol=0, atol=1e-14)
 
 
