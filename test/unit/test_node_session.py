@@ -7,17 +7,21 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from coord_nn_control import checkpoint
 from coord_nn_control.controller import build_controller
+from coord_nn_control.estimators import Weights
 from coord_nn_control.node_logic import CheckpointWriter, MeasurementPairing, SourceWatch
-from coord_nn_control.node_services import rearm, save_weights, set_parameters, trigger
+from coord_nn_control.node_services import (rearm, save_weights, set_parameters,
+                                            start_checkpoints, trigger)
 from coord_nn_control.node_session import NodeSession, required_keys, topic_of
 from coord_nn_control.node_status import (NodeCounts, QosEvents, Report, configured_report,
-                                          effective_start, plant_report, watch_report)
+                                          diagnostics, effective_start, plant_report,
+                                          status_report, watch_report)
 from coord_nn_control.node_logic import WatchEvent
 from coord_nn_control.params import controller_params
 from coord_nn_control.safety import FaultStatus
 from msg_config.node_params import CONTROLLER_NODE_PARAMS
-from msg_config.schema import ParamSet
+from msg_config.schema import ParameterError, ParamSet
 
 MS = 1_000_000
 X0 = np.array([-0.30, 0.55, -0.06])
@@ -247,3 +251,58 @@ def test_trigger_fills_the_response_and_configured_names_the_case():
     r = configured_report("ur5-pair", {"case": "adaptive", "fit_errors": np.array([0.5, 2])})
     assert r == Report("configured", "scenario ur5-pair, case adaptive",
                        fields={"case": "adaptive", "fit_errors": (0.5, 2.0)})
+
+
+@pytest.fixture(scope="module")
+def network():
+    return build_controller(controller_params())[0]
+
+
+def test_checkpoints_at_the_end_then_restored_at_the_start(network, tmp_path):
+    """The final checkpoint of a session that answered a step holds its weights, its time
+    and steps; at the next start they are restored (or, unreadable, moved aside)."""
+    path = tmp_path / "weights.npz"
+    s = ParamSet(CONTROLLER_NODE_PARAMS, {"weights_file": str(path)})
+    network.reset()
+    assert start_checkpoints(s, network, Counter()) == Report(
+        "checkpoint", f"no checkpoint at {path}: starting from the initial weights")
+    g = Graph()
+    pairing = MeasurementPairing(lambda: required_keys(2, True), str)
+    counts = NodeCounts(pairing.dropped)
+    ses = NodeSession(network, s, pairing, CheckpointWriter(checkpoint.save, 0.0,
+                                                            counts.checkpoints),
+                      counts, g.publish, g.send, lambda: None, lambda: None)
+    w0 = network.estimator.initial
+    network.set_weights(Weights(1.5 * w0.D, 1.5 * w0.C, 1.5 * w0.G))
+    offer(ses, network, 5 * MS, 0)
+    learned = network.weights
+    assert ses.counts.steps == 1 and learned.norm() == pytest.approx(1.5 * w0.norm(), 1e-6)
+    file, estimator, weights, extra = ses.checkpoint_args()
+    assert (file, extra) == (str(path), {"t": 0.005, "steps": 1})
+    assert weights.norm() == learned.norm() and weights.D is not learned.D
+    assert ses.final_checkpoint() is None and path.is_file()
+    network.reset()
+    restored = Counter()
+    r = start_checkpoints(s, network, restored)
+    assert (r.event, r.text) == ("checkpoint_restored", f"weights restored from {path} "
+                                 "(saved at t = 0.005 s)")
+    assert restored == Counter(restored=1) and network.weights.norm() == learned.norm()
+    path.write_bytes(b"not a checkpoint")
+    r = start_checkpoints(s, network, restored)
+    assert r.event == "checkpoint_rejected" and r.level == "error"
+    assert restored["rejected"] == 1 and not path.exists()
+    network.reset()
+    with pytest.raises(ParameterError, match="weights_file: "):
+        start_checkpoints(ParamSet(CONTROLLER_NODE_PARAMS, {
+            "weights_file": str(tmp_path / "no_dir" / "w.npz")}), network, Counter())
+
+
+def test_diagnostics_and_the_periodic_status(controller):
+    ses, g = session(controller)
+    offer(ses, controller, 1 * MS, 0)
+    out = ses.last_output
+    d = diagnostics(out, 0.001, None)
+    assert d["t"] == 0.001 and d["norm_weights"] == 0.0 and d["holding"] is False
+    assert d["norm_G_hat"] == np.linalg.norm(out.estimate.G) and d["x_od"] is out.ref.x
+    assert status_report(ses.counts, ses.watch) == Report(
+        "status", "1 steps served of 1 cycles", "debug")
