@@ -58,24 +58,20 @@ def tip_jacobians_dot(lengths: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.
 def inverse_kinematics_3r(lengths: np.ndarray, bases: np.ndarray, elbows: np.ndarray,
                           poses: np.ndarray) -> np.ndarray:
     """Joint angles (m, 3) of 3-link arms whose tips reach ``poses`` (m, 3); ``elbows`` (m,)
-    is the sign of q2. Raises UnreachablePoseError naming the arms out of reach."""
-    l1, l2, l3 = lengths[:, 0], lengths[:, 1], lengths[:, 2]
-    phi = poses[:, 2]
-    wx = poses[:, 0] - l3 * np.cos(phi) - bases[:, 0]
-    wy = poses[:, 1] - l3 * np.sin(phi) - bases[:, 1]
-    c2 = (wx * wx + wy * wy - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    out = np.flatnonzero(np.abs(c2) > 1.0)
-    if out.size:
-        i = out[0]
-        raise UnreachablePoseError(
-            f"arm {i + 1}: tip pose {poses[i].tolist()} out of reach: wrist at distance "
-            f"{np.hypot(wx[i], wy[i]):.4f} from the base, reachable range "
-            f"[{abs(l1[i] - l2[i]):.4f}, {l1[i] + l2[i]:.4f}]")
+    is the sign of q2 (the compiled :func:`coord_sim.kernels.inverse_kinematics` per arm).
+    Raises UnreachablePoseError naming the first arm out of reach."""
+    lengths, bases, poses = (np.ascontiguousarray(a, dtype=float) for a in (lengths, bases, poses))
     q = np.empty((poses.shape[0], 3))
-    q[:, 1] = q2 = elbows * np.arccos(c2)
-    q[:, 0] = q1 = wrap_angle(np.arctan2(wy, wx) - np.arctan2(l2 * np.sin(q2),
-                                                               l1 + l2 * np.cos(q2)))
-    q[:, 2] = wrap_angle(phi - q1 - q2)
+    for i in range(poses.shape[0]):
+        if not kernels.inverse_kinematics(lengths[i], bases[i], float(elbows[i]), poses[i, 0],
+                                          poses[i, 1], poses[i, 2], q[i]):
+            l1, l2, l3 = lengths[i]
+            wx = poses[i, 0] - l3 * np.cos(poses[i, 2]) - bases[i, 0]
+            wy = poses[i, 1] - l3 * np.sin(poses[i, 2]) - bases[i, 1]
+            raise UnreachablePoseError(
+                f"arm {i + 1}: tip pose {poses[i].tolist()} out of reach: wrist at distance "
+                f"{np.hypot(wx, wy):.4f} from the base, reachable range "
+                f"[{abs(l1 - l2):.4f}, {l1 + l2:.4f}]")
     return q
 
 

@@ -4,9 +4,9 @@ The same mathematics as :mod:`coord_sim.closed_chain` (eqs 5, 13-21), written fo
 links in the P form of Section 5 (a physical 3-link arm maps to P exactly, NOTES.md), so that an
 RK4 step costs microseconds instead of a millisecond of small numpy calls. The numpy
 implementation stays the reference and the public API; ``test_kernels.py`` checks that both
-agree. The grasp frames (eq 12) and the tip Jacobian (eq 11) are written once, here:
-:class:`coord_sim.rigid_object.RigidObject` and :mod:`coord_sim.arm` call them (:func:`chain`
-unrolls :func:`tip_jacobian` for 3 links, sharing its sines and cosines with J_e' and G).
+agree. The grasp frames (eq 12), the tip Jacobian (eq 11) and the inverse kinematics are
+written once, here: :class:`coord_sim.rigid_object.RigidObject` and :mod:`coord_sim.arm` call
+them (:func:`chain` unrolls :func:`tip_jacobian` for 3 links, sharing its sines and cosines with J_e' and G).
 Errors come back as a status code; the caller re-evaluates with numpy to raise the detailed
 error.
 """
