@@ -160,15 +160,15 @@ class ControllerNode(ConfiguredNode):
         """The steady clock's time (ns): CLOCK_MONOTONIC, as rcl's steady clock reads it."""
         return time.monotonic_ns()
 
-    # --- input ------------------------------------------------------------------------------
     def _warn_drop(self, reason: str, text: str) -> None:
         self.get_logger().warning(f"dropped input ({reason}): {text} [{sum(self.dropped.values())}"
                                   f" dropped so far]", throttle_duration_sec=1.0)
 
     def _on_raw(self, key, topic: str, kind: str, decode, data: bytes) -> None:
         """A state message on ``topic`` as CDR bytes (a raw subscription): offered to the
-        session as instant key ``key``, converted as ``kind`` (:func:`msg_config.topics.state_arrays`); the
-        session drops what is malformed or in a foreign frame."""
+        session as instant key ``key``, converted as ``kind``
+        (:func:`msg_config.topics.state_arrays`); what is malformed or in a foreign frame is
+        dropped."""
         try:
             msg = decode(data)
         except T.MessageError as exc:
@@ -233,7 +233,6 @@ class ControllerNode(ConfiguredNode):
             self.writer = None
         super().destroy_node()
 
-    # --- parameters and services (node_session, node_services) -------------------------------
     def _on_set_parameters(self, parameters) -> SetParametersResult:
         ok, reason = node_services.set_parameters(
             self.controller, [(p.name, p.value) for p in parameters],

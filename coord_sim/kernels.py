@@ -6,9 +6,9 @@ RK4 step costs microseconds instead of a millisecond of small numpy calls. The n
 implementation stays the reference and the public API; ``test_kernels.py`` checks that both
 agree. The grasp frames (eq 12), the tip Jacobian (eq 11) and the inverse kinematics are
 written once, here: :class:`coord_sim.rigid_object.RigidObject` and :mod:`coord_sim.arm` call
-them (:func:`chain` unrolls :func:`tip_jacobian` for 3 links, sharing its sines and cosines with J_e' and G).
-Errors come back as a status code; the caller re-evaluates with numpy to raise the detailed
-error.
+them (:func:`chain` unrolls :func:`tip_jacobian` for 3 links, sharing its sines and cosines
+with J_e' and G). Errors come back as a status code; the caller re-evaluates with numpy to
+raise the detailed error.
 """
 from __future__ import annotations
 
