@@ -30,6 +30,11 @@ NODE_CASES = ("adaptive", "non-adaptive", "exact-model", "nominal-model", "pd-gr
 #: reference starts (the rest are :func:`coord_nn_control.spatial_loop.spatial_parameters`).
 START_PARAMETERS = ("reference_start", "reference_start_tolerance")
 
+#: Why the spatial controller's reference cannot be changed (trajectory and target messages
+#: are rejected, ``~/hold`` refused: :class:`~coord_nn_control.node_session.NodeSession`).
+FIXED_REFERENCE = ("scenario ur5-pair: the box follows its fixed trajectory "
+                   "(spatial_loop.BoxTrajectory)")
+
 #: Controller parameters of each case of :data:`NODE_CASES` (the launcher's overrides).
 CASE_PARAMETERS = {
     "adaptive": {},
