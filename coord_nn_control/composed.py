@@ -11,9 +11,13 @@ simulator should wait for two subscribers (``start_subscribers: 2``).
 The nodes are the same as in two processes (:class:`~coord_sim.node.SimulatorNode`,
 :class:`~coord_nn_control.node.ControllerNode`), with the same names, so each reads its own
 section of the parameter file and the ``/**`` one; ROS arguments (``-r __ns:=/pair1``,
-remappings, ``--enclave``) apply to both. The messages between them stay DDS messages of the
-one participant (the middleware delivers them within the process), so a recorder or a probe in
-another process sees the same topics, services and QoS as for two processes.
+remappings, ``--enclave``) apply to both. Every topic, service and QoS is as for two
+processes, so a recorder or a probe in another process sees the same graph; but the control
+loop does not go through the state topics: the simulator hands each state, right after
+publishing it, to the controller's step in the same callback
+(:class:`~coord_nn_control.handoff.StateHandoff`), and the controller's state subscriptions
+stay unread (left out of the executor, as the recorder's; their QoS events still come). The
+commands go back as DDS messages of the one participant.
 
 The controller is built first (its weight fit takes seconds; a real-time simulator runs from
 its construction). The process ends when the simulator's run is done, once the controller
@@ -39,6 +43,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 
+from coord_nn_control.handoff import StateHandoff
 from coord_nn_control.node import ControllerNode
 from coord_nn_control.tools.recording import RecordingError
 from coord_sim.node import SimulatorNode
@@ -102,6 +107,31 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
+class HandoffController(ControllerNode):
+    """The controller fed by the simulator's handoff (:meth:`offer_instant`): its state
+    subscriptions exist (the graph, their QoS and QoS events as in two processes) but are
+    left out of the executor, so their messages cost no callback and stay unread."""
+
+    @property
+    def subscriptions(self):
+        hidden = getattr(self, "state_subscriptions", ())
+        yield from (sub for sub in super().subscriptions if sub not in hidden)
+
+
+class HandoffSimulator(SimulatorNode):
+    """The simulator handing each state to ``handoff`` (from its first state on)."""
+
+    def __init__(self, handoff: StateHandoff):
+        self.handoff = handoff
+        super().__init__()
+
+
+def handoff_to(controller: ControllerNode) -> StateHandoff:
+    """The handoff of a simulator's state to ``controller``."""
+    kin = controller.controller.kin
+    return StateHandoff(kin.m, kin.n, controller.spatial, controller.offer_instant)
+
+
 def finish(nodes: list[Node], spin: Callable[[], bool]) -> int:
     """After the simulator's end: spin until the controller answered its last state (at most
     ANSWER_WAIT s), wait until the controller's messages are acknowledged, then the
@@ -135,9 +165,10 @@ def main(args: list[str] | None = None) -> int:
     made: list[Node] = []
 
     def controller() -> Node:
-        made.append(ControllerNode())
+        made.append(HandoffController())
         return made[0]
-    makers: list[Callable[[], Node]] = [controller, SimulatorNode]
+    makers: list[Callable[[], Node]] = [controller,
+                                        lambda: HandoffSimulator(handoff_to(made[0]))]
     if options.record is not None:
         makers.insert(1, lambda: RecorderNode(options.record, made[0].controller.kin.m))
     return run_nodes("composed", makers, args, finish)

@@ -220,6 +220,13 @@ class ControllerNode(ConfiguredNode):
                            lambda: self._convert(key, msg), clock.ros_time_is_active,
                            self._now(), self._matched)
 
+    def offer_instant(self, stamp: int, entry: dict) -> None:
+        """A complete instant from a simulator in this process, its values converted
+        (:class:`~coord_nn_control.handoff.StateHandoff`); decided as the messages are."""
+        clock = self.get_clock()
+        self.session.offer_instant(stamp, entry, clock.now().nanoseconds,
+                                   clock.ros_time_is_active, self._now(), self._matched)
+
     def _matched(self) -> bool:
         """Every command publisher matched, and every publisher to each subscriber the graph
         shows (a recorder too): the start condition, asked until it holds once."""

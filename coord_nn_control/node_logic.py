@@ -57,20 +57,34 @@ class MeasurementPairing:
         self.last_drop = f"{reason}: {text}"
         self.on_drop(reason, text)
 
+    def _refused(self, key: Hashable, stamp: int, now: int, check_age: bool) -> bool:
+        """Drop (and True) a message of instant ``stamp`` that is ``future``,
+        ``out_of_order`` or ``stale`` at clock time ``now``."""
+        if self.max_future_ns > 0 and now > 0 and stamp - now > self.max_future_ns:
+            self.drop("future", f"{self.name(key)} stamped {(stamp - now) / 1e9:.4g} s ahead "
+                      f"of the clock (max_future_stamp {self.max_future_ns / 1e9:g} s)")
+            return True
+        if stamp <= self.last_stamp:
+            self.drop("out_of_order", f"{self.name(key)} stamped {stamp} ns, already at "
+                      f"{self.last_stamp} ns")
+            return True
+        if check_age and self.max_age_ns > 0 and now - stamp > self.max_age_ns:
+            self.drop("stale", f"{self.name(key)} is {(now - stamp) / 1e9:.4f} s old")
+            return True
+        return False
+
+    def offer_instant(self, stamp: int, entry: dict, now: int,
+                      check_age: bool = False) -> Instant | None:
+        """A complete instant at once (every key of ``required()`` in ``entry``, converted):
+        the checks of :meth:`offer`, named after its joint states; the instant, or None if
+        dropped."""
+        return None if self._refused("joints", stamp, now, check_age) else (stamp, entry)
+
     def offer(self, key: Hashable, stamp: int, now: int, convert: Callable[[], Any],
               check_age: bool = False) -> Instant | None:
         """One message of instant ``stamp`` (ns) at clock time ``now`` (ns); the instant once
         complete (every key of ``required()``), else None."""
-        if self.max_future_ns > 0 and now > 0 and stamp - now > self.max_future_ns:
-            self.drop("future", f"{self.name(key)} stamped {(stamp - now) / 1e9:.4g} s ahead "
-                      f"of the clock (max_future_stamp {self.max_future_ns / 1e9:g} s)")
-            return None
-        if stamp <= self.last_stamp:
-            self.drop("out_of_order", f"{self.name(key)} stamped {stamp} ns, already at "
-                      f"{self.last_stamp} ns")
-            return None
-        if check_age and self.max_age_ns > 0 and now - stamp > self.max_age_ns:
-            self.drop("stale", f"{self.name(key)} is {(now - stamp) / 1e9:.4f} s old")
+        if self._refused(key, stamp, now, check_age):
             return None
         try:
             value = convert()

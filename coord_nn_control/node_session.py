@@ -67,7 +67,15 @@ class NodeSession:
               check_age: bool, now: int, matched: Callable[[], bool]) -> None:
         """One state message stamped ``stamp`` at node clock time ``clock`` and steady time
         ``now`` (ns); answered once its instant is complete and ``matched()`` held once."""
-        instant = self.pairing.offer(key, stamp, clock, convert, check_age)
+        self._complete(self.pairing.offer(key, stamp, clock, convert, check_age), now, matched)
+
+    def offer_instant(self, stamp: int, entry: dict, clock: int, check_age: bool, now: int,
+                      matched: Callable[[], bool]) -> None:
+        """A complete instant stamped ``stamp``, its values converted (the composed process's
+        handoff, :mod:`coord_nn_control.handoff`); otherwise as :meth:`offer`."""
+        self._complete(self.pairing.offer_instant(stamp, entry, clock, check_age), now, matched)
+
+    def _complete(self, instant: Instant | None, now: int, matched: Callable[[], bool]) -> None:
         if instant is None:
             return
         answer, superseded = self.gate.offer(instant, matched)

@@ -18,7 +18,9 @@ from __future__ import annotations
 import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
 
 import sys
+import time
 from fractions import Fraction
+from typing import Callable
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
@@ -70,6 +72,11 @@ class SimulatorNode(ConfiguredNode):
     done = property(lambda self: self._done,
                     doc="True once the run ended (its last state published, or a physics error).")
 
+    #: Called with each state after its messages are published, ``handoff(stamp, q, dq,
+    #: position, orientation, twist, wrench)`` with the messages' arrays (the composed
+    #: process's :class:`~coord_nn_control.handoff.StateHandoff`); None: the topics only.
+    handoff: Callable[..., None] | None = None
+
     def __init__(self, node_name: str = "simulator", **node_kwargs):
         super().__init__(node_name, **node_kwargs)
 
@@ -82,6 +89,7 @@ class SimulatorNode(ConfiguredNode):
         m, n, authority, self.steps = run.m, run.n, run.authority, run.steps
         self._hold = lambda: run.hold(s.hold_damping)
         self.tau, self.dt = np.zeros((m, n)), self.params.time_step
+        self._dt = Fraction(self.dt)
         realtime = s.mode == "realtime"
         self.gate = CommandGate(m, authority, round(s.resume_quiet * 1e9), not realtime)
         self.step, self.counters = -1, Counters()
@@ -127,7 +135,8 @@ class SimulatorNode(ConfiguredNode):
                                             clock=self._steady)
 
     def _now(self) -> int:
-        return self._steady.now().nanoseconds
+        """The steady clock's time (ns): CLOCK_MONOTONIC, as rcl's steady clock reads it."""
+        return time.monotonic_ns()
 
     def _emit(self, *events: Event) -> None:
         """Count each event and publish it with the counters; one that ends the run ends it
@@ -224,17 +233,20 @@ class SimulatorNode(ConfiguredNode):
     def _publish_state(self) -> None:
         self.step += 1
         self.gate.tainted.clear()
-        ns, b, out = T.to_nanoseconds(self.step * Fraction(self.dt)), self.backend, self._out
+        ns, b, out = T.to_nanoseconds(self.step * self._dt), self.backend, self._out
+        pose, twist, wrench = b.pose(), b.twist(), b.wrench()
         self._clock_pub.publish(out.clock(ns))
-        self._pose_pub.publish(out.pose_quaternion(ns, *b.pose()))
-        self._twist_pub.publish(out.twist6(ns, b.twist()))
-        for pub, F in zip(self._wrench_pubs, b.wrench()):
+        self._pose_pub.publish(out.pose_quaternion(ns, *pose))
+        self._twist_pub.publish(out.twist6(ns, twist))
+        for pub, F in zip(self._wrench_pubs, wrench):
             pub.publish(out.wrench6(ns, F))
         if self.settings.publish_markers and self.step % self.settings.marker_period == 0:
             self._marker_pub.publish(T.markers_msg(*b.markers(), T.time_msg(
-                self.step * Fraction(self.dt)), self.interface.world_frame))
+                self.step * self._dt), self.interface.world_frame))
         self._joint_pub.publish(out.joint_state(ns, b.q, b.dq, self.tau))
         self._emit(*state_events(self.step, b, self.settings.mode, self.dt))
+        if self.handoff is not None:
+            self.handoff(ns, b.q, b.dq, *pose, twist, wrench)
 
     def finish(self) -> int:
         """Exit status of a run that ended: what was sent is delivered first (if done), then
