@@ -133,14 +133,19 @@ def handoff_to(controller: ControllerNode) -> StateHandoff:
 
 
 def finish(nodes: list[Node], spin: Callable[[], bool]) -> int:
-    """After the simulator's end: spin until the controller answered its last state (at most
-    ANSWER_WAIT s), wait until the controller's messages are acknowledged, then the
-    simulator's exit status (a recorder takes what waits for it last); 0 after a signal."""
-    controller, sim = nodes[0], nodes[-1]
+    """After the simulator's end: spin until the controller answered its last state and a
+    recorder's clock heard its ``/clock`` (at most ANSWER_WAIT s), wait until the
+    controller's messages are acknowledged, then the simulator's exit status (a recorder
+    takes what waits for it last); 0 after a signal."""
+    controller, recorders, sim = nodes[0], nodes[1:-1], nodes[-1]
     if not sim.done:
         return 0
     stamp, end = last_stamp(sim), time.monotonic() + ANSWER_WAIT
-    while controller.watch.last != stamp and time.monotonic() < end and spin():
+
+    def waiting() -> bool:
+        return controller.watch.last != stamp or any(
+            node.get_clock().now().nanoseconds < stamp for node in recorders)
+    while waiting() and time.monotonic() < end and spin():
         pass
     for pub in controller.publishers:
         pub.wait_for_all_acked(Duration(seconds=1))
