@@ -27,13 +27,18 @@ source timestamp of every message. Figures per run:
   receive time of joint_states k (median, p99, max over answered states); the same from the
   source timestamps (the controller's reaction time without the probe's delivery) in the JSON;
 * deadline misses: states (from the first answered one on) whose answer came later than one
-  period after them, or never; ``command_timeouts`` of the simulator's ``done`` event.
+  period after them, or never; ``command_timeouts`` of the simulator's ``done`` event;
+* CPU time per state: user and system time of the graph's processes (every thread; the
+  recorder of ``composed_recorded`` is in this process and not counted) from the first state
+  the probe received to the simulator's end, over the states received in between; less
+  moved by the other processes of a shared machine than the rates and latencies.
 
 Each figure is the median over the repeated runs (3; 1 with ``--quick``).
 """
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -80,6 +85,15 @@ def rss_mb(pid: int) -> float:
     except OSError:
         pass
     return math.nan
+
+
+def cpu_seconds(pid: int) -> float:
+    """User and system CPU time of process ``pid``, every thread (s; nan once it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.nan
 
 
 def run_once(rate: float, duration: float, out: Path, compose: bool = False,
@@ -138,7 +152,7 @@ def run_once(rate: float, duration: float, out: Path, compose: bool = False,
                              qos_overrides={T.CLOCK: T.CLOCK_QOS, T.SIMULATOR_STATUS:
                                             T.STATUS_QOS, T.CONTROLLER_STATUS: T.STATUS_QOS}) \
         if record else None
-    procs, logs, codes, rss = {}, {}, {}, {}
+    procs, logs, codes, rss, cpu = {}, {}, {}, {}, {}
     start = time.perf_counter()
 
     def spin_until(cond, what):
@@ -149,6 +163,7 @@ def run_once(rate: float, duration: float, out: Path, compose: bool = False,
                     raise RuntimeError(f"the controller exited: {out / 'controller.log'}")
             if "start" not in rss and states and procs:
                 rss["start"] = rss_mb(next(iter(procs.values())).pid)
+                cpu["start"] = (len(states), sum(cpu_seconds(p.pid) for p in procs.values()))
             if time.perf_counter() - start > START_TIMEOUT + duration * 3:
                 raise TimeoutError(f"timed out waiting for {what}")
 
@@ -172,6 +187,7 @@ def run_once(rate: float, duration: float, out: Path, compose: bool = False,
         spin_until(lambda: any(e.get("event") in ("done", "error") for e in events)
                    or procs[plant].poll() is not None, "the end of the run")
         rss["end"] = rss_mb(procs[plant].pid)
+        cpu["end"] = (len(states), sum(cpu_seconds(p.pid) for p in procs.values()))
         settle = time.perf_counter()                      # the last answers in flight, and
         while time.perf_counter() - settle < 0.5 or (    # the simulator's own exit
                 procs[plant].poll() is None and time.perf_counter() - settle < 10.0):
@@ -184,7 +200,9 @@ def run_once(rate: float, duration: float, out: Path, compose: bool = False,
         probe.destroy_node()
         rclpy.try_shutdown(context=context)
     final = next((e for e in events if e.get("event") in ("done", "error")), {})
+    (n0, c0), (n1, c1) = cpu.get("start", (0, math.nan)), cpu.get("end", (0, math.nan))
     return {**analyse(rate, states, answers, final, codes), **health,
+            "cpu_per_step_us": 1e6 * (c1 - c0) / (n1 - n0) if n1 > n0 else math.nan,
             "rss_start_mb": rss.get("start", math.nan), "rss_end_mb": rss.get("end", math.nan)}
 
 
@@ -251,7 +269,8 @@ FIGURES = (("sim_rate", "simulator steps per second", "1/s"),
            ("latency_median_ms", "  state-to-command latency median", "ms"),
            ("latency_p99_ms", "  state-to-command latency p99", "ms"),
            ("latency_max_ms", "  state-to-command latency max", "ms"),
-           ("miss_percent", "  deadline misses (later than 1 period, or unanswered)", "%"))
+           ("miss_percent", "  deadline misses (later than 1 period, or unanswered)", "%"),
+           ("cpu_per_step_us", "  CPU time of the graph's processes per state", "us"))
 
 
 #: (figure prefix, rate, run_once options, what runs): the composed graph at 1 kHz without a
