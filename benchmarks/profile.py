@@ -2,7 +2,7 @@
 lock-step ROS graph (simulator and controller processes), and a cProfile of the composed
 graph's callbacks.
 
-    python -m benchmarks.profile [--only controller plant graph composed]
+    python -m benchmarks.profile [--only controller plant graph composed composed_cpu]
         [--out results/profiles] [--seconds S] [--duration D]
 
 ``composed`` needs no extra package: the composed process (:mod:`coord_nn_control.composed`)
@@ -11,7 +11,9 @@ enabled only while its executor runs callbacks (start-up and the weight fit left
 the controller holding the object at its start pose as in the real-time benchmarks; it prints
 the functions with the most inclusive and self time in microseconds per step (cProfile adds
 its own cost to every Python call, so Python-heavy parts read several times too large; the
-C calls, e.g. rmw's ``publish_raw``, less so).
+C calls, e.g. rmw's ``publish_raw``, less so). ``composed_cpu`` runs the same without the
+profiler and gives the time per step from the first callback to the last: wall clock, CPU
+time of the process (every thread) and of the executor's thread while it runs callbacks.
 
 The other targets need ``pyinstrument`` (``.venv/bin/python -m pip install pyinstrument``;
 it is not a dependency of the package). ``controller``: ``AdaptiveController.step`` at 200 nodes per
@@ -36,7 +38,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = ("controller", "plant", "graph", "composed")
+TARGETS = ("controller", "plant", "graph", "composed", "composed_cpu")
 
 
 def _key(frame) -> str:
@@ -181,8 +183,9 @@ def analyse_graph(out: Path, what: str) -> dict[str, dict]:
     return results
 
 
-def composed(duration: float, out: Path) -> dict:
-    """cProfile of the composed lock-step graph's callbacks, per step (see the module)."""
+def composed(duration: float, out: Path, profiled: bool = True) -> dict:
+    """cProfile of the composed lock-step graph's callbacks, per step (see the module);
+    without ``profiled`` its times per step instead."""
     import cProfile
     import pstats
 
@@ -200,6 +203,8 @@ def composed(duration: float, out: Path) -> dict:
     profiler = cProfile.Profile()
     real = node_main.EventsExecutor
     spun = [0.0]
+    thread = [0.0]
+    span: dict[str, tuple[float, float]] = {}
 
     class Profiled:
         """The executor with the profiler on while it spins."""
@@ -213,13 +218,18 @@ def composed(duration: float, out: Path) -> dict:
                 return attr
 
             def spin(*args, **kwargs):
-                start = time.perf_counter()
-                profiler.enable()
+                start, cpu = time.perf_counter(), time.thread_time()
+                span.setdefault("first", (start, time.process_time()))
+                if profiled:
+                    profiler.enable()
                 try:
                     return attr(*args, **kwargs)
                 finally:
-                    profiler.disable()
+                    if profiled:
+                        profiler.disable()
                     spun[0] += time.perf_counter() - start
+                    thread[0] += time.thread_time() - cpu
+                    span["last"] = (time.perf_counter(), time.process_time())
             return spin
 
     node_main.EventsExecutor = Profiled
@@ -230,6 +240,12 @@ def composed(duration: float, out: Path) -> dict:
     if code != 0:
         raise RuntimeError(f"the composed graph exited with {code}")
     steps = round(duration * 1000)
+    if not profiled:
+        (wall0, cpu0), (wall1, cpu1) = span["first"], span["last"]
+        return {"steps": steps, "wall_us_per_step": 1e6 * (wall1 - wall0) / steps,
+                "process_cpu_us_per_step": 1e6 * (cpu1 - cpu0) / steps,
+                "thread_cpu_us_per_step": 1e6 * thread[0] / steps,
+                "note": f"composed lock-step, {steps} steps, no profiler"}
     stats = pstats.Stats(profiler).stats
     rows = [(f"{name} ({Path(file).name}:{line})", tt, ct, nc)
             for (file, line, name), (_, nc, tt, ct, _) in stats.items()]
@@ -242,6 +258,12 @@ def composed(duration: float, out: Path) -> dict:
     return {"profiled_s": total, "steps": steps, "us_per_step": 1e6 * total / steps,
             "self": ranked(1), "inclusive": ranked(2),
             "note": f"composed lock-step, {steps} steps, cProfile inside the executor"}
+
+
+def render_composed_cpu(s: dict) -> str:
+    return (f"== composed_cpu ({s['note']}): per step {s['wall_us_per_step']:.0f} us wall, "
+            f"{s['process_cpu_us_per_step']:.0f} us CPU of the process, "
+            f"{s['thread_cpu_us_per_step']:.0f} us CPU of the executor's thread in callbacks")
 
 
 def render_composed(s: dict) -> str:
@@ -265,7 +287,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--load", action="store_true",
                     help="graph: analyse the sessions of an earlier run in --out")
     args = ap.parse_args(argv)
-    if set(args.only) - {"composed"}:
+    if set(args.only) - {"composed", "composed_cpu"}:
         try:
             import pyinstrument  # noqa: F401
         except ImportError:
@@ -278,11 +300,13 @@ def main(argv: list[str] | None = None) -> int:
         results["plant"] = plant(args.seconds)
     if "graph" in args.only:
         results.update(graph(args.duration or 5.0, args.out.resolve(), args.load))
-    if "composed" in args.only:
-        with tempfile.TemporaryDirectory(prefix="profile_composed_") as tmp:
-            results["composed"] = composed(args.duration or 3.0, Path(tmp))
+    for name in ("composed", "composed_cpu"):
+        if name in args.only:
+            with tempfile.TemporaryDirectory(prefix="profile_composed_") as tmp:
+                results[name] = composed(args.duration or 3.0, Path(tmp), name == "composed")
+    renderers = {"composed": render_composed, "composed_cpu": render_composed_cpu}
     for name, s in results.items():
-        text = render_composed(s) if name == "composed" else render(name, s)
+        text = renderers.get(name, lambda s, name=name: render(name, s))(s)
         print(text + "\n")
         (args.out / f"{name}.txt").write_text(text + "\n")
     path = args.out / "profiles.json"
