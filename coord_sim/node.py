@@ -19,7 +19,9 @@ from __future__ import annotations
 import msg_config.quiet_start  # noqa: F401  (first: a signal while importing is quiet)
 
 import sys
+import time
 from fractions import Fraction
+from typing import Callable
 
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -74,6 +76,11 @@ class SimulatorNode(ConfiguredNode):
     done = property(lambda self: self.session.done,
                     doc="True once the run ended (its last state published, or a physics error).")
 
+    #: Called with each state after its messages are published, ``handoff(stamp, q, dq,
+    #: position, orientation, twist, wrench)`` with the messages' arrays (the composed
+    #: process's :class:`~coord_nn_control.handoff.StateHandoff`); None: the topics only.
+    handoff: Callable[..., None] | None = None
+
     def __init__(self, node_name: str = "simulator", **node_kwargs):
         super().__init__(node_name, **node_kwargs)
 
@@ -84,6 +91,7 @@ class SimulatorNode(ConfiguredNode):
         interface = declare_table(self, INTERFACE_PARAMS)
         self.backend = run = open_backend(self.params, self.scenario, s, self.get_namespace())
         self.steps, self.dt, self._timer = run.steps, self.params.time_step, None
+        self._dt = Fraction(self.dt)
         self.session = SimulatorSession(run, s, self.dt, self._emit, self._publish_state,
                                         self._stop)
         self.interface = names = T.interface(interface, run.m, run.n, run.joint_names)
@@ -120,7 +128,8 @@ class SimulatorNode(ConfiguredNode):
                                             clock=self._steady)
 
     def _now(self) -> int:
-        return self._steady.now().nanoseconds
+        """The steady clock's time (ns): CLOCK_MONOTONIC, as rcl's steady clock reads it."""
+        return time.monotonic_ns()
 
     def _emit(self, e: Event) -> None:
         self._status.report(e.name, e.text, e.level, e.throttle, **e.fields)
@@ -178,17 +187,21 @@ class SimulatorNode(ConfiguredNode):
         self.session.command(i, tau_i, self._now())
 
     def _publish_state(self) -> None:
-        """State ``step`` of the backend, every message stamped with its time."""
-        ns, b, out = T.to_nanoseconds(self.step * Fraction(self.dt)), self.backend, self._out
+        """State ``step`` of the backend, every message stamped with its time; then the
+        handoff, if any."""
+        ns, b, out = T.to_nanoseconds(self.step * self._dt), self.backend, self._out
+        pose, twist, wrench = b.pose(), b.twist(), b.wrench()
         self._clock_pub.publish(out.clock(ns))
-        self._pose_pub.publish(out.pose_quaternion(ns, *b.pose()))
-        self._twist_pub.publish(out.twist6(ns, b.twist()))
-        for pub, F in zip(self._wrench_pubs, b.wrench()):
+        self._pose_pub.publish(out.pose_quaternion(ns, *pose))
+        self._twist_pub.publish(out.twist6(ns, twist))
+        for pub, F in zip(self._wrench_pubs, wrench):
             pub.publish(out.wrench6(ns, F))
         if self.settings.publish_markers and self.step % self.settings.marker_period == 0:
             self._marker_pub.publish(T.markers_msg(*b.markers(), T.time_msg(
-                self.step * Fraction(self.dt)), self.interface.world_frame))
+                self.step * self._dt), self.interface.world_frame))
         self._joint_pub.publish(out.joint_state(ns, b.q, b.dq, self.tau))
+        if self.handoff is not None:
+            self.handoff(ns, b.q, b.dq, *pose, twist, wrench)
 
     def finish(self) -> int:
         """Exit status of a run that ended: what was sent is delivered first (if done), then
