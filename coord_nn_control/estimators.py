@@ -32,7 +32,8 @@ import numpy as np
 
 from coord_nn_control import law
 from coord_nn_control.rbf import FitReport, RBFFamily, box_samples, fit_weights
-from coord_sim.arm import PaperArm, PhysicalArm
+from coord_sim import kernels
+from coord_sim.arm import PaperArm, PhysicalArm, tip_jacobians, wrap_angle
 from coord_sim.closed_chain import ClosedChain
 from coord_sim.rigid_object import RigidObject
 from msg_config.schema import ParamSet
@@ -293,10 +294,56 @@ def joint_samples(chain: ClosedChain, arm: int, z: np.ndarray):
     z = np.asarray(z, dtype=float)
 
     def compute():
-        states = [chain.state(zi[:3], zi[3:]) for zi in z]
-        return np.array([s.q[arm] for s in states]), np.array([s.dq[arm] for s in states])
+        q, dq = chain_models(chain, z)[:2]
+        return q[:, arm], dq[:, arm]
 
     return _memoised(_points_key(chain, "joints", int(arm), z=z), compute)
+
+
+def object_states_from_arm(chain: ClosedChain, arm: int, q: np.ndarray,
+                           dq: np.ndarray) -> np.ndarray:
+    """Object states ``[x_o, x_o']`` (S, 6) from arm ``arm``'s joint states ``q, q'`` (S, 3)
+    alone (Remark 4.1): :meth:`coord_sim.closed_chain.ClosedChain.object_state_from_arm` for a
+    batch (forward kinematics of the tip, ``x_o' = J_oi^-1 J_ei q_i'`` from eq 13)."""
+    reference = chain.arms[arm]
+    phi = np.cumsum(q, axis=1)
+    theta = wrap_angle(phi[:, -1] - chain.obj.angles[arm])
+    c, s = np.cos(theta), np.sin(theta)
+    rx, ry = chain.obj.points[arm]
+    lever = np.stack([c * rx - s * ry, s * rx + c * ry], axis=1)
+    base, lengths = reference.base, reference.lengths
+    x_o = np.stack([base[0] + np.cos(phi) @ lengths - lever[:, 0],
+                    base[1] + np.sin(phi) @ lengths - lever[:, 1], theta], axis=1)
+    J_e = tip_jacobians(np.tile(lengths, (q.shape[0], 1)), q)
+    J_o = np.tile(np.eye(3), (q.shape[0], 1, 1))              # J_oi of eq (12)
+    J_o[:, 0, 2], J_o[:, 1, 2] = -lever[:, 1], lever[:, 0]
+    dx_o = np.linalg.solve(J_o, J_e @ dq[..., None])[..., 0]
+    return np.hstack([x_o, dx_o])
+
+
+def chain_models(chain: ClosedChain, z: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Joint states ``q, q'`` (S, m, 3) and the object-space model ``D_M, C_M`` (S, 3, 3),
+    ``G_M`` (S, 3) (eqs 14, 18-20) of ``chain`` at the object states ``z = [x_o, x_o']``
+    (S, 6): the compiled chain (:func:`coord_sim.kernels.sampled`, equal to ``state`` and
+    ``model`` to rounding) at every point it evaluates, ``state`` and ``model`` at the others
+    (all of them for a chain without a compiled form). Raises what ``state`` raises at the
+    first unreachable or singular point."""
+    S, m = z.shape[0], chain.m
+    q, dq = np.empty((S, m, 3)), np.empty((S, m, 3))
+    D, C, G = np.empty((S, 3, 3)), np.empty((S, 3, 3)), np.empty((S, 3))
+    args = chain.kernel_parameters
+    tau = np.zeros((m, 3))
+    vectors, arms = np.empty((4, 3)), np.empty((5, m, 3))
+    mats, model = np.empty((6, m, 3, 3)), np.empty((2, 3, 3))
+    for k, y in enumerate(np.ascontiguousarray(z, dtype=float)):
+        if args is not None and kernels.sampled(*args, y, tau, vectors, arms, mats,
+                                                model) == kernels.OK:
+            q[k], dq[k], D[k], C[k], G[k] = arms[0], arms[1], model[0], model[1], vectors[3]
+        else:
+            s = chain.state(y[:3], y[3:])
+            M = chain.model(s)
+            q[k], dq[k], D[k], C[k], G[k] = s.q, s.dq, M.D_M, M.C_M, M.G_M
+    return q, dq, D, C, G
 
 
 def build_families(p: ParamSet, boxes):
@@ -328,18 +375,17 @@ def fit_to_model(families, chain: ClosedChain, p: ParamSet) -> tuple[Weights, di
         return np.hstack([q, dq])
 
     def models(z):
-        if p.network_input == "object":
-            pairs = [(zi[:3], zi[3:] if zi.size == 6 else np.zeros(3)) for zi in z]
-        else:
-            pairs = [chain.object_state_from_arm(arm, zi[:3], zi[3:] if zi.size == 6
-                                                 else np.zeros(3)) for zi in z]
-        return [chain.model(chain.state(x, v)) for x, v in pairs]
+        if z.shape[1] == 3:
+            z = np.hstack([z, np.zeros_like(z)])
+        if p.network_input == "joints":
+            z = object_states_from_arm(chain, arm, z[:, :3], z[:, 3:])
+        return dict(zip(("D_M", "C_M", "G_M"), chain_models(chain, z)[2:]))
 
     def memoised_target(name):
         def evaluate(z):
             z = np.asarray(z, dtype=float)
             key = _points_key(chain, "target", name, p.network_input, arm, z=z)
-            return _memoised(key, lambda: (np.array([getattr(M, name) for M in models(z)]),))[0]
+            return _memoised(key, lambda: (models(z)[name],))[0]
         return evaluate
 
     targets = tuple(memoised_target(name) for name in ("D_M", "C_M", "G_M"))
