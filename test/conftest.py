@@ -15,6 +15,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+# One BLAS thread in the test process and every process it starts (numpy is not imported
+# yet): the tests' matrices are small, and OpenBLAS threads spinning for a core that the
+# other processes of a test hold make the weight fit's factorisations many times slower.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 _DOMAINS = itertools.count()
 _WARMUP = None
 

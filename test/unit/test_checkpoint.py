@@ -6,22 +6,15 @@ broken one.
 How the guards were checked: with ``save`` writing straight to the target instead of the
 temporary file + rename (``_write`` into ``open(path, "wb")``),
 ``test_a_failed_write_leaves_the_old_checkpoint`` fails (the target holds half a file) and
-``test_killed_writer_leaves_a_whole_checkpoint`` failed in 4 runs of 4 (a kill lands inside
-the write and ``load`` reports a truncated file; without the metadata padding, 1 run of 3);
-with the checksum comparison removed from ``load``, ``test_altered_weights_fail_the_checksum``
+``test_killed_writer_leaves_a_whole_checkpoint`` (test/system/test_checkpoint_writer.py)
+failed in 4 runs of 4 (a kill lands inside the write and ``load`` reports a truncated file;
+without the metadata padding, 1 run of 3); with the checksum comparison removed from ``load``, ``test_altered_weights_fail_the_checksum``
 fails; with the finiteness check removed,
 ``test_nan_weights_are_rejected`` fails; with the layout comparison removed,
 ``test_other_layout_is_rejected`` fails (the shapes differ, so it fails later with a shape
 message, not the layout message the test asserts)."""
 import io
 import json
-import os
-import signal
-import subprocess
-import sys
-import textwrap
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,7 +26,6 @@ from coord_nn_control.params import controller_params
 from coord_sim.params import sim_params
 
 SMALL = {"nodes_D": 27, "nodes_C": 20, "nodes_G": 27, "initial_weights": "zero"}
-ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -154,57 +146,6 @@ def test_a_failed_write_leaves_the_old_checkpoint(ctrl, tmp_path, monkeypatch):
         ck.save(path, ctrl.estimator, weights_like(ctrl, 10), extra={"version": "new"})
     assert ck.load(path, ctrl.estimator)[1] == {"version": "old"}
     assert [p.name for p in tmp_path.iterdir()] == ["w.npz"]
-
-
-WRITER = textwrap.dedent("""
-    import sys
-    import numpy as np
-    from coord_nn_control import checkpoint as ck
-    from coord_nn_control.controller import build_controller
-    from coord_nn_control.estimators import Weights
-    from coord_nn_control.params import controller_params
-    from coord_sim.params import sim_params
-    ctrl = build_controller(controller_params({small!r}), sim_params())[0]
-    w0 = ctrl.estimator.initial
-    base = [np.random.default_rng(0).normal(size=a.shape) for a in (w0.D, w0.C, w0.G)]
-    print("ready", flush=True)
-    k = 0
-    while True:
-        k += 1
-        ck.save(sys.argv[1], ctrl.estimator, Weights(*(k * a for a in base)),
-                extra={{"k": k, "pad": "x" * 4_000_000}})
-""")
-
-
-def test_killed_writer_leaves_a_whole_checkpoint(ctrl, tmp_path):
-    """A subprocess saves in a loop and is killed with SIGKILL at several moments: every
-    time the checkpoint loads, and its weights are those of the version its metadata names
-    (k times the base weights). The metadata carries 4 MB of padding so that a write takes
-    long enough for the kills to land inside it. Temporary files of the killed write may
-    remain; they are never read."""
-    path = tmp_path / "w.npz"
-    base = [np.random.default_rng(0).normal(size=a.shape) for a in
-            (ctrl.estimator.initial.D, ctrl.estimator.initial.C, ctrl.estimator.initial.G)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    versions = []
-    for delay in (0.05, 0.11, 0.17, 0.23, 0.31, 0.37):
-        proc = subprocess.Popen([sys.executable, "-c", WRITER.format(small=SMALL), str(path)],
-                                stdout=subprocess.PIPE, env=env, cwd=tmp_path)
-        assert proc.stdout.readline().strip() == b"ready"
-        deadline = time.monotonic() + 20
-        while not path.exists():
-            assert time.monotonic() < deadline and proc.poll() is None
-            time.sleep(0.005)
-        time.sleep(delay)
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        proc.stdout.close()
-        weights, extra = ck.load(path, ctrl.estimator)
-        k = extra["k"]
-        for a, b in zip((weights.D, weights.C, weights.G), base):
-            np.testing.assert_array_equal(a, k * b)
-        versions.append(k)
-    assert max(versions) > 1                 # the kills did land while it kept saving
 
 
 def test_implausible_weights_are_rejected_with_the_reason(ctrl, tmp_path):
