@@ -274,9 +274,9 @@ def test_fit_smooth_function_reports_correct_errors():
     assert w.shape == fam.weight_shape
     assert rep.val_rel_rms < 1e-3  # a smooth function is well within reach
 
-    def errors(z):  # independent recomputation, per point with the reference GL product
-        err = np.array([gl_product_reference(as_gl(w), [[fam.activations(p)] * 3] * 3)
-                        for p in z]) - cos_target(z)
+    def errors(z):  # independent recomputation: eq (4) as one sum over the nodes per element
+        xi = np.array([fam.activations(p) for p in z])
+        err = np.einsum("kjn,sn->skj", w, xi) - cos_target(z)
         y = cos_target(z)
         rms = math.sqrt(np.sum(err ** 2) / err.size)
         return rms, np.abs(err).max(), rms / math.sqrt(np.sum(y ** 2) / y.size), err
