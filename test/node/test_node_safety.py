@@ -70,7 +70,9 @@ def last_diagnostics(sensors) -> dict:
 
 
 def test_stale_state_holds_with_adaptation_frozen_then_tracks(graph, cached_controller_build):
-    node, sensors, log = setup(graph, **WATCHDOG)
+    # the latch (fault_timeout) far enough off that a loaded machine does not reach it while
+    # the test feeds the measurements and waits for the holds (the latch: the tests below)
+    node, sensors, log = setup(graph, **{**WATCHDOG, "fault_timeout": 1.0})
     feed(graph, node, sensors, range(1, 11))
     weights, commands = node.controller.weights, sensors.count(T.command_topic(1))
     assert answer(sensors, 10)["holding"][0] == 0
