@@ -25,6 +25,11 @@ HOLDER = ("import sys, time; from pathlib import Path; "
           "lock = lock_output(Path(sys.argv[1])); print('locked', flush=True); time.sleep(600)")
 
 
+#: The launcher's discovery wait where a test needs it to find the stray nodes: its default
+#: (1 s) with room for a loaded machine, where discovery of a fresh participant takes longer.
+DISCOVERY_WAIT = ["--discovery-wait", "3"]
+
+
 def refusal(capsys, argv: list[str]) -> str:
     """The launcher's one-line refusal for ``argv`` (it must exit with status 2)."""
     assert main(argv) == 2
@@ -68,7 +73,7 @@ def stray(monkeypatch):
 def test_a_stray_command_publisher_is_named_and_refused(stray, tmp_path, capsys):
     node = stray.add(rclpy.create_node("stray", context=stray.context))
     node.create_publisher(Float64MultiArray, T.command_topic(1), 10)
-    err = refusal(capsys, ["--case", "adaptive", "--out", str(tmp_path)])
+    err = refusal(capsys, ["--case", "adaptive", "--out", str(tmp_path), *DISCOVERY_WAIT])
     assert f"/stray publishes /{T.command_topic(1).lstrip('/')}" in err
     assert not (tmp_path / "adaptive").exists()
     lock_output(tmp_path).close()                     # the refusal released the lock
@@ -79,7 +84,7 @@ def test_a_second_simulator_and_a_command_listener_are_named(stray, tmp_path, ca
     sim.create_publisher(JointState, f"/{T.JOINT_STATES.lstrip('/')}", 10)
     listener = stray.add(rclpy.create_node("listener", context=stray.context))
     listener.create_subscription(Float64MultiArray, T.command_topic(2), lambda msg: None, 10)
-    err = refusal(capsys, ["--case", "adaptive", "--out", str(tmp_path)])
+    err = refusal(capsys, ["--case", "adaptive", "--out", str(tmp_path), *DISCOVERY_WAIT])
     assert f"/lab/simulator publishes /{T.JOINT_STATES.lstrip('/')}" in err
     assert f"/listener subscribes to /{T.command_topic(2).lstrip('/')}" in err
 

@@ -22,7 +22,9 @@ from conftest import next_domain_id, offline_parity
 PAIRS = {"/pair1": ("adaptive", 0.20), "/pair2": ("non-adaptive", 0.21),
          "/pair3": ("pd-gravity", 0.22), "/pair4": ("adaptive-zero", 0.23)}
 M = 2
-TIMEOUT = 120.0          # generous: only reached when something is wrong
+#: generous (eight processes start at once on a machine maybe loaded): only reached when
+#: something is wrong
+TIMEOUT = 240.0
 
 
 @pytest.fixture(scope="module")

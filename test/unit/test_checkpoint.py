@@ -8,8 +8,8 @@ temporary file + rename (``_write`` into ``open(path, "wb")``),
 ``test_a_failed_write_leaves_the_old_checkpoint`` fails (the target holds half a file) and
 ``test_killed_writer_leaves_a_whole_checkpoint`` (test/system/test_checkpoint_writer.py)
 failed in 4 runs of 4 (a kill lands inside the write and ``load`` reports a truncated file;
-without the metadata padding, 1 run of 3); with the checksum comparison removed from ``load``, ``test_altered_weights_fail_the_checksum``
-fails; with the finiteness check removed,
+without the metadata padding, 1 run of 3); with the checksum comparison removed from
+``load``, ``test_altered_weights_fail_the_checksum`` fails; with the finiteness check removed,
 ``test_nan_weights_are_rejected`` fails; with the layout comparison removed,
 ``test_other_layout_is_rejected`` fails (the shapes differ, so it fails later with a shape
 message, not the layout message the test asserts)."""
