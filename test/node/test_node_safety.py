@@ -72,7 +72,7 @@ def last_diagnostics(sensors) -> dict:
 def test_stale_state_holds_with_adaptation_frozen_then_tracks(graph, cached_controller_build):
     # the latch (fault_timeout) far enough off that a loaded machine does not reach it while
     # the test feeds the measurements and waits for the holds (the latch: the tests below)
-    node, sensors, log = setup(graph, **{**WATCHDOG, "fault_timeout": 1.0})
+    node, sensors, log = setup(graph, **{**WATCHDOG, "fault_timeout": 5.0})
     feed(graph, node, sensors, range(1, 11))
     weights, commands = node.controller.weights, sensors.count(T.command_topic(1))
     assert answer(sensors, 10)["holding"][0] == 0
@@ -94,7 +94,9 @@ def test_stale_state_holds_with_adaptation_frozen_then_tracks(graph, cached_cont
 
 def test_long_gap_latches_until_rearm_and_a_restarted_source_is_held(
         graph, cached_controller_build):
-    node, sensors, log = setup(graph, **WATCHDOG)
+    # the latch must come after the twenty measurements, not between two of them: the
+    # fault_timeout above a loaded machine's pause between two answers
+    node, sensors, log = setup(graph, **{**WATCHDOG, "fault_timeout": 2.0})
     rearm = sensors.create_client(Trigger, "/controller/rearm")
     feed(graph, node, sensors, range(1, 21))
     graph.spin_until(lambda: node.controller.fault_status.latched, TIMEOUT, "the latch")
