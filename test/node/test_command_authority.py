@@ -126,6 +126,7 @@ def test_lockstep_stands_still_while_a_rogue_publishes_mid_run(
     assert_names_rogue(watch.wait("foreign_publisher"))
     k, state = sim.step, sim.state
     graph.spin_for(0.5)
+    graph.spin_until(lambda: sim.foreign_commands > 10, TIMEOUT, "the rogue's commands")
     assert sim.step == k and sim.state is state and sim.foreign_commands > 10   # time stands
     leave(graph, rogue)
     watch.wait("foreign_publisher_gone")
@@ -146,11 +147,11 @@ def test_lockstep_stands_still_while_a_rogue_publishes_mid_run(
         assert np.array_equal(efforts[k + 1], hold_torque(CHAIN, state, sim.settings.hold_damping))
 
 
-def start_realtime(graph, watch, rogue_torque=None):
-    """A real-time simulator (and a rogue first, if given); checks the hold until a
-    controller commands: 1 s at rest to rounding, every arm held."""
+def start_realtime(graph, watch, rogue_torque=None, **values):
+    """A real-time simulator (``REALTIME`` with ``values``; and a rogue first, if given);
+    checks the hold until a controller commands: 1 s at rest to rounding, every arm held."""
     rogue = graph.add(Rogue(graph.context, rogue_torque)) if rogue_torque else None
-    sim = graph.simulator(**REALTIME)
+    sim = graph.simulator(**{**REALTIME, **values})
     holding = watch.wait("holding")
     assert holding["reason"] == "no_command_yet" and holding["step"] == -1
     graph.spin_until(lambda: watch.count() >= 100, TIMEOUT, "1 s of the hold")
@@ -163,7 +164,9 @@ def start_realtime(graph, watch, rogue_torque=None):
 
 def test_realtime_holds_until_the_controller_commands(graph, cached_controller_build):
     watch = Watch(graph)
-    sim, _ = start_realtime(graph, watch)
+    # no command timeout while the controller commands: a timeout above a loaded machine's
+    # pause between two answers (the timeout's own hold: test_simulator_node.py)
+    sim, _ = start_realtime(graph, watch, command_timeout=2.0)
     assert not watch.events("commanded") and not watch.events("foreign_publisher")
     controller = graph.controller(**CONTROLLER)
     commanded = watch.wait("commanded")
