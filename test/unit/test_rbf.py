@@ -289,8 +289,8 @@ def test_fit_smooth_function_reports_correct_errors():
         assert got == pytest.approx(ref, rel=1e-6)
     np.testing.assert_allclose(rep.val_element_rms, np.sqrt(np.mean(v_err ** 2, axis=0)),
                                rtol=1e-6)
-    phi = np.array([gaussian_reference(p, fam.centres, 10.0, "sigma2") for p in samples])
-    gram = phi.T @ phi
+    phi = np.exp(-((samples[:, None, :] - fam.centres[None]) ** 2).sum(axis=-1) / 10.0)
+    gram = phi.T @ phi                              # the Gaussian formula, all nodes at once
     assert rep.ridge == pytest.approx(1e-8 * np.trace(gram) / fam.n_nodes, rel=1e-12)
     sv = np.linalg.eigvalsh(gram)[::-1]
     assert rep.gram_condition > 1e12  # variance 10: the Gram is numerically singular
