@@ -1,7 +1,7 @@
 """Cross-check of the closed-chain dynamics against MuJoCo as an independent engine.
 
 The Section 5 chain with the physical arm model (``build_chain(sim_params({"arm_model":
-"physical"}))``) is rebuilt in MJCF (test/mujoco_model.py): hinge chains with explicit
+"physical"}))``) is rebuilt in MJCF (test/loop/mujoco_model.py): hinge chains with explicit
 inertials, the object on planar joints, each tip site welded to its grasp site. MuJoCo runs
 RK4 at 1e-4 s with stiff welds (solref "0.001 1", solimp "0.9999 0.9999 0.001 0.5 2").
 
