@@ -274,9 +274,9 @@ def test_fit_smooth_function_reports_correct_errors():
     assert w.shape == fam.weight_shape
     assert rep.val_rel_rms < 1e-3  # a smooth function is well within reach
 
-    def errors(z):  # independent recomputation, per point with the reference GL product
-        err = np.array([gl_product_reference(as_gl(w), [[fam.activations(p)] * 3] * 3)
-                        for p in z]) - cos_target(z)
+    def errors(z):  # independent recomputation: eq (4) as one sum over the nodes per element
+        xi = np.array([fam.activations(p) for p in z])
+        err = np.einsum("kjn,sn->skj", w, xi) - cos_target(z)
         y = cos_target(z)
         rms = math.sqrt(np.sum(err ** 2) / err.size)
         return rms, np.abs(err).max(), rms / math.sqrt(np.sum(y ** 2) / y.size), err
@@ -289,8 +289,8 @@ def test_fit_smooth_function_reports_correct_errors():
         assert got == pytest.approx(ref, rel=1e-6)
     np.testing.assert_allclose(rep.val_element_rms, np.sqrt(np.mean(v_err ** 2, axis=0)),
                                rtol=1e-6)
-    phi = np.array([gaussian_reference(p, fam.centres, 10.0, "sigma2") for p in samples])
-    gram = phi.T @ phi
+    phi = np.exp(-((samples[:, None, :] - fam.centres[None]) ** 2).sum(axis=-1) / 10.0)
+    gram = phi.T @ phi                              # the Gaussian formula, all nodes at once
     assert rep.ridge == pytest.approx(1e-8 * np.trace(gram) / fam.n_nodes, rel=1e-12)
     sv = np.linalg.eigvalsh(gram)[::-1]
     assert rep.gram_condition > 1e12  # variance 10: the Gram is numerically singular
