@@ -31,7 +31,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial.distance import cdist
-from scipy.stats import qmc
 
 from coord_nn_control import law
 
@@ -135,6 +134,8 @@ def grid_centres(lower: ArrayLike, upper: ArrayLike,
 
 
 def _qmc(lo: np.ndarray, hi: np.ndarray, count: int, seed: int, method: str) -> np.ndarray:
+    from scipy.stats import qmc  # scipy.stats takes over a second to import: only when sampled
+
     if method == "sobol":
         engine = qmc.Sobol(lo.size, scramble=True, rng=seed)
     elif method == "halton":

@@ -10,7 +10,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from coord_sim.closed_chain import ChainDynamics, ChainState, ClosedChain, ObjectSpaceModel
 from coord_sim.errors import CoordSimError, InvalidInputError, finite_array, float_array
@@ -92,6 +91,8 @@ def simulate_ivp(chain: ClosedChain, x0, dx0, torque: TorqueLaw, t_end: float, t
 
     Returns scipy's OdeResult (``.t``, ``.y`` with rows ``[x_o, x_o']``).
     """
+    from scipy.integrate import solve_ivp  # a second of import: only the reference runs
+
     def rhs(t, y):
         s = chain.state(y[:3], y[3:])
         return np.concatenate([y[3:], chain.forward_dynamics(s, torque(t, s)).ddx_o])
