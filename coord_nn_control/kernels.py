@@ -20,47 +20,57 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from coord_nn_control.law import (R, XR1, XR2, all_finite, gl_matrix, internal_force_command,
+from coord_nn_control.law import (R, XR1, XR2, all_finite, gl_rows, internal_force_command,
                                   joint_torque, matvec, motion_force, rbf_activations,
-                                  reference_signals, weight_step_matrix, weight_step_vector)
+                                  reference_signals)
 from coord_sim.kernels import grasp_maps, inverse_kinematics, tip_jacobian
 
 OK, FALLBACK = 0, 1
 
 
 @njit(cache=True)
+def _rotation(x0, x1, x2, y0, y1, y2):
+    """One Jacobi rotation of the column pair x, y (:func:`singular_values3`): whether it
+    rotated and the new columns."""
+    alpha = x0 * x0 + x1 * x1 + x2 * x2
+    beta = y0 * y0 + y1 * y1 + y2 * y2
+    gamma = x0 * y0 + x1 * y1 + x2 * y2
+    if abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+        return False, x0, x1, x2, y0, y1, y2
+    zeta = (beta - alpha) / (2.0 * gamma)
+    t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    if zeta < 0.0:
+        t = -t
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    s = c * t
+    return (True, c * x0 - s * y0, c * x1 - s * y1, c * x2 - s * y2, s * x0 + c * y0,
+            s * x1 + c * y1, s * x2 + c * y2)
+
+
+@njit(cache=True)
 def singular_values3(J, out):
     """Singular values of a 3 x 3 matrix (descending, into ``out``) by one-sided Jacobi
-    rotations of its columns (Hestenes), accurate to rounding relative to each value."""
-    U = J.copy()
+    rotations of its columns (Hestenes), accurate to rounding relative to each value; the
+    columns are held in scalars."""
+    a0, a1, a2 = J[0, 0], J[1, 0], J[2, 0]
+    b0, b1, b2 = J[0, 1], J[1, 1], J[2, 1]
+    c0, c1, c2 = J[0, 2], J[1, 2], J[2, 2]
     for _ in range(30):
-        rotated = False
-        for p in range(2):
-            for q in range(p + 1, 3):
-                alpha = beta = gamma = 0.0
-                for k in range(3):
-                    alpha += U[k, p] * U[k, p]
-                    beta += U[k, q] * U[k, q]
-                    gamma += U[k, p] * U[k, q]
-                if abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                if zeta < 0.0:
-                    t = -t
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                s = c * t
-                for k in range(3):
-                    up, uq = U[k, p], U[k, q]
-                    U[k, p] = c * up - s * uq
-                    U[k, q] = s * up + c * uq
-        if not rotated:
+        ra, a0, a1, a2, b0, b1, b2 = _rotation(a0, a1, a2, b0, b1, b2)
+        rb, a0, a1, a2, c0, c1, c2 = _rotation(a0, a1, a2, c0, c1, c2)
+        rc, b0, b1, b2, c0, c1, c2 = _rotation(b0, b1, b2, c0, c1, c2)
+        if not (ra or rb or rc):
             break
-    for j in range(3):
-        out[j] = math.sqrt(U[0, j] * U[0, j] + U[1, j] * U[1, j] + U[2, j] * U[2, j])
-    out.sort()
-    out[0], out[2] = out[2], out[0]
+    s0 = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    s1 = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    s2 = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    if s0 < s1:
+        s0, s1 = s1, s0
+    if s1 < s2:
+        s1, s2 = s2, s1
+    if s0 < s1:
+        s0, s1 = s1, s0
+    out[0], out[1], out[2] = s0, s1, s2
 
 
 @njit(cache=True)
@@ -295,9 +305,20 @@ def _tracking_step(chain, net, guard, gains, inp, out):
     rbf_activations(net.b_C, net.a_C, net.s_C, zc, out.xi_C)
     if not net.shared_xi:
         rbf_activations(net.b_G, net.a_G, net.s_G, z, xi_G)
-    gl_matrix(inp.W_D, out.xi_D, out.DC[0])
-    gl_matrix(inp.W_C, out.xi_C, out.DC[1])
-    matvec(inp.W_G, xi_G, G_hat)
+    # the GL products (29)-(31) and, in the same pass, the Euler step of (35)-(37)
+    dt, r, update = gains.dt, signals[R], gains.update
+    rv = np.empty(n)
+    bad = 0
+    for k in range(n):
+        for j in range(n):
+            rv[j] = r[k] * signals[XR2, j]
+        bad += gl_rows(inp.W_D[k], out.xi_D, out.DC[0, k], update, dt, scalars[3], rv,
+                       out.new_D[k])
+        for j in range(n):
+            rv[j] = r[k] * signals[XR1, j]
+        bad += gl_rows(inp.W_C[k], out.xi_C, out.DC[1, k], update, dt, scalars[4], rv,
+                       out.new_C[k])
+    bad += gl_rows(inp.W_G, xi_G, G_hat, update, dt, scalars[5], r, out.new_G)
     motion_force(out.DC[0], out.DC[1], G_hat, signals, gains.K_D, scalars[0], scalars[1], u_M)
     # internal force (9), (33) or the filtered law
     pinv_T, P = np.empty((mn, n)), np.empty((mn, mn))
@@ -312,13 +333,7 @@ def _tracking_step(chain, net, guard, gains, inp, out):
     joint_torque(J_e, pinv_T, u_M, F_Ic, raw)
     if not (all_finite(raw) and all_finite(F_Ic) and all_finite(u_M) and all_finite(G_hat)):
         return fallback
-    # the paper's adaptive laws (35)-(37), one Euler step
-    dt, r = gains.dt, signals[R]
-    if gains.update and not (
-            weight_step_matrix(inp.W_D, dt, scalars[3], r, signals[XR2], out.xi_D, out.new_D)
-            and weight_step_matrix(inp.W_C, dt, scalars[4], r, signals[XR1], out.xi_C,
-                                   out.new_C)
-            and weight_step_vector(inp.W_G, dt, scalars[5], r, xi_G, out.new_G)):
+    if bad:                       # a non-finite new weight: the checked path reports it
         return fallback
     nrate, nclamp = limit_torque(raw, inp.tau_prev, inp.has_prev, guard.torque_step,
                                  guard.torque_limit, tau)

@@ -66,11 +66,40 @@ def reference_signals(ref, x, dx, Lambda, out) -> None:
         out[R, k] = xr1 - dx[k]
 
 
+#: exp's range reduction x = k ln 2 + r (Cody-Waite: ln 2 in two parts) and the smallest
+#: argument whose exp is a normal number; below it :func:`exp_nonpositive` gives exp of it.
+LN2_HI, LN2_LO, INV_LN2 = 6.93147180369123816490e-01, 1.90821492927058770002e-10, \
+    1.44269504088896338700e+00
+EXP_FLOOR = -708.0
+
+
+@njit(cache=True)
+def exp_nonpositive(x, k) -> None:
+    """``x = exp(x)`` in place for arguments <= 0, within 2 ulp of ``math.exp`` (``k`` a
+    scratch array of x's size): ``exp(r) 2^k`` with ``x = k ln 2 + r``, ``|r| <= ln 2 / 2``,
+    ``exp(r)`` by its Taylor series to r^12 (below 1e-17 relative there) and ``2^k`` added
+    to the exponent bits. Written without calls so that the compiler vectorises both loops,
+    several times faster than a libm ``exp`` per element. Arguments below EXP_FLOOR give
+    exp(EXP_FLOOR) (3e-308, where an activation no longer counts)."""
+    for i in range(x.shape[0]):
+        v = max(x[i], EXP_FLOOR)
+        kk = math.floor(v * INV_LN2 + 0.5)
+        r = (v - kk * LN2_HI) - kk * LN2_LO
+        x[i] = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (
+            1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0 + r * (
+                1.0 / 362880.0 + r * (1.0 / 3628800.0 + r * (1.0 / 39916800.0 + r * (
+                    1.0 / 479001600.0))))))))))))
+        k[i] = kk
+    bits = x.view(np.int64)
+    for i in range(x.shape[0]):
+        bits[i] += np.int64(k[i]) << 52
+
+
 @njit(cache=True)
 def rbf_activations(b, a, inv_scale, z, xi) -> None:
     """Gaussian activations ``xi_i = exp(-|z - c_i|^2 / s)`` as
     ``exp(min(a_i + b_i . z - |z|^2 / s, 0))`` (:meth:`coord_nn_control.rbf.RBFFamily.xi`:
-    ``b = 2 c / s``, ``a = -|c|^2 / s``)."""
+    ``b = 2 c / s``, ``a = -|c|^2 / s``), the exponentials by :func:`exp_nonpositive`."""
     zz = 0.0
     for k in range(z.shape[0]):
         zz += z[k] * z[k]
@@ -78,14 +107,47 @@ def rbf_activations(b, a, inv_scale, z, xi) -> None:
         arg = 0.0
         for k in range(z.shape[0]):
             arg += b[i, k] * z[k]
-        xi[i] = math.exp(min(arg + a[i] - inv_scale * zz, 0.0))
+        xi[i] = min(arg + a[i] - inv_scale * zz, 0.0)
+    exp_nonpositive(xi, np.empty(xi.shape[0]))
+
+
+@njit(cache=True)
+def gl_rows(W, xi, out, update, dt, gamma, rv, new) -> int:
+    """``out[r] = W[r] . xi`` for the rows of ``W`` (R, N), each summed in node order, three
+    rows at a time (independent sums, so the adds overlap); with ``update`` also one Euler
+    step ``new[r] = W[r] + dt gamma rv[r] xi`` (35)-(37) in the same pass over the weights.
+    Returns the number of non-finite new weights (0 without ``update``)."""
+    rows, nodes = W.shape
+    bad = 0
+    r0 = 0
+    while r0 < rows:
+        r1 = min(r0 + 3, rows)
+        if r1 - r0 == 3:
+            w0, w1, w2 = W[r0], W[r0 + 1], W[r0 + 2]
+            a0 = a1 = a2 = 0.0
+            for i in range(nodes):
+                a0 += w0[i] * xi[i]
+                a1 += w1[i] * xi[i]
+                a2 += w2[i] * xi[i]
+            out[r0], out[r0 + 1], out[r0 + 2] = a0, a1, a2
+        else:
+            for r in range(r0, r1):
+                acc = 0.0
+                for i in range(nodes):
+                    acc += W[r, i] * xi[i]
+                out[r] = acc
+        if update:
+            for r in range(r0, r1):
+                bad += _weight_row(W[r], dt, gamma, rv[r], xi, new[r])
+        r0 = r1
+    return bad
 
 
 @njit(cache=True)
 def gl_matrix(W, xi, out) -> None:
     """GL product (4) of a matrix family: ``out[k, j] = theta_kj . xi`` (29), (30)."""
     for k in range(W.shape[0]):
-        matvec(W[k], xi, out[k])
+        gl_rows(W[k], xi, out[k], False, 0.0, 0.0, xi, W[k])
 
 
 @njit(cache=True)
