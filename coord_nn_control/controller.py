@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from coord_nn_control import kernels, law, reference_clock
+from coord_nn_control import kernels, law, reference_clock, step_buffer
 from coord_nn_control.estimators import (Estimate, ModelEstimator, NetworkEstimator, Robustness,
                                          Weights, build_families, fit_summary, fit_to_model,
                                          input_boxes)
@@ -48,6 +48,8 @@ from coord_nn_control.reference_generator import (FeasibilityReport,
                                                    ReferenceRejected,  # noqa: F401 (for callers)
                                                    ReferenceStatus, sample_times)
 from coord_nn_control.reference_params import build_reference, changed_reference
+from coord_nn_control.step_buffer import (Lazy, Layout, StepEstimate, StepHold, StepReference,
+                                          StepSafety, StepWeights, flat_weights, lazy)
 from coord_nn_control.trajectory import Reference
 from coord_sim.closed_chain import ClosedChain
 from coord_sim.spatial.arm_kinematics import ChainKinematics
@@ -111,6 +113,31 @@ class ControlOutput:
     safety: SafetyReport = SafetyReport()
 
 
+def _vector(k: int) -> Lazy:
+    return Lazy(lambda s: s.part("vectors")[k])
+
+
+def _arm(k: int) -> Lazy:
+    return Lazy(lambda s: s.part("arms")[k])
+
+
+class CompiledOutput(ControlOutput):
+    """The :class:`ControlOutput` of a compiled step: its fields are views of the step's
+    result array, made at their first read (:mod:`coord_nn_control.step_buffer`)."""
+
+    tau, F_Ic, F_I, e_I = _arm(0), _arm(1), _arm(2), _arm(3)
+    u_M, e_o, de_o, r_o = _vector(0), _vector(5), _vector(6), _vector(7)
+    x_o = Lazy(lambda s: s.x)
+    dx_o = Lazy(lambda s: s.dx)
+    ref = Lazy(lambda s: lazy(StepReference, s))
+    estimate = Lazy(lambda s: lazy(StepEstimate, s))
+    safety = Lazy(lambda s: lazy(StepSafety, s))
+
+
+#: The measurement arrays the compiled step takes as they are.
+_F64 = np.dtype(float)
+
+
 @dataclass(frozen=True)
 class Gains:
     """Diagonal gains as arrays; ``K_I`` has one entry per internal-force component (mn)."""
@@ -145,15 +172,16 @@ class Gains:
         """The gains of the controller parameters ``p`` (their sizes are the table's rules:
         :data:`~coord_nn_control.params.CONTROLLER_RULES`)."""
         m, n = arm_count(p), JOINTS
+        # the arrays as views of one (step_buffer.gain_pack), which the compiled step reads
+        _, (K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d) = step_buffer.gain_pack((
+            p.K_D, p.Lambda, np.broadcast_to(np.asarray(p.K_I, dtype=float), (m * n,)),
+            np.asarray(p.desired_internal_force, dtype=float).reshape(m, n), p.hold_K_p,
+            p.hold_K_d))
         return cls(
-            K_D=np.asarray(p.K_D), Lambda=np.asarray(p.Lambda), k_s=p.k_s,
-            boundary_layer=p.boundary_layer,
-            K_I=np.broadcast_to(np.asarray(p.K_I, dtype=float), (m * n,)).copy(),
+            K_D=K_D, Lambda=Lambda, k_s=p.k_s, boundary_layer=p.boundary_layer, K_I=K_I,
             law=p.internal_force_law, gammas=(p.gamma_D, p.gamma_C, p.gamma_G), adapt=p.adapt,
-            F_Id=np.asarray(p.desired_internal_force, dtype=float).reshape(m, n),
-            measured_object=p.object_state_source == "measured",
-            hold_K_p=np.asarray(p.hold_K_p, dtype=float),
-            hold_K_d=np.asarray(p.hold_K_d, dtype=float), hold_K_q=p.hold_joint_damping,
+            F_Id=F_Id, measured_object=p.object_state_source == "measured",
+            hold_K_p=hold_K_p, hold_K_d=hold_K_d, hold_K_q=p.hold_joint_damping,
             hold_initial=p.hold_gravity == "initial",
             robustness=Robustness(p.adaptation_robustness, p.sigma, p.e_modification_gain,
                                   tuple(np.broadcast_to(np.asarray(p.weight_bound, dtype=float),
@@ -225,6 +253,11 @@ class ControllerState:
         return cls(estimator.initial, np.zeros((m, n)))
 
 
+def _gain_arrays(g: Gains) -> tuple[np.ndarray, ...]:
+    """The gain arrays the compiled step reads (:func:`kernels.unpack`), in its order."""
+    return g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d
+
+
 def _finite(*arrays) -> bool:
     """Every element of every array is finite."""
     if len(arrays) == 1:
@@ -280,7 +313,8 @@ class AdaptiveController:
         self.compiled = True
         self.compiled_steps = 0
         self._kernel_args = self._kernel_constants()
-        self._kernel_gains: tuple = (None, None)   # (Gains, their scalars for the kernel)
+        # (Gains, LawGains, constants, the array the gains are views of or None)
+        self._kernel_gains: tuple = (None, None, None, None)
         self.reference = build_reference(p, kinematics) if reference is None else reference
 
     def _kernel_constants(self) -> tuple[kernels.Chain, kernels.Network, kernels.Guard] | None:
@@ -290,8 +324,10 @@ class AdaptiveController:
         if type(est) is not NetworkEstimator or not isinstance(kin, ClosedChain):
             return None
         fam_D, fam_C, fam_G = est.families
-        self._kernel_nodes = (fam_D.n_nodes, fam_C.n_nodes, 0 if est.shared_xi else
-                              fam_G.n_nodes)             # activations to allocate per step
+        self._layout = Layout(kin.m, kin.n, fam_D.n_nodes, fam_C.n_nodes,
+                              0 if est.shared_xi else fam_G.n_nodes, fam_G.n_nodes)
+        self._shapes = ((kin.m, kin.n), (kin.n,))
+        self._flat = (None, None, 0)        # (Weights, their packed copy, its offset)
         chain = kernels.Chain(kin.lengths, kin.bases, kin.elbows, kin.obj.points,
                               kin.obj.angles)
         net = kernels.Network(*fam_D.coefficients, *fam_C.coefficients, *fam_G.coefficients,
@@ -318,7 +354,7 @@ class AdaptiveController:
         if self._kernel_args is not None:
             zeros, zero = np.zeros((self.kin.m, self.kin.n)), np.zeros(self.kin.n)
             # the clock and start wait for real input; the state built is dropped
-            self._fast_step(self._parse(Measurement(math.nan, zeros, zeros, zeros, zero, zero)),
+            self._fast_step(Measurement(math.nan, zeros, zeros, zeros, zero, zero),
                             self.state.evolve(clock_pending=False, start_pending=False))
 
     def set_params(self, **changes) -> None:
@@ -494,10 +530,14 @@ class AdaptiveController:
             return None                 # (the clock's rate does not change after a hold: s 0)
         if self._kernel_gains[0] is not g:    # Gains are frozen: their scalars checked once
             update = g.adapt and g.robustness.kind == "none"
-            self._kernel_gains = (g, kernels.LawGains(
+            gains = kernels.LawGains(
                 g.K_D, g.Lambda, g.K_I, g.F_Id, g.hold_K_p, g.hold_K_d,
                 np.array([g.k_s, g.boundary_layer, g.hold_K_q, *g.gammas], dtype=float),
-                g.law == "paper", update, self.dt) if g.robustness.finite() else None)
+                g.law == "paper", update, self.dt) if g.robustness.finite() else None
+            self._kernel_gains = (g, gains, None if gains is None else
+                                  step_buffer.pack_constants(self._layout, *self._kernel_args,
+                                                             gains),
+                                  step_buffer.packed_gains(_gain_arrays(g)))
         gains = self._kernel_gains[1]
         return None if gains is None else (*self._kernel_args, gains)
 
@@ -516,51 +556,66 @@ class AdaptiveController:
         self.limiter.count(rate_limited, clamped)
         return st
 
-    def _fast_step(self, f: dict[str, np.ndarray], st: ControllerState
+    def _fast_step(self, meas: Measurement, st: ControllerState
                    ) -> tuple[ControlOutput, ControllerState] | None:
         """The tracking step in one compiled call (:func:`kernels.control_step`): the same
         output and next state as :meth:`_step`, or None when the kernel does not apply
-        (:meth:`kernel_law`) or leaves the step to the checked path (a bad number or a guard
-        threshold in sight)."""
-        args = self.kernel_law(st)
-        if args is None:
+        (:meth:`kernel_law`), the measurement is not float arrays of the right shapes (the
+        checked path parses it) or the kernel leaves the step to the checked path (a bad
+        number or a guard threshold in sight). The output and the new weights and hold
+        target are views of one result array (:class:`CompiledOutput`)."""
+        if self.kernel_law(st) is None:
             return None
-        gains = args[3]
-        t, w, prev = float(f["t"]), st.weights, st.tau_prev
+        gains, K, packed = self._kernel_gains[1:]
+        q, dq, F_e, x, dx = meas.q, meas.dq, meas.F_e, meas.x_o, meas.dx_o
+        try:
+            t = float(meas.t)
+            if not (_F64 is q.dtype is dq.dtype is F_e.dtype is x.dtype is dx.dtype
+                    and q.shape == dq.shape == F_e.shape == self._shapes[0]
+                    and x.shape == dx.shape == self._shapes[1]):
+                return None
+        except (AttributeError, TypeError, ValueError):
+            return None
         if st.clock_pending or st.start_pending:
-            if not (math.isfinite(t) and _finite(f["q"], f["dq"], f["x_o"], f["dx_o"])):
+            if not (math.isfinite(t) and _finite(q, dq, x, dx)):
                 return None
             if st.clock_pending:
-                st = self._begin_clock(st, t, f["x_o"])
+                st = self._begin_clock(st, t, x)
             if st.start_pending:
-                self.reference.start(t - st.lag - self._elapsed(st, t), f["x_o"], f["dx_o"])
-        ref = self.reference.at(t - st.lag)
-        outs = kernels.outputs(self.kin.m, self.kin.n, self._kernel_nodes, w)
-        inp = kernels.StepInput(t - st.lag, ref, f["q"], f["dq"], f["F_e"], f["x_o"],
-                                f["dx_o"], st.F_Ic_prev,
-                                st.F_Ic_prev if prev is None else prev, prev is not None,
-                                w.D, w.C, w.G)
-        status, kappa, kappa_ref, rate_limited, clamped = kernels.control_step(*args, inp, outs)
-        if status != kernels.OK:
+                self.reference.start(t - st.lag - self._elapsed(st, t), x, dx)
+        w, prev, layout = st.weights, st.tau_prev, self._layout
+        if self._flat[0] is not w:
+            self._flat = (w, *flat_weights(w))
+        buf = np.empty(layout.size)
+        if packed is None:        # gains not built by Gains.from_params: a copy each step
+            packed = step_buffer.gain_pack(_gain_arrays(self.gains))[0]
+        status = kernels.control_step(K, packed, t - st.lag, self.reference.at(t - st.lag),
+                                      q, dq,
+                                      F_e, x, dx, st.F_Ic_prev,
+                                      st.F_Ic_prev if prev is None else prev,
+                                      prev is not None, self._flat[1], self._flat[2], buf)
+        if status[0] != kernels.OK:
             return None
-        vectors, arms, (D, C), xi_D, xi_C, xi_G, new_D, new_C, new_G = outs
-        u_M, G, rx, rdx, rddx, e, de, r, xr1, xr2 = vectors
-        tau, F_Ic, F_I, e_I = arms
-        est = Estimate(D, C, G, (xi_D, xi_C, xi_D if xi_G.size == 0 else xi_G))
-        faults: list[Fault] = []
-        st = self.commit_compiled(st, f["q"], f["dq"], f["x_o"], f["dx_o"], F_Ic, G,
-                                  Weights(new_D, new_C, new_G) if gains.update else None, t,
-                                  tau, rate_limited, clamped)
+        step = step_buffer.Step(layout, buf, x, dx, status, self.faults.latched, "on", False,
+                                ())
+        changes = {}
         if gains.update:
-            adaptation, projected = "on", False
-        else:
-            adaptation, projected, st = self._adapt(st, self._rates(est, r, xr1, xr2, w), t,
-                                                    faults)
-        self.supervisor.report(faults)
-        report = SafetyReport(False, tuple(faults), self.faults.latched, 1.0, kappa, kappa_ref,
-                              clamped, rate_limited, adaptation, projected)
-        return ControlOutput(tau, u_M, F_Ic, f["x_o"], f["dx_o"], Reference(rx, rdx, rddx), e,
-                             de, r, F_I, e_I, est, report), st
+            changes["weights"] = lazy(StepWeights, step)
+        arms = layout.view(buf, "arms")
+        st = st.evolve(last_state=MeasuredState(q, dq, x, dx), t_last=t,
+                       tau_prev=layout.view(buf, "tau_prev"), F_Ic_prev=arms[1],
+                       last_good=lazy(StepHold, step), hold_target=None, start_pending=False,
+                       tracked=True, x_tracked=x, **changes)
+        self.limiter.count(status[3], status[4])
+        out = lazy(CompiledOutput, step)
+        if not gains.update:
+            faults: list[Fault] = []
+            est, (r, xr1, xr2) = out.estimate, layout.view(buf, "vectors")[7:10]
+            step.adaptation, step.projected, st = self._adapt(
+                st, self._rates(est, r, xr1, xr2, w), t, faults)
+            step.faults = tuple(faults)
+            self.supervisor.report(faults)
+        return out, st
 
     def motion(self, t: float, x, dx, q, dq, weights: Weights | None, speed: float = 1.0,
                dspeed: float = 0.0):
@@ -668,11 +723,11 @@ class AdaptiveController:
         """:meth:`step` from ``state``: the output and the next state, ``state`` unchanged.
         The fault monitor, the torque limiter's counts and the reference generator are not
         part of the state: they advance as in :meth:`step`."""
-        fields = self._parse(meas)
-        done = self._fast_step(fields, state)
+        done = self._fast_step(meas, state)
         if done is not None:
             self.compiled_steps += 1
             return done
+        fields = self._parse(meas)
         with np.errstate(all="ignore"):
             return self._step(fields, state)
 

@@ -26,6 +26,11 @@ from coord_nn_control.law import (R, XR1, XR2, all_finite, gl_rows, internal_for
 from coord_sim.kernels import grasp_maps, inverse_kinematics, tip_jacobian
 
 OK, FALLBACK = 0, 1
+#: Entries of the constants' header before the result array's offsets
+#: (:data:`coord_nn_control.step_buffer.HEADER`), and of the whole header (with the 12
+#: offsets of :data:`coord_nn_control.step_buffer.SECTIONS` and the result size).
+N_HEADER = 11
+HEADER_SIZE = N_HEADER + 13
 
 
 @njit(cache=True)
@@ -209,41 +214,87 @@ def outputs(m: int, n: int, nodes: tuple[int, int, int], weights) -> StepOutput:
                       np.empty(weights.G.shape))
 
 
-def control_step(chain: Chain, net: Network, guard: Guard, gains: LawGains, inp: StepInput,
-                 out: StepOutput) -> tuple[int, float, float, int, int]:
-    """One tracking step: the law of :mod:`coord_nn_control.law` for ``chain``, ``net``,
-    ``guard``, ``gains`` and the inputs ``inp`` (the reference ``ref`` is
-    :class:`coord_nn_control.reference_generator.ReferenceGenerator`'s, the kernel only uses
-    it) into the buffers ``out``. The singularity guard's thresholds
+@njit(cache=True)
+def unpack(K, gains):
+    """The (:class:`Chain`, :class:`Network`, :class:`Guard`, :class:`LawGains`) of the
+    constants ``K`` packed by :func:`coord_nn_control.step_buffer.pack_constants` and the gain
+    arrays ``gains`` (K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d one after the other:
+    :func:`coord_nn_control.step_buffer.packed_gains`), as views."""
+    m, n = int(K[0]), int(K[1])
+    N_D, N_C, N_G = int(K[2]), int(K[3]), int(K[5])
+    mn = m * n
+    o = HEADER_SIZE
+    lengths, o = K[o:o + 3 * m].reshape((m, 3)), o + 3 * m
+    bases, o = K[o:o + 2 * m].reshape((m, 2)), o + 2 * m
+    elbows, o = K[o:o + m], o + m
+    points, o = K[o:o + 2 * m].reshape((m, 2)), o + 2 * m
+    angles, o = K[o:o + m], o + m
+    b_D, o = K[o:o + N_D * n].reshape((N_D, n)), o + N_D * n
+    a_D, s_D, o = K[o:o + N_D], K[o + N_D], o + N_D + 1
+    b_C, o = K[o:o + 2 * N_C * n].reshape((N_C, 2 * n)), o + 2 * N_C * n
+    a_C, s_C, o = K[o:o + N_C], K[o + N_C], o + N_C + 1
+    b_G, o = K[o:o + N_G * n].reshape((N_G, n)), o + N_G * n
+    a_G, s_G, o = K[o:o + N_G], K[o + N_G], o + N_G + 1
+    sv_min, thresholds, o = K[o], K[o + 1:o + 4], o + 4
+    torque_step, o = K[o:o + mn].reshape((m, n)), o + mn
+    torque_limit, o = K[o:o + mn].reshape((m, n)), o + mn
+    scalars, dt = K[o:o + 6], K[o + 6]
+    K_D, Lambda, K_I = gains[:n], gains[n:2 * n], gains[2 * n:2 * n + mn]
+    F_Id = gains[2 * n + mn:2 * n + 2 * mn].reshape((m, n))
+    hold_K_p, hold_K_d = gains[2 * n + 2 * mn:3 * n + 2 * mn], gains[3 * n + 2 * mn:4 * n + 2 * mn]
+    return (Chain(lengths, bases, elbows, points, angles),
+            Network(b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, K[6] != 0.0, K[7] != 0.0,
+                    int(K[8])),
+            Guard(sv_min, thresholds, torque_step, torque_limit),
+            LawGains(K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, K[9] != 0.0,
+                     K[10] != 0.0, dt))
+
+
+@njit(cache=True)
+def _section(K, buf, k, shape):
+    """Section k of the result array ``buf`` (offsets in the header of ``K``)."""
+    o = int(K[N_HEADER + k])
+    return buf[o:o + int(K[N_HEADER + k + 1]) - o].reshape(shape)
+
+
+@njit(cache=True)
+def control_step(K, gains, t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev, W,
+                 w_off, buf):
+    """One tracking step: the law of :mod:`coord_nn_control.law` with the constants ``K``
+    and the gain arrays ``gains`` (:func:`unpack`) at the reference clock ``t_ref`` with the desired motion ``ref`` (3, n)
+    (:class:`coord_nn_control.reference_generator.ReferenceGenerator`'s; the kernel only uses
+    it), the measurement ``q, q', F_e`` (m, n), ``x_o, x_o'`` (n,), the filter state
+    F_Ic(k-1), the last command (if ``has_prev``) and the weights in ``W`` from ``w_off`` on,
+    all results into the result array ``buf``
+    (:class:`coord_nn_control.step_buffer.Layout`; the measured q and x_o and a copy of the
+    limited torque too, when the step succeeds). The singularity guard's thresholds
     (:func:`guard_thresholds`): every arm's smallest singular value of J_e above ``sv_min``;
     ``thresholds`` = (look_lo, look_hi, slow): the condition number kappa outside [look_lo,
     look_hi) and below ``slow``, and from look_hi on the reference pose reachable with
     kappa_ref below ``slow`` (the clock keeps full speed). Returns (status, kappa, kappa_ref,
     rate_limited, clamped).
 
-    The compiled function takes the tuples' fields one by one: numba types a flat argument
-    list much faster than named tuples, and this call happens every control period."""
-    return _control_step(*chain, *net, *guard, *gains, *inp, *out)
-
-
-@njit(cache=True)
-def _control_step(
-    lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G,
-    shared_xi, joint_inputs, ref_arm, sv_min, thresholds, torque_step, torque_limit,
-    K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, paper_law, update, dt, t_ref,
-    ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev, W_D, W_C, W_G, vectors, arms,
-    DC, xi_D, xi_C, xi_G, new_D, new_C, new_G):
-    """:func:`control_step` on the named tuples' fields, in their order."""
-    return _tracking_step(
-        Chain(lengths, bases, elbows, points, angles),
-        Network(b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, shared_xi,
-                joint_inputs, ref_arm),
-        Guard(sv_min, thresholds, torque_step, torque_limit),
-        LawGains(K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, paper_law,
-                 update, dt),
-        StepInput(t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev,
-                  W_D, W_C, W_G),
-        StepOutput(vectors, arms, DC, xi_D, xi_C, xi_G, new_D, new_C, new_G))
+    Few arguments (the constants and the results one array each): numba types and unboxes
+    every argument of a call, and this call happens every control period."""
+    chain, net, guard, law_gains = unpack(K, gains)
+    m, n = int(K[0]), int(K[1])
+    N_D, N_C, N_Gxi, N_Gw = int(K[2]), int(K[3]), int(K[4]), int(K[5])
+    o1 = w_off + n * n * N_D
+    o2 = o1 + n * n * N_C
+    out = StepOutput(_section(K, buf, 0, (10, n)), _section(K, buf, 1, (4, m, n)),
+                     _section(K, buf, 2, (2, n, n)), _section(K, buf, 3, (N_D,)),
+                     _section(K, buf, 4, (N_C,)), _section(K, buf, 5, (N_Gxi,)),
+                     _section(K, buf, 9, (n, n, N_D)), _section(K, buf, 10, (n, n, N_C)),
+                     _section(K, buf, 11, (n, N_Gw)))
+    inp = StepInput(t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev,
+                    W[w_off:o1].reshape((n, n, N_D)), W[o1:o2].reshape((n, n, N_C)),
+                    W[o2:o2 + n * N_Gw].reshape((n, N_Gw)))
+    result = _tracking_step(chain, net, guard, law_gains, inp, out)
+    if result[0] == OK:
+        _section(K, buf, 6, (m, n))[:, :] = q
+        _section(K, buf, 7, (n,))[:] = x
+        _section(K, buf, 8, (m, n))[:, :] = out.arms[0]
+    return result
 
 
 @njit(cache=True)

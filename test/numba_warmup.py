@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 ENTRY_POINTS = {
     "plant": [("coord_sim/kernels.py", "zoh"), ("coord_sim/kernels.py", "sampled"),
               ("coord_sim/kernels.py", "rk4")],
-    "controller": [("coord_nn_control/kernels.py", "_control_step")],
+    "controller": [("coord_nn_control/kernels.py", "control_step")],
     "fused": [("coord_nn_control/fused_loop.py", "_block")],
 }
 #: A small network (the compiled signatures do not depend on the node counts): a quick fit.
