@@ -13,6 +13,10 @@ paper's Euler step or off) and stops before the first step it leaves to the chec
 step or a divergence; that step runs through :meth:`AdaptiveController.step` and the plant's
 :func:`coord_sim.integrate.zoh_step` as in ``run_sampled``, and the next block starts after
 it. Blocks are at most :data:`BLOCK` steps, so an interrupt ends the run between blocks.
+
+numba's cache of :func:`_block` is keyed to this file alone: after a change of the law, the
+controller's or the plant's kernels, change this file too (its compiled block inlines them),
+or delete ``__pycache__/fused_loop._block-*``.
 """
 from __future__ import annotations
 

@@ -211,8 +211,8 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     DM[:, :] = 0.0
     CM[:, :] = 0.0
     GM[:] = 0.0
-    # scratch in three allocations (each costs about as much as the arithmetic of an arm)
-    mats = np.empty((2 * m + 6, 3, 3))
+    # scratch in two allocations (each costs about as much as the arithmetic of an arm)
+    mats = np.empty((2 * m + 9, 3, 3))
     Jinvs, Ds = mats[:m], mats[m:2 * m]
     D, C, T1, T2, T3, JtJ = (mats[2 * m], mats[2 * m + 1], mats[2 * m + 2], mats[2 * m + 3],
                              mats[2 * m + 4], mats[2 * m + 5])
@@ -221,7 +221,7 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
     G, v1, v2, rhs, JtF = vecs[2 * m], vecs[2 * m + 1], vecs[2 * m + 2], vecs[2 * m + 3], \
         vecs[2 * m + 4]
     rhs[:] = 0.0
-    dD = np.zeros((3, 3, 3))
+    dD = mats[2 * m + 6:]                     # zeroed where it is used
     for i in range(m):
         l1, l2, l3 = lengths[i, 0], lengths[i, 1], lengths[i, 2]
         # grasp pose and grasp Jacobians (eq 12)
@@ -379,27 +379,38 @@ def chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gra
 @njit(cache=True)
 def rk4(P, printed, lengths, bases, elbows, points, angles, mass, inertia, gravity, min_sv,
         y, tau, dt, out):
-    """One RK4 step of ``dt`` with ``tau`` held; the new state goes to ``out``. Status code."""
+    """One RK4 step of ``dt`` with ``tau`` held; the new state goes to ``out``. Status code.
+    The scratch of the four stages is two allocations; the stage states and the weighted
+    sum are written element by element (the same sums as the array expressions)."""
     m = P.shape[0]
-    q, dq, ddq, F_e, F_I = (np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)),
-                            np.empty((m, 3)), np.empty((m, 3)))
-    J_e, dJ_e, J_o = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
-    dJ_o, A, dA = np.empty((m, 3, 3)), np.empty((m, 3, 3)), np.empty((m, 3, 3))
-    ddx, DM, CM, GM = np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    arms = np.empty((5, m, 3))
+    q, dq, ddq, F_e, F_I = arms[0], arms[1], arms[2], arms[3], arms[4]
+    mats = np.empty((6, m, 3, 3))
+    J_e, dJ_e, J_o, dJ_o, A, dA = mats[0], mats[1], mats[2], mats[3], mats[4], mats[5]
+    small = np.empty(39)
+    ddx, GM = small[0:3], small[3:6]
+    DM, CM = small[6:15].reshape((3, 3)), small[15:24].reshape((3, 3))
+    z = small[24:30]
     k = np.empty((4, 6))
-    z = y.copy()
     for stage in range(4):
-        if stage > 0:
+        if stage == 0:
+            for j in range(6):
+                z[j] = y[j]
+        else:
             h = dt if stage == 3 else 0.5 * dt
-            z[:] = y + h * k[stage - 1]
+            for j in range(6):
+                z[j] = y[j] + h * k[stage - 1, j]
         status = chain(P, printed, lengths, bases, elbows, points, angles, mass, inertia,
                        gravity, min_sv, z, tau, q, dq, J_e, dJ_e, J_o, dJ_o, A, dA, ddx, ddq,
                        F_e, F_I, DM, CM, GM)
         if status != OK:
             return status
-        k[stage, :3] = z[3:]
-        k[stage, 3:] = ddx
-    out[:] = y + dt / 6.0 * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3])
+        for j in range(3):
+            k[stage, j] = z[3 + j]
+            k[stage, 3 + j] = ddx[j]
+    w = dt / 6.0
+    for j in range(6):
+        out[j] = y[j] + w * (((k[0, j] + 2.0 * k[1, j]) + 2.0 * k[2, j]) + k[3, j])
     return OK
 
 
