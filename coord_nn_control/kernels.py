@@ -313,9 +313,17 @@ def _tracking_step(chain, net, guard, gains, inp, out):
             and all_finite(gains.Lambda) and all_finite(gains.K_I) and all_finite(gains.F_Id)
             and all_finite(gains.hold_K_p) and all_finite(gains.hold_K_d) and all_finite(ref)):
         return fallback
+    # scratch of the step in one allocation
+    scratch = np.empty(9 * m + 3 + 4 * n + mn * n + mn * mn + mn)
+    J_e = scratch[:9 * m].reshape((m, 3, 3))
+    o = 9 * m
+    sigma, z, zc, rv = scratch[o:o + 3], scratch[o + 3:o + 3 + n], \
+        scratch[o + 3 + n:o + 3 + 3 * n], scratch[o + 3 + 3 * n:o + 3 + 4 * n]
+    o += 3 + 4 * n
+    pinv_T, P = scratch[o:o + mn * n].reshape((mn, n)), \
+        scratch[o + mn * n:o + mn * n + mn * mn].reshape((mn, mn))
+    raw = scratch[o + mn * n + mn * mn:].reshape((m, n))
     # singularity guard: every arm's J_e and its singular values
-    J_e = np.empty((m, 3, 3))
-    sigma = np.empty(3)
     kappa = 0.0
     for i in range(m):
         tip_jacobian(chain.lengths[i], q[i], J_e[i])
@@ -346,7 +354,6 @@ def _tracking_step(chain, net, guard, gains, inp, out):
         if not kappa_ref < slow:
             return fallback
     # estimate (29)-(31)
-    z, zc = np.empty(n), np.empty(2 * n)
     a = net.ref_arm
     for k in range(n):
         z[k] = q[a, k] if net.joint_inputs else x[k]
@@ -358,7 +365,6 @@ def _tracking_step(chain, net, guard, gains, inp, out):
         rbf_activations(net.b_G, net.a_G, net.s_G, z, xi_G)
     # the GL products (29)-(31) and, in the same pass, the Euler step of (35)-(37)
     dt, r, update = gains.dt, signals[R], gains.update
-    rv = np.empty(n)
     bad = 0
     for k in range(n):
         for j in range(n):
@@ -372,7 +378,6 @@ def _tracking_step(chain, net, guard, gains, inp, out):
     bad += gl_rows(inp.W_G, xi_G, G_hat, update, dt, scalars[5], r, out.new_G)
     motion_force(out.DC[0], out.DC[1], G_hat, signals, gains.K_D, scalars[0], scalars[1], u_M)
     # internal force (9), (33) or the filtered law
-    pinv_T, P = np.empty((mn, n)), np.empty((mn, mn))
     if not grasp_maps(chain.points, x[2], pinv_T, P):
         return fallback
     F_I_flat, e_I_flat, F_Ic_flat = F_I.reshape(mn), e_I.reshape(mn), F_Ic.reshape(mn)
@@ -380,7 +385,6 @@ def _tracking_step(chain, net, guard, gains, inp, out):
     internal_force_command(P, F_I_flat, np.ascontiguousarray(gains.F_Id).reshape(mn), gains.K_I,
                            np.ascontiguousarray(inp.F_Ic_prev).reshape(mn), gains.paper_law,
                            F_Ic_flat, e_I_flat)
-    raw = np.empty((m, n))
     joint_torque(J_e, pinv_T, u_M, F_Ic, raw)
     if not (all_finite(raw) and all_finite(F_Ic) and all_finite(u_M) and all_finite(G_hat)):
         return fallback

@@ -67,10 +67,12 @@ def reference_signals(ref, x, dx, Lambda, out) -> None:
 
 
 #: exp's range reduction x = k ln 2 + r (Cody-Waite: ln 2 in two parts) and the smallest
-#: argument whose exp is a normal number; below it :func:`exp_nonpositive` gives exp of it.
+#: argument whose exp is a normal number; below it :func:`exp_nonpositive` gives 0.
 LN2_HI, LN2_LO, INV_LN2 = 6.93147180369123816490e-01, 1.90821492927058770002e-10, \
     1.44269504088896338700e+00
 EXP_FLOOR = -708.0
+#: The exponent :func:`exp_nonpositive` marks an underflow with.
+_UNDERFLOW = -2000.0
 
 
 @njit(cache=True)
@@ -79,35 +81,52 @@ def exp_nonpositive(x, k) -> None:
     scratch array of x's size): ``exp(r) 2^k`` with ``x = k ln 2 + r``, ``|r| <= ln 2 / 2``,
     ``exp(r)`` by its Taylor series to r^12 (below 1e-17 relative there) and ``2^k`` added
     to the exponent bits. Written without calls so that the compiler vectorises both loops,
-    several times faster than a libm ``exp`` per element. Arguments below EXP_FLOOR give
-    exp(EXP_FLOOR) (3e-308, where an activation no longer counts)."""
+    several times faster than a libm ``exp`` per element. Arguments below EXP_FLOOR give 0
+    (exp there is below 3e-308, where an activation no longer counts); NaN stays NaN."""
     for i in range(x.shape[0]):
-        v = max(x[i], EXP_FLOOR)
-        kk = math.floor(v * INV_LN2 + 0.5)
+        v = x[i]
+        under = v < EXP_FLOOR
+        if under:
+            v = EXP_FLOOR
+        kk = np.floor(v * INV_LN2 + 0.5)
         r = (v - kk * LN2_HI) - kk * LN2_LO
         x[i] = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (
             1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0 + r * (1.0 / 40320.0 + r * (
                 1.0 / 362880.0 + r * (1.0 / 3628800.0 + r * (1.0 / 39916800.0 + r * (
                     1.0 / 479001600.0))))))))))))
-        k[i] = kk
+        k[i] = _UNDERFLOW if under else (kk if kk == kk else 0.0)
     bits = x.view(np.int64)
     for i in range(x.shape[0]):
-        bits[i] += np.int64(k[i]) << 52
+        e = k[i]
+        bits[i] = bits[i] + (np.int64(e) << 52) if e > _UNDERFLOW else 0
 
 
 @njit(cache=True)
 def rbf_activations(b, a, inv_scale, z, xi) -> None:
     """Gaussian activations ``xi_i = exp(-|z - c_i|^2 / s)`` as
     ``exp(min(a_i + b_i . z - |z|^2 / s, 0))`` (:meth:`coord_nn_control.rbf.RBFFamily.xi`:
-    ``b = 2 c / s``, ``a = -|c|^2 / s``), the exponentials by :func:`exp_nonpositive`."""
+    ``b = 2 c / s``, ``a = -|c|^2 / s``), the exponentials by :func:`exp_nonpositive`. The
+    products ``b_i . z`` of 3 and 6 inputs (the planar networks) are written out, the same
+    sums in the same order as the loop that serves every other size."""
     zz = 0.0
     for k in range(z.shape[0]):
         zz += z[k] * z[k]
-    for i in range(b.shape[0]):
-        arg = 0.0
-        for k in range(z.shape[0]):
-            arg += b[i, k] * z[k]
-        xi[i] = min(arg + a[i] - inv_scale * zz, 0.0)
+    c, d = inv_scale * zz, z.shape[0]
+    if d == 3:
+        z0, z1, z2 = z[0], z[1], z[2]
+        for i in range(b.shape[0]):
+            xi[i] = min(b[i, 0] * z0 + b[i, 1] * z1 + b[i, 2] * z2 + a[i] - c, 0.0)
+    elif d == 6:
+        z0, z1, z2, z3, z4, z5 = z[0], z[1], z[2], z[3], z[4], z[5]
+        for i in range(b.shape[0]):
+            xi[i] = min(b[i, 0] * z0 + b[i, 1] * z1 + b[i, 2] * z2 + b[i, 3] * z3
+                        + b[i, 4] * z4 + b[i, 5] * z5 + a[i] - c, 0.0)
+    else:
+        for i in range(b.shape[0]):
+            arg = 0.0
+            for k in range(d):
+                arg += b[i, k] * z[k]
+            xi[i] = min(arg + a[i] - c, 0.0)
     exp_nonpositive(xi, np.empty(xi.shape[0]))
 
 

@@ -95,14 +95,13 @@ def tip_jacobian(lengths, q, J):
     The one implementation: :func:`coord_sim.arm.tip_jacobians` calls it per arm."""
     n = q.shape[0]
     phi = 0.0
-    sx, cx = np.empty(n), np.empty(n)
-    for j in range(n):
+    for j in range(n):                    # the terms l_j sin phi_j, l_j cos phi_j first
         phi += q[j]
-        sx[j], cx[j] = lengths[j] * math.sin(phi), lengths[j] * math.cos(phi)
+        J[0, j], J[1, j] = lengths[j] * math.sin(phi), lengths[j] * math.cos(phi)
     acc_s = acc_c = 0.0
     for j in range(n - 1, -1, -1):
-        acc_s += sx[j]
-        acc_c += cx[j]
+        acc_s += J[0, j]
+        acc_c += J[1, j]
         J[0, j], J[1, j], J[2, j] = -acc_s, acc_c, 1.0
 
 
