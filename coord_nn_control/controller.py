@@ -598,14 +598,16 @@ class AdaptiveController:
             return None
         step = step_buffer.Step(layout, buf, x, dx, status, self.faults.latched, "on", False,
                                 ())
-        changes = {}
+        arms, measured = layout.view(buf, "arms"), object.__new__(MeasuredState)
+        measured.__dict__.update(q=q, dq=dq, x=x, dx=dx)    # frozen records without __init__
+        new = object.__new__(ControllerState)            # st.evolve(...) with known fields
+        new.__dict__.update(st.__dict__)
+        new.__dict__.update(last_state=measured, t_last=t, tau_prev=layout.view(buf, "tau_prev"),
+                            F_Ic_prev=arms[1], last_good=lazy(StepHold, step), hold_target=None,
+                            start_pending=False, tracked=True, x_tracked=x)
         if gains.update:
-            changes["weights"] = lazy(StepWeights, step)
-        arms = layout.view(buf, "arms")
-        st = st.evolve(last_state=MeasuredState(q, dq, x, dx), t_last=t,
-                       tau_prev=layout.view(buf, "tau_prev"), F_Ic_prev=arms[1],
-                       last_good=lazy(StepHold, step), hold_target=None, start_pending=False,
-                       tracked=True, x_tracked=x, **changes)
+            new.__dict__["weights"] = lazy(StepWeights, step)
+        st = new
         self.limiter.count(status[3], status[4])
         out = lazy(CompiledOutput, step)
         if not gains.update:

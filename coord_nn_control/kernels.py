@@ -261,11 +261,11 @@ def _section(K, buf, k, shape):
 def control_step(K, gains, t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev, W,
                  w_off, buf):
     """One tracking step: the law of :mod:`coord_nn_control.law` with the constants ``K``
-    and the gain arrays ``gains`` (:func:`unpack`) at the reference clock ``t_ref`` with the desired motion ``ref`` (3, n)
-    (:class:`coord_nn_control.reference_generator.ReferenceGenerator`'s; the kernel only uses
-    it), the measurement ``q, q', F_e`` (m, n), ``x_o, x_o'`` (n,), the filter state
-    F_Ic(k-1), the last command (if ``has_prev``) and the weights in ``W`` from ``w_off`` on,
-    all results into the result array ``buf``
+    and the gain arrays ``gains`` (:func:`unpack`) at the reference clock ``t_ref`` with the
+    desired motion ``ref`` (3, n) (:class:`coord_nn_control.reference_generator.
+    ReferenceGenerator`'s; the kernel only uses it), the measurement ``q, q', F_e`` (m, n),
+    ``x_o, x_o'`` (n,), the filter state F_Ic(k-1), the last command (if ``has_prev``) and
+    the weights in ``W`` from ``w_off`` on, all results into the result array ``buf``
     (:class:`coord_nn_control.step_buffer.Layout`; the measured q and x_o and a copy of the
     limited torque too, when the step succeeds). The singularity guard's thresholds
     (:func:`guard_thresholds`): every arm's smallest singular value of J_e above ``sv_min``;

@@ -55,11 +55,13 @@ class Layout:
         self.size = size
         self.weights = self.offsets["W_D"]        # where the new weights begin
         self.shared = N_Gxi == 0
+        self._spans = {name: (self.offsets[name], self.offsets[name] + math.prod(shape), shape)
+                       for name, shape in shapes.items()}
 
     def view(self, buf: np.ndarray, name: str) -> np.ndarray:
         """Section ``name`` of the result array ``buf``."""
-        start, shape = self.offsets[name], self.shapes[name]
-        return buf[start:start + math.prod(shape)].reshape(shape)
+        start, stop, shape = self._spans[name]
+        return buf[start:stop].reshape(shape)
 
     def weights_of(self, buf: np.ndarray, offset: int) -> tuple[np.ndarray, ...]:
         """The weights D, C, G held in ``buf`` from ``offset`` on."""
