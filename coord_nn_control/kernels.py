@@ -27,10 +27,10 @@ from coord_sim.kernels import grasp_maps, inverse_kinematics, tip_jacobian
 
 OK, FALLBACK = 0, 1
 #: Entries of the constants' header before the result array's offsets
-#: (:data:`coord_nn_control.step_buffer.HEADER`), and of the whole header (with the 12
+#: (:data:`coord_nn_control.step_buffer.HEADER`), and of the whole header (with the 13
 #: offsets of :data:`coord_nn_control.step_buffer.SECTIONS` and the result size).
 N_HEADER = 11
-HEADER_SIZE = N_HEADER + 13
+HEADER_SIZE = N_HEADER + 14
 
 
 @njit(cache=True)
@@ -266,8 +266,8 @@ def control_step(K, gains, t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, h
     ReferenceGenerator`'s; the kernel only uses it), the measurement ``q, q', F_e`` (m, n),
     ``x_o, x_o'`` (n,), the filter state F_Ic(k-1), the last command (if ``has_prev``) and
     the weights in ``W`` from ``w_off`` on, all results into the result array ``buf``
-    (:class:`coord_nn_control.step_buffer.Layout`; the measured q and x_o and a copy of the
-    limited torque too, when the step succeeds). The singularity guard's thresholds
+    (:class:`coord_nn_control.step_buffer.Layout`; copies of the measured q and x_o, of G^_M
+    and of the limited torque too, when the step succeeds). The singularity guard's thresholds
     (:func:`guard_thresholds`): every arm's smallest singular value of J_e above ``sv_min``;
     ``thresholds`` = (look_lo, look_hi, slow): the condition number kappa outside [look_lo,
     look_hi) and below ``slow``, and from look_hi on the reference pose reachable with
@@ -284,8 +284,8 @@ def control_step(K, gains, t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, h
     out = StepOutput(_section(K, buf, 0, (10, n)), _section(K, buf, 1, (4, m, n)),
                      _section(K, buf, 2, (2, n, n)), _section(K, buf, 3, (N_D,)),
                      _section(K, buf, 4, (N_C,)), _section(K, buf, 5, (N_Gxi,)),
-                     _section(K, buf, 9, (n, n, N_D)), _section(K, buf, 10, (n, n, N_C)),
-                     _section(K, buf, 11, (n, N_Gw)))
+                     _section(K, buf, 10, (n, n, N_D)), _section(K, buf, 11, (n, n, N_C)),
+                     _section(K, buf, 12, (n, N_Gw)))
     inp = StepInput(t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev,
                     W[w_off:o1].reshape((n, n, N_D)), W[o1:o2].reshape((n, n, N_C)),
                     W[o2:o2 + n * N_Gw].reshape((n, N_Gw)))
@@ -293,7 +293,8 @@ def control_step(K, gains, t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, h
     if result[0] == OK:
         _section(K, buf, 6, (m, n))[:, :] = q
         _section(K, buf, 7, (n,))[:] = x
-        _section(K, buf, 8, (m, n))[:, :] = out.arms[0]
+        _section(K, buf, 8, (n,))[:] = out.vectors[1]
+        _section(K, buf, 9, (m, n))[:, :] = out.arms[0]
     return result
 
 

@@ -4,7 +4,7 @@
 (:func:`pack_constants`: the kinematics, the networks' coefficients, the guard and the gains,
 with a header of sizes, switches and offsets) and writes all it computes into one result
 array per step (:class:`Layout`): the output vectors, the arm forces, D^, C^, the
-activations, the measured joints and pose a later hold keeps, a copy of the limited torque
+activations, the measured joints and pose and G^_M a later hold keeps, a copy of the limited torque
 (the rate limit's memory) and the new weights. Few array arguments make the call cheap (numba
 types and unboxes each argument).
 
@@ -32,20 +32,21 @@ from coord_nn_control.trajectory import Reference
 HEADER = ("m", "n", "N_D", "N_C", "N_Gxi", "N_Gw", "shared_xi", "joint_inputs", "ref_arm",
           "paper_law", "update")
 #: The result array's sections in order.
-SECTIONS = ("vectors", "arms", "DC", "xi_D", "xi_C", "xi_G", "q", "x", "tau_prev", "W_D",
-            "W_C", "W_G")
+SECTIONS = ("vectors", "arms", "DC", "xi_D", "xi_C", "xi_G", "q", "x", "G", "tau_prev",
+            "W_D", "W_C", "W_G")
 
 
 class Layout:
     """The result array of one step for ``m`` arms, ``n`` coordinates and the node counts
     (``N_Gxi`` 0 when G shares D's activations): the shape and offset of each section of
     :data:`SECTIONS` (``vectors`` (10, n) as :class:`kernels.StepOutput`, ``arms`` (4, m, n),
-    ``DC`` (2, n, n), the activations, ``q`` (m, n) and ``x`` (n,) measured, ``tau_prev``
-    (m, n), the new weights)."""
+    ``DC`` (2, n, n), the activations, ``q`` (m, n) and ``x`` (n,) measured and ``G`` (n,)
+    for the hold target (copies, apart from the output), ``tau_prev`` (m, n), the new
+    weights)."""
 
     def __init__(self, m: int, n: int, N_D: int, N_C: int, N_Gxi: int, N_Gw: int):
         shapes = {"vectors": (10, n), "arms": (4, m, n), "DC": (2, n, n), "xi_D": (N_D,),
-                  "xi_C": (N_C,), "xi_G": (N_Gxi,), "q": (m, n), "x": (n,),
+                  "xi_C": (N_C,), "xi_G": (N_Gxi,), "q": (m, n), "x": (n,), "G": (n,),
                   "tau_prev": (m, n), "W_D": (n, n, N_D), "W_C": (n, n, N_C),
                   "W_G": (n, N_Gw)}
         self.shapes, self.offsets, size = shapes, {}, 0
@@ -221,7 +222,7 @@ class StepHold(HoldTarget):
 
     q = Lazy(lambda s: s.part("q"))
     x = Lazy(lambda s: s.part("x"))
-    G = _vector(1)
+    G = Lazy(lambda s: s.part("G"))
 
 
 def flat_weights(weights: Weights) -> tuple[np.ndarray, int]:
