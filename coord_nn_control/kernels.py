@@ -20,47 +20,62 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from coord_nn_control.law import (R, XR1, XR2, all_finite, gl_matrix, internal_force_command,
+from coord_nn_control.law import (R, XR1, XR2, all_finite, gl_rows, internal_force_command,
                                   joint_torque, matvec, motion_force, rbf_activations,
-                                  reference_signals, weight_step_matrix, weight_step_vector)
+                                  reference_signals)
 from coord_sim.kernels import grasp_maps, inverse_kinematics, tip_jacobian
 
 OK, FALLBACK = 0, 1
+#: Entries of the constants' header before the result array's offsets
+#: (:data:`coord_nn_control.step_buffer.HEADER`), and of the whole header (with the 13
+#: offsets of :data:`coord_nn_control.step_buffer.SECTIONS` and the result size).
+N_HEADER = 11
+HEADER_SIZE = N_HEADER + 14
+
+
+@njit(cache=True)
+def _rotation(x0, x1, x2, y0, y1, y2):
+    """One Jacobi rotation of the column pair x, y (:func:`singular_values3`): whether it
+    rotated and the new columns."""
+    alpha = x0 * x0 + x1 * x1 + x2 * x2
+    beta = y0 * y0 + y1 * y1 + y2 * y2
+    gamma = x0 * y0 + x1 * y1 + x2 * y2
+    if abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+        return False, x0, x1, x2, y0, y1, y2
+    zeta = (beta - alpha) / (2.0 * gamma)
+    t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    if zeta < 0.0:
+        t = -t
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    s = c * t
+    return (True, c * x0 - s * y0, c * x1 - s * y1, c * x2 - s * y2, s * x0 + c * y0,
+            s * x1 + c * y1, s * x2 + c * y2)
 
 
 @njit(cache=True)
 def singular_values3(J, out):
     """Singular values of a 3 x 3 matrix (descending, into ``out``) by one-sided Jacobi
-    rotations of its columns (Hestenes), accurate to rounding relative to each value."""
-    U = J.copy()
+    rotations of its columns (Hestenes), accurate to rounding relative to each value; the
+    columns are held in scalars."""
+    a0, a1, a2 = J[0, 0], J[1, 0], J[2, 0]
+    b0, b1, b2 = J[0, 1], J[1, 1], J[2, 1]
+    c0, c1, c2 = J[0, 2], J[1, 2], J[2, 2]
     for _ in range(30):
-        rotated = False
-        for p in range(2):
-            for q in range(p + 1, 3):
-                alpha = beta = gamma = 0.0
-                for k in range(3):
-                    alpha += U[k, p] * U[k, p]
-                    beta += U[k, q] * U[k, q]
-                    gamma += U[k, p] * U[k, q]
-                if abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                if zeta < 0.0:
-                    t = -t
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                s = c * t
-                for k in range(3):
-                    up, uq = U[k, p], U[k, q]
-                    U[k, p] = c * up - s * uq
-                    U[k, q] = s * up + c * uq
-        if not rotated:
+        ra, a0, a1, a2, b0, b1, b2 = _rotation(a0, a1, a2, b0, b1, b2)
+        rb, a0, a1, a2, c0, c1, c2 = _rotation(a0, a1, a2, c0, c1, c2)
+        rc, b0, b1, b2, c0, c1, c2 = _rotation(b0, b1, b2, c0, c1, c2)
+        if not (ra or rb or rc):
             break
-    for j in range(3):
-        out[j] = math.sqrt(U[0, j] * U[0, j] + U[1, j] * U[1, j] + U[2, j] * U[2, j])
-    out.sort()
-    out[0], out[2] = out[2], out[0]
+    s0 = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    s1 = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    s2 = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    if s0 < s1:
+        s0, s1 = s1, s0
+    if s1 < s2:
+        s1, s2 = s2, s1
+    if s0 < s1:
+        s0, s1 = s1, s0
+    out[0], out[1], out[2] = s0, s1, s2
 
 
 @njit(cache=True)
@@ -199,41 +214,88 @@ def outputs(m: int, n: int, nodes: tuple[int, int, int], weights) -> StepOutput:
                       np.empty(weights.G.shape))
 
 
-def control_step(chain: Chain, net: Network, guard: Guard, gains: LawGains, inp: StepInput,
-                 out: StepOutput) -> tuple[int, float, float, int, int]:
-    """One tracking step: the law of :mod:`coord_nn_control.law` for ``chain``, ``net``,
-    ``guard``, ``gains`` and the inputs ``inp`` (the reference ``ref`` is
-    :class:`coord_nn_control.reference_generator.ReferenceGenerator`'s, the kernel only uses
-    it) into the buffers ``out``. The singularity guard's thresholds
+@njit(cache=True)
+def unpack(K, gains):
+    """The (:class:`Chain`, :class:`Network`, :class:`Guard`, :class:`LawGains`) of the
+    constants ``K`` packed by :func:`coord_nn_control.step_buffer.pack_constants` and the gain
+    arrays ``gains`` (K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d one after the other:
+    :func:`coord_nn_control.step_buffer.packed_gains`), as views."""
+    m, n = int(K[0]), int(K[1])
+    N_D, N_C, N_G = int(K[2]), int(K[3]), int(K[5])
+    mn = m * n
+    o = HEADER_SIZE
+    lengths, o = K[o:o + 3 * m].reshape((m, 3)), o + 3 * m
+    bases, o = K[o:o + 2 * m].reshape((m, 2)), o + 2 * m
+    elbows, o = K[o:o + m], o + m
+    points, o = K[o:o + 2 * m].reshape((m, 2)), o + 2 * m
+    angles, o = K[o:o + m], o + m
+    b_D, o = K[o:o + N_D * n].reshape((N_D, n)), o + N_D * n
+    a_D, s_D, o = K[o:o + N_D], K[o + N_D], o + N_D + 1
+    b_C, o = K[o:o + 2 * N_C * n].reshape((N_C, 2 * n)), o + 2 * N_C * n
+    a_C, s_C, o = K[o:o + N_C], K[o + N_C], o + N_C + 1
+    b_G, o = K[o:o + N_G * n].reshape((N_G, n)), o + N_G * n
+    a_G, s_G, o = K[o:o + N_G], K[o + N_G], o + N_G + 1
+    sv_min, thresholds, o = K[o], K[o + 1:o + 4], o + 4
+    torque_step, o = K[o:o + mn].reshape((m, n)), o + mn
+    torque_limit, o = K[o:o + mn].reshape((m, n)), o + mn
+    scalars, dt = K[o:o + 6], K[o + 6]
+    K_D, Lambda, K_I = gains[:n], gains[n:2 * n], gains[2 * n:2 * n + mn]
+    F_Id = gains[2 * n + mn:2 * n + 2 * mn].reshape((m, n))
+    hold_K_p, hold_K_d = gains[2 * n + 2 * mn:3 * n + 2 * mn], gains[3 * n + 2 * mn:4 * n + 2 * mn]
+    return (Chain(lengths, bases, elbows, points, angles),
+            Network(b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, K[6] != 0.0, K[7] != 0.0,
+                    int(K[8])),
+            Guard(sv_min, thresholds, torque_step, torque_limit),
+            LawGains(K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, K[9] != 0.0,
+                     K[10] != 0.0, dt))
+
+
+@njit(cache=True)
+def _section(K, buf, k, shape):
+    """Section k of the result array ``buf`` (offsets in the header of ``K``)."""
+    o = int(K[N_HEADER + k])
+    return buf[o:o + int(K[N_HEADER + k + 1]) - o].reshape(shape)
+
+
+@njit(cache=True)
+def control_step(K, gains, t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev, W,
+                 w_off, buf):
+    """One tracking step: the law of :mod:`coord_nn_control.law` with the constants ``K``
+    and the gain arrays ``gains`` (:func:`unpack`) at the reference clock ``t_ref`` with the
+    desired motion ``ref`` (3, n) (:class:`coord_nn_control.reference_generator.
+    ReferenceGenerator`'s; the kernel only uses it), the measurement ``q, q', F_e`` (m, n),
+    ``x_o, x_o'`` (n,), the filter state F_Ic(k-1), the last command (if ``has_prev``) and
+    the weights in ``W`` from ``w_off`` on, all results into the result array ``buf``
+    (:class:`coord_nn_control.step_buffer.Layout`; copies of the measured q and x_o, of G^_M
+    and of the limited torque too, when the step succeeds). The singularity guard's thresholds
     (:func:`guard_thresholds`): every arm's smallest singular value of J_e above ``sv_min``;
     ``thresholds`` = (look_lo, look_hi, slow): the condition number kappa outside [look_lo,
     look_hi) and below ``slow``, and from look_hi on the reference pose reachable with
     kappa_ref below ``slow`` (the clock keeps full speed). Returns (status, kappa, kappa_ref,
     rate_limited, clamped).
 
-    The compiled function takes the tuples' fields one by one: numba types a flat argument
-    list much faster than named tuples, and this call happens every control period."""
-    return _control_step(*chain, *net, *guard, *gains, *inp, *out)
-
-
-@njit(cache=True)
-def _control_step(
-    lengths, bases, elbows, points, angles, b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G,
-    shared_xi, joint_inputs, ref_arm, sv_min, thresholds, torque_step, torque_limit,
-    K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, paper_law, update, dt, t_ref,
-    ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev, W_D, W_C, W_G, vectors, arms,
-    DC, xi_D, xi_C, xi_G, new_D, new_C, new_G):
-    """:func:`control_step` on the named tuples' fields, in their order."""
-    return _tracking_step(
-        Chain(lengths, bases, elbows, points, angles),
-        Network(b_D, a_D, s_D, b_C, a_C, s_C, b_G, a_G, s_G, shared_xi,
-                joint_inputs, ref_arm),
-        Guard(sv_min, thresholds, torque_step, torque_limit),
-        LawGains(K_D, Lambda, K_I, F_Id, hold_K_p, hold_K_d, scalars, paper_law,
-                 update, dt),
-        StepInput(t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev,
-                  W_D, W_C, W_G),
-        StepOutput(vectors, arms, DC, xi_D, xi_C, xi_G, new_D, new_C, new_G))
+    Few arguments (the constants and the results one array each): numba types and unboxes
+    every argument of a call, and this call happens every control period."""
+    chain, net, guard, law_gains = unpack(K, gains)
+    m, n = int(K[0]), int(K[1])
+    N_D, N_C, N_Gxi, N_Gw = int(K[2]), int(K[3]), int(K[4]), int(K[5])
+    o1 = w_off + n * n * N_D
+    o2 = o1 + n * n * N_C
+    out = StepOutput(_section(K, buf, 0, (10, n)), _section(K, buf, 1, (4, m, n)),
+                     _section(K, buf, 2, (2, n, n)), _section(K, buf, 3, (N_D,)),
+                     _section(K, buf, 4, (N_C,)), _section(K, buf, 5, (N_Gxi,)),
+                     _section(K, buf, 10, (n, n, N_D)), _section(K, buf, 11, (n, n, N_C)),
+                     _section(K, buf, 12, (n, N_Gw)))
+    inp = StepInput(t_ref, ref, q, dq, F_e, x, dx, F_Ic_prev, tau_prev, has_prev,
+                    W[w_off:o1].reshape((n, n, N_D)), W[o1:o2].reshape((n, n, N_C)),
+                    W[o2:o2 + n * N_Gw].reshape((n, N_Gw)))
+    result = _tracking_step(chain, net, guard, law_gains, inp, out)
+    if result[0] == OK:
+        _section(K, buf, 6, (m, n))[:, :] = q
+        _section(K, buf, 7, (n,))[:] = x
+        _section(K, buf, 8, (n,))[:] = out.vectors[1]
+        _section(K, buf, 9, (m, n))[:, :] = out.arms[0]
+    return result
 
 
 @njit(cache=True)
@@ -252,9 +314,17 @@ def _tracking_step(chain, net, guard, gains, inp, out):
             and all_finite(gains.Lambda) and all_finite(gains.K_I) and all_finite(gains.F_Id)
             and all_finite(gains.hold_K_p) and all_finite(gains.hold_K_d) and all_finite(ref)):
         return fallback
+    # scratch of the step in one allocation
+    scratch = np.empty(9 * m + 3 + 4 * n + mn * n + mn * mn + mn)
+    J_e = scratch[:9 * m].reshape((m, 3, 3))
+    o = 9 * m
+    sigma, z, zc, rv = scratch[o:o + 3], scratch[o + 3:o + 3 + n], \
+        scratch[o + 3 + n:o + 3 + 3 * n], scratch[o + 3 + 3 * n:o + 3 + 4 * n]
+    o += 3 + 4 * n
+    pinv_T, P = scratch[o:o + mn * n].reshape((mn, n)), \
+        scratch[o + mn * n:o + mn * n + mn * mn].reshape((mn, mn))
+    raw = scratch[o + mn * n + mn * mn:].reshape((m, n))
     # singularity guard: every arm's J_e and its singular values
-    J_e = np.empty((m, 3, 3))
-    sigma = np.empty(3)
     kappa = 0.0
     for i in range(m):
         tip_jacobian(chain.lengths[i], q[i], J_e[i])
@@ -285,7 +355,6 @@ def _tracking_step(chain, net, guard, gains, inp, out):
         if not kappa_ref < slow:
             return fallback
     # estimate (29)-(31)
-    z, zc = np.empty(n), np.empty(2 * n)
     a = net.ref_arm
     for k in range(n):
         z[k] = q[a, k] if net.joint_inputs else x[k]
@@ -295,12 +364,21 @@ def _tracking_step(chain, net, guard, gains, inp, out):
     rbf_activations(net.b_C, net.a_C, net.s_C, zc, out.xi_C)
     if not net.shared_xi:
         rbf_activations(net.b_G, net.a_G, net.s_G, z, xi_G)
-    gl_matrix(inp.W_D, out.xi_D, out.DC[0])
-    gl_matrix(inp.W_C, out.xi_C, out.DC[1])
-    matvec(inp.W_G, xi_G, G_hat)
+    # the GL products (29)-(31) and, in the same pass, the Euler step of (35)-(37)
+    dt, r, update = gains.dt, signals[R], gains.update
+    bad = 0
+    for k in range(n):
+        for j in range(n):
+            rv[j] = r[k] * signals[XR2, j]
+        bad += gl_rows(inp.W_D[k], out.xi_D, out.DC[0, k], update, dt, scalars[3], rv,
+                       out.new_D[k])
+        for j in range(n):
+            rv[j] = r[k] * signals[XR1, j]
+        bad += gl_rows(inp.W_C[k], out.xi_C, out.DC[1, k], update, dt, scalars[4], rv,
+                       out.new_C[k])
+    bad += gl_rows(inp.W_G, xi_G, G_hat, update, dt, scalars[5], r, out.new_G)
     motion_force(out.DC[0], out.DC[1], G_hat, signals, gains.K_D, scalars[0], scalars[1], u_M)
     # internal force (9), (33) or the filtered law
-    pinv_T, P = np.empty((mn, n)), np.empty((mn, mn))
     if not grasp_maps(chain.points, x[2], pinv_T, P):
         return fallback
     F_I_flat, e_I_flat, F_Ic_flat = F_I.reshape(mn), e_I.reshape(mn), F_Ic.reshape(mn)
@@ -308,17 +386,10 @@ def _tracking_step(chain, net, guard, gains, inp, out):
     internal_force_command(P, F_I_flat, np.ascontiguousarray(gains.F_Id).reshape(mn), gains.K_I,
                            np.ascontiguousarray(inp.F_Ic_prev).reshape(mn), gains.paper_law,
                            F_Ic_flat, e_I_flat)
-    raw = np.empty((m, n))
     joint_torque(J_e, pinv_T, u_M, F_Ic, raw)
     if not (all_finite(raw) and all_finite(F_Ic) and all_finite(u_M) and all_finite(G_hat)):
         return fallback
-    # the paper's adaptive laws (35)-(37), one Euler step
-    dt, r = gains.dt, signals[R]
-    if gains.update and not (
-            weight_step_matrix(inp.W_D, dt, scalars[3], r, signals[XR2], out.xi_D, out.new_D)
-            and weight_step_matrix(inp.W_C, dt, scalars[4], r, signals[XR1], out.xi_C,
-                                   out.new_C)
-            and weight_step_vector(inp.W_G, dt, scalars[5], r, xi_G, out.new_G)):
+    if bad:                       # a non-finite new weight: the checked path reports it
         return fallback
     nrate, nclamp = limit_torque(raw, inp.tau_prev, inp.has_prev, guard.torque_step,
                                  guard.torque_limit, tau)
