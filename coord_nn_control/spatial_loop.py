@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from coord_nn_control.estimators import ModelEstimator, NetworkEstimator, Weights
+from coord_nn_control.late_commands import CommandLag, LateCommands
 from coord_nn_control.rbf import RBFFamily
 from coord_nn_control.reference_generator import ReferenceStatus
 from coord_nn_control.trajectory import Reference
@@ -321,12 +322,14 @@ def build_spatial_controller(case: str = "adaptive", cell: SpatialCell | None = 
 
 def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         scenario: SpatialScenario | None = None, models: bool = False,
-        progress=None) -> dict[str, np.ndarray]:
+        progress=None, lag: CommandLag = CommandLag()) -> dict[str, np.ndarray]:
     """Run one case of :data:`CASES`; returns the sampled log (``models``: also the norms of
     the true and estimated D_M, C_M, G_M per step, ``norms``; ``progress(k, steps)`` is
-    called every step). A fault (the controller holds: e.g. non-finite weights) or an
-    interrupt ends the run early with ``error`` or ``interrupted`` in the log (the steps so
-    far kept)."""
+    called every step). ``lag``: the commands reach the plant late as in a real-time graph
+    (:class:`~coord_nn_control.late_commands.LateCommands`, the static hold torque before
+    the first arrives; ``late_ticks`` in the log counts the ticks that applied an older
+    answer). A fault (the controller holds: e.g. non-finite weights) or an interrupt ends
+    the run early with ``error`` or ``interrupted`` in the log (the steps so far kept)."""
     from coord_nn_control.controller import Measurement
     from coord_sim.spatial.mujoco_plant import MujocoPlant
 
@@ -335,7 +338,8 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
     plant = MujocoPlant(cell)
     ctrl, info = build_spatial_controller(case, cell, scenario, dt=plant.hold)
     chain = info["chain"]
-    plant.start(chain)
+    q0 = plant.start(chain)
+    late = None if lag.none else LateCommands(lag, chain.static_torque(np.array(cell.x_o0), q0))
     steps = int(round(duration / plant.hold))
     keys = ("t", "x_o", "dx_o", "x_d", "dx_d", "F_I", "F_Id", "tau", "weight_norm",
             "clamped", "norms")
@@ -354,7 +358,7 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
                 error = f"the controller holds at t = {t:.3f} s" + \
                     (f": {fault.kind.value}: {fault.message}" if fault else "")
                 break
-            tau = out.tau
+            tau = out.tau if late is None else late(out.tau)
             norms = np.zeros(6)
             if models:
                 M = chain.model(chain.state(out.x_o, out.dx_o, q))
@@ -378,6 +382,7 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
     out["seconds"] = np.array(time.perf_counter() - start)
     out["fit_errors"] = np.array(info["fit_errors"])
     out["error"], out["interrupted"] = error, interrupted
+    out["late_ticks"] = np.array(0 if late is None else late.late_ticks)
     return out
 
 
