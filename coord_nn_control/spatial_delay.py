@@ -4,7 +4,7 @@ at random (:class:`~coord_nn_control.late_commands.CommandLag`), as a real-time 
 them (docs/spatial.md, "Real time").
 
     python -m coord_nn_control.spatial_delay --out DIR [--case CASE ...] [--delay 0 1 2]
-        [--late 0.05 0.2] [--duration S] [--seed N] [--gain NAME=VALUE ...]
+        [--late 0.2 0.5] [--duration S] [--seed N] [--gain NAME=VALUE ...]
 
 writes ``DIR/delay.md`` (the table) and ``DIR/delay.json``: per case and lag the rms position
 and roll-pitch-yaw errors over the second half of the run, their largest values, and how the
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--case", action="append", choices=sorted(CASES),
                     help="a case (repeatable; default: adaptive, non-adaptive, exact-model)")
     ap.add_argument("--delay", type=int, nargs="*", default=[0, 1, 2])
-    ap.add_argument("--late", type=float, nargs="*", default=[0.05, 0.2])
+    ap.add_argument("--late", type=float, nargs="*", default=[0.2, 0.5])
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gain", action="append", default=[], help="NAME=VALUE (repeatable)")

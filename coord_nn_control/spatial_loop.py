@@ -52,17 +52,25 @@ class SpatialGains:
     """Gains of the law at n = 6: ``Lambda``, ``K_D`` per coordinate (translation, then
     roll-pitch-yaw), the sliding gain ``k_s`` with its boundary layer, ``K_I`` and the
     squeeze ``F_Id`` (N, along the box's x axis, each tool pushing into the box), and the
-    adaptation gains of (35)-(37)."""
+    adaptation gains of (35)-(37).
 
-    Lambda: tuple[float, ...] = (8.0,) * 6
-    K_D: tuple[float, ...] = (400.0, 400.0, 400.0, 20.0, 20.0, 20.0)
-    k_s: float = 1.0
+    Chosen to stand commands applied up to two ticks late (a real-time graph): in the
+    lightest direction of D_M (roll, about the tools' common axis, mostly the wrists'
+    inertia) the per-tick factors ``dt (K_D + k_s / boundary_layer) / D`` and
+    ``dt^2 gamma_G |xi_G|^2 / D`` of (34) and (37) must stay small, and the sampled
+    internal-force law's ``K_I / (1 + K_I)`` multiplies a delayed error; ``K_D`` of the
+    translation is what leaves (37) the larger share of the gravity error at the
+    trajectory's frequency (``gamma_G |xi_G|^2 / (K_D omega)``)."""
+
+    Lambda: tuple[float, ...] = (16.0,) * 6
+    K_D: tuple[float, ...] = (200.0, 200.0, 200.0, 20.0, 20.0, 20.0)
+    k_s: float = 0.1
     boundary_layer: float = 0.01
-    K_I: float = 20.0
+    K_I: float = 1.0
     squeeze: float = 10.0
     gamma_D: float = 2.0
     gamma_C: float = 2.0
-    gamma_G: float = 400.0
+    gamma_G: float = 20.0
 
 
 @dataclass(frozen=True)

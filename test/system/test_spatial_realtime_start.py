@@ -37,19 +37,20 @@ RATE = 100.0
 SIMULATOR = dict(mode="realtime", rate=RATE, duration=600.0, command_timeout=1.0,
                  publish_markers=False)
 CONTROLLER = dict(stale_timeout=1.0, fault_timeout=2.0)
-#: The case run: the controller's model is the cell's (no fit at start-up, and no adaptation:
-#: with every command applied one step late the adaptive case diverges offline, see
-#: docs/spatial.md, "Real time").
-CASE = "exact-model"
+#: The case run: the adaptive controller with networks fitted to the nominal model, whose
+#: gains stand every command applied up to two ticks late offline (docs/spatial.md, "Real
+#: time").
+CASE = "adaptive"
 #: Wall seconds between the simulator's start and the controller's; the simulated time (s)
 #: tracked after the reference starts, and the tail the tracking error is taken over.
 DELAY, TRACKED, TAIL = 1.5, 1.0, 0.5
 #: Largest fraction of steps that may hold the previous command (an answer later than the
-#: next tick), and most such steps in a row, for the tracking to be judged: isolated late
-#: answers are what a machine that holds the rate gives (offline, 20 % independent late steps
-#: track to 2e-5 m); beyond them the run measures the machine's load (a run of 13 late steps
-#: took the box 2.4 cm and 0.36 rad off).
-LATE_LIMIT, LATE_RUN = 0.05, 3
+#: next tick), and most such steps in a row, for the tracking to be judged: what the offline
+#: delay study shows the adaptive case to stand (python -m coord_nn_control.spatial_delay:
+#: every answer two ticks late, or half of them one tick late at random, tracks); a longer
+#: run of held steps means an answer more than two ticks late, and the run measures the
+#: machine's load.
+LATE_LIMIT, LATE_RUN = 0.5, 2
 #: rms position error of the box over the tail (m): 5e-6 offline, 1e-5 in a run with 2.4 % of
 #: the steps late; the bound has margin for late answers.
 TRACKING_BOUND = 5e-3
