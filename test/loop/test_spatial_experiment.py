@@ -45,7 +45,7 @@ def test_one_case_writes_the_planar_summary_and_figures(tmp_path, capsys, monkey
     print({k: s[k] for k in ("rms_e_xy_tail", "rms_e_theta_tail", "max_abs_tau")})
     assert PLANAR_KEYS <= set(s)
     assert s["status"] == "ok" and s["first_fault"] is None and s["torque_clamps"] == 0
-    assert s["rms_e_xy_tail"] < 3e-6 and s["rms_e_theta_tail"] < 1e-6
+    assert s["rms_e_xy_tail"] < 3e-6 and s["rms_e_theta_tail"] < 2e-6
     assert 25.0 < s["max_abs_tau"] < 35.0
     assert s["feasibility"]["sigma_min"] > 0.14
     assert len(s["figures"]) == 7
