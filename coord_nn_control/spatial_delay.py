@@ -64,7 +64,8 @@ def measure(case: str, lag: CommandLag, scenario: SpatialScenario,
             "max_position_m": float(pos.max()) if pos.size else float("nan"),
             "max_rpy_rad": float(rpy.max()) if rpy.size else float("nan"),
             "late_ticks": int(log["late_ticks"]), "steps": int(len(log["t"])),
-            "status": log["error"] or ("interrupted" if log["interrupted"] else "ok")}
+            "status": ": ".join(log["error"].split(": ")[:2]) if log["error"] else
+            ("interrupted" if log["interrupted"] else "ok")}
 
 
 def table(rows: list[dict]) -> str:

@@ -62,7 +62,7 @@ def params_file(tmp_path):
     data = yaml.safe_load(SCENARIO_FILES["ur5-pair"].read_text())
     data["simulator"]["ros__parameters"].update(SIMULATOR)
     case = dict(CASE_PARAMETERS[CASE])
-    scales = {k: case.pop(k) for k in ("nominal_box_scale", "nominal_link_scale")}
+    scales = {k: case.pop(k) for k in ("nominal_box_scale", "nominal_link_scale") if k in case}
     data["/**"]["ros__parameters"].update(scales)           # the scenario table's
     data["controller"] = {"ros__parameters": {**CONTROLLER, **case}}
     path = tmp_path / "ur5_realtime.yaml"
