@@ -51,8 +51,8 @@ DELAY, TRACKED, TAIL = 1.5, 1.0, 0.5
 #: run of held steps means an answer more than two ticks late, and the run measures the
 #: machine's load.
 LATE_LIMIT, LATE_RUN = 0.5, 2
-#: rms position error of the box over the tail (m): 5e-6 offline, 1e-5 in a run with 2.4 % of
-#: the steps late; the bound has margin for late answers.
+#: rms position error of the box over the tail (m): 2.2e-4 offline with every answer up to
+#: two ticks late, 1.1e-4 in a run with 3.8 % of the steps late; the bound has margin.
 TRACKING_BOUND = 5e-3
 START = 120.0
 
