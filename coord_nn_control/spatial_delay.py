@@ -1,10 +1,10 @@
 """Late commands on the spatial cell: the cases of :data:`coord_nn_control.spatial_loop.CASES`
-with every command applied ``d`` ticks late, and with a fraction of the commands one tick late
-at random (:class:`~coord_nn_control.late_commands.CommandLag`), as a real-time graph applies
+with every command applied ``d`` ticks late, and with a fraction of the ticks starting a stall
+of L ticks at random (L = 1: that answer one tick late) (:class:`~coord_nn_control.late_commands.CommandLag`), as a real-time graph applies
 them (docs/spatial.md, "Real time").
 
     python -m coord_nn_control.spatial_delay --out DIR [--case CASE ...] [--delay 0 1 2]
-        [--late 0.2 0.5] [--duration S] [--seed N] [--gain NAME=VALUE ...]
+        [--late 0.2 0.5] [--stall L] [--duration S] [--seed N] [--gain NAME=VALUE ...]
 
 writes ``DIR/delay.md`` (the table) and ``DIR/delay.json``: per case and lag the rms position
 and roll-pitch-yaw errors over the second half of the run, their largest values, and how the
@@ -38,13 +38,17 @@ def parse_gain(text: str) -> tuple[str, float | tuple[float, ...]]:
     return name, numbers[0]
 
 
-def lags(delays: list[int], late: list[float], seed: int) -> list[CommandLag]:
-    """Every command ``d`` ticks late for each delay, then each fraction late at random."""
-    return [CommandLag(d) for d in delays] + [CommandLag(0, p, seed) for p in late]
+def lags(delays: list[int], late: list[float], seed: int, stall: int = 1) -> list[CommandLag]:
+    """Every command ``d`` ticks late for each delay, then each fraction of stalls at
+    random."""
+    return [CommandLag(d) for d in delays] + [CommandLag(0, p, seed, stall) for p in late]
 
 
 def label(lag: CommandLag) -> str:
-    return f"{lag.late_fraction:.0%} late" if lag.late_fraction else f"d = {lag.delay}"
+    if not lag.late_fraction:
+        return f"d = {lag.delay}"
+    return f"{lag.late_fraction:.0%} late" if lag.stall == 1 else \
+        f"stalls of {lag.stall} at {lag.late_fraction:.0%}"
 
 
 def measure(case: str, lag: CommandLag, scenario: SpatialScenario,
@@ -59,7 +63,7 @@ def measure(case: str, lag: CommandLag, scenario: SpatialScenario,
     def rms(v: np.ndarray) -> float:
         return float(np.sqrt(np.mean(v[tail] ** 2))) if tail.any() else float("nan")
     return {"case": case, "lag": label(lag), "delay": lag.delay,
-            "late_fraction": lag.late_fraction, "seed": lag.seed,
+            "late_fraction": lag.late_fraction, "seed": lag.seed, "stall": lag.stall,
             "rms_position_tail_m": rms(pos), "rms_rpy_tail_rad": rms(rpy),
             "max_position_m": float(pos.max()) if pos.size else float("nan"),
             "max_rpy_rad": float(rpy.max()) if rpy.size else float("nan"),
@@ -84,13 +88,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="a case (repeatable; default: adaptive, non-adaptive, exact-model)")
     ap.add_argument("--delay", type=int, nargs="*", default=[0, 1, 2])
     ap.add_argument("--late", type=float, nargs="*", default=[0.2, 0.5])
+    ap.add_argument("--stall", type=int, default=1,
+                    help="ticks of each random stall (1: one answer one tick late)")
     ap.add_argument("--duration", type=float, default=2.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--gain", action="append", default=[], help="NAME=VALUE (repeatable)")
     args = ap.parse_args(argv)
     try:
         gains = replace(SpatialGains(), **dict(parse_gain(g) for g in args.gain))
-        runs = lags(args.delay, args.late, args.seed)
+        runs = lags(args.delay, args.late, args.seed, args.stall)
         if not (np.isfinite(args.duration) and args.duration > 0.0):
             raise ValueError(f"--duration {args.duration} must be a positive number")
     except ValueError as exc:

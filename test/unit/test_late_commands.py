@@ -33,3 +33,12 @@ def test_bad_lags_are_refused():
     for bad in (dict(delay=-1), dict(late_fraction=1.5)):
         with pytest.raises(ValueError):
             CommandLag(**bad)
+
+
+def test_a_stall_holds_one_command_and_its_answers_arrive_together():
+    late = LateCommands(CommandLag(0, 0.05, seed=1, stall=4), np.array([-1.0]))
+    out = [float(late(np.array([float(k)]))[0]) for k in range(400)]
+    held = [k for k, a in enumerate(out) if a != k]
+    starts = [k for k in held if k - 1 not in held]
+    assert starts and all(out[k:k + 4] == [k - 1] * 4 for k in starts)
+    assert all(out[k + 4] == k + 4 for k in starts if k + 4 < len(out))
