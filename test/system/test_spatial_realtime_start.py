@@ -14,9 +14,9 @@ The simulator runs at RATE steps of 1 ms per wall second (real-time factor 0.1):
 machine shared with other work does not hold 1 kHz for the spatial pair (the controller step
 about 1 ms, the MuJoCo hold about 0.8 ms, both in Python), and an answer that misses the next
 tick makes the simulator apply the previous command again; the law's period stays 1 ms.
-The start is checked in every run; the tracking only when at most LATE_LIMIT of the steps,
-and at most LATE_RUN in a row, held the previous command (else the test is skipped, naming
-the figures).
+The start is checked in every run; the tracking only when the steps that held the previous
+command, their share and their longest run, are within what the offline study shows the
+controller to stand (TOLERATED; else the test is skipped, naming the figures).
 """
 import numpy as np
 import pytest
@@ -44,13 +44,12 @@ CASE = "adaptive"
 #: Wall seconds between the simulator's start and the controller's; the simulated time (s)
 #: tracked after the reference starts, and the tail the tracking error is taken over.
 DELAY, TRACKED, TAIL = 1.5, 1.0, 0.5
-#: Largest fraction of steps that may hold the previous command (an answer later than the
-#: next tick), and most such steps in a row, for the tracking to be judged: what the offline
-#: delay study shows the adaptive case to stand (python -m coord_nn_control.spatial_delay:
-#: every answer two ticks late, or half of them one tick late at random, tracks); a longer
-#: run of held steps means an answer more than two ticks late, and the run measures the
-#: machine's load.
-LATE_LIMIT, LATE_RUN = 0.5, 2
+#: (largest fraction of steps that held the previous command, most such steps in a row)
+#: pairs for which the tracking is judged: what the offline delay study shows the adaptive
+#: case to stand (python -m coord_nn_control.spatial_delay, docs/spatial.md, "Real time":
+#: half of the answers one tick late; stalls of 50 ticks at 1 % of the ticks, 37 % of them
+#: held). A run beyond them measures the machine's load.
+TOLERATED = ((0.5, 2), (0.37, 50))
 #: rms position error of the box over the tail (m): 2.2e-4 offline with every answer up to
 #: two ticks late, 1.1e-4 in a run with 3.8 % of the steps late; the bound has margin.
 TRACKING_BOUND = 5e-3
@@ -134,11 +133,12 @@ def test_a_late_controller_tracks_the_box_from_where_it_is(graph, params_file, t
           f"{rms:.2e} m, rpy {rms_rpy:.2e} rad; condition numbers {kappa.min():.1f} to "
           f"{kappa.max():.1f}; {repeated} of {len(joints) - 1} steps held the previous "
           f"command (late answers), {longest} in a row")
-    if repeated > LATE_LIMIT * (len(joints) - 1) or longest > LATE_RUN:
+    if not any(repeated <= share * (len(joints) - 1) and longest <= row
+               for share, row in TOLERATED):
         pytest.skip(f"the machine did not hold {RATE:g} steps per second: {repeated} of "
                     f"{len(joints) - 1} steps held the previous command (a late answer), "
-                    f"{longest} in a row (limits {LATE_LIMIT:.0%}, {LATE_RUN}); the tracking "
-                    "is not judged")
+                    f"{longest} in a row (judged within {TOLERATED}); the tracking is not "
+                    "judged")
     assert not holding.any() and not status.named("fault")
     assert (speed == 1.0).all() and kappa.max() < SINGULAR_SLOWDOWN
     assert rms < TRACKING_BOUND
