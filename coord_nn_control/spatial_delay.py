@@ -1,7 +1,7 @@
 """Late commands on the spatial cell: the cases of :data:`coord_nn_control.spatial_loop.CASES`
 with every command applied ``d`` ticks late, and with a fraction of the ticks starting a stall
-of L ticks at random (L = 1: that answer one tick late) (:class:`~coord_nn_control.late_commands.CommandLag`), as a real-time graph applies
-them (docs/spatial.md, "Real time").
+of L ticks at random (L = 1: that answer one tick late), as a real-time graph applies them
+(:class:`~coord_nn_control.late_commands.CommandLag`; docs/spatial.md, "Real time").
 
     python -m coord_nn_control.spatial_delay --out DIR [--case CASE ...] [--delay 0 1 2]
         [--late 0.2 0.5] [--stall L] [--duration S] [--seed N] [--gain NAME=VALUE ...]
