@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from coord_nn_control.estimators import ModelEstimator, NetworkEstimator, Weights
+from coord_nn_control.late_commands import CommandLag, LateCommands
 from coord_nn_control.rbf import RBFFamily
 from coord_nn_control.reference_generator import ReferenceStatus
 from coord_nn_control.trajectory import Reference
@@ -51,17 +52,25 @@ class SpatialGains:
     """Gains of the law at n = 6: ``Lambda``, ``K_D`` per coordinate (translation, then
     roll-pitch-yaw), the sliding gain ``k_s`` with its boundary layer, ``K_I`` and the
     squeeze ``F_Id`` (N, along the box's x axis, each tool pushing into the box), and the
-    adaptation gains of (35)-(37)."""
+    adaptation gains of (35)-(37).
 
-    Lambda: tuple[float, ...] = (8.0,) * 6
-    K_D: tuple[float, ...] = (400.0, 400.0, 400.0, 20.0, 20.0, 20.0)
-    k_s: float = 1.0
+    Chosen to stand commands applied up to two ticks late (a real-time graph): in the
+    lightest direction of D_M (roll, about the tools' common axis, mostly the wrists'
+    inertia) the per-tick factors ``dt (K_D + k_s / boundary_layer) / D`` and
+    ``dt^2 gamma_G |xi_G|^2 / D`` of (34) and (37) must stay small, and the sampled
+    internal-force law's ``K_I / (1 + K_I)`` multiplies a delayed error; ``K_D`` of the
+    translation is what leaves (37) the larger share of the gravity error at the
+    trajectory's frequency (``gamma_G |xi_G|^2 / (K_D omega)``)."""
+
+    Lambda: tuple[float, ...] = (16.0,) * 6
+    K_D: tuple[float, ...] = (200.0, 200.0, 200.0, 20.0, 20.0, 20.0)
+    k_s: float = 0.1
     boundary_layer: float = 0.01
-    K_I: float = 20.0
+    K_I: float = 1.0
     squeeze: float = 10.0
     gamma_D: float = 2.0
     gamma_C: float = 2.0
-    gamma_G: float = 400.0
+    gamma_G: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -321,12 +330,14 @@ def build_spatial_controller(case: str = "adaptive", cell: SpatialCell | None = 
 
 def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
         scenario: SpatialScenario | None = None, models: bool = False,
-        progress=None) -> dict[str, np.ndarray]:
+        progress=None, lag: CommandLag = CommandLag()) -> dict[str, np.ndarray]:
     """Run one case of :data:`CASES`; returns the sampled log (``models``: also the norms of
     the true and estimated D_M, C_M, G_M per step, ``norms``; ``progress(k, steps)`` is
-    called every step). A fault (the controller holds: e.g. non-finite weights) or an
-    interrupt ends the run early with ``error`` or ``interrupted`` in the log (the steps so
-    far kept)."""
+    called every step). ``lag``: the commands reach the plant late as in a real-time graph
+    (:class:`~coord_nn_control.late_commands.LateCommands`, the static hold torque before
+    the first arrives; ``late_ticks`` in the log counts the ticks that applied an older
+    answer). A fault (the controller holds: e.g. non-finite weights) or an interrupt ends
+    the run early with ``error`` or ``interrupted`` in the log (the steps so far kept)."""
     from coord_nn_control.controller import Measurement
     from coord_sim.spatial.mujoco_plant import MujocoPlant
 
@@ -335,7 +346,8 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
     plant = MujocoPlant(cell)
     ctrl, info = build_spatial_controller(case, cell, scenario, dt=plant.hold)
     chain = info["chain"]
-    plant.start(chain)
+    q0 = plant.start(chain)
+    late = None if lag.none else LateCommands(lag, chain.static_torque(np.array(cell.x_o0), q0))
     steps = int(round(duration / plant.hold))
     keys = ("t", "x_o", "dx_o", "x_d", "dx_d", "F_I", "F_Id", "tau", "weight_norm",
             "clamped", "norms")
@@ -354,7 +366,7 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
                 error = f"the controller holds at t = {t:.3f} s" + \
                     (f": {fault.kind.value}: {fault.message}" if fault else "")
                 break
-            tau = out.tau
+            tau = out.tau if late is None else late(out.tau)
             norms = np.zeros(6)
             if models:
                 M = chain.model(chain.state(out.x_o, out.dx_o, q))
@@ -378,6 +390,7 @@ def run(case: str, duration: float = 6.0, cell: SpatialCell | None = None,
     out["seconds"] = np.array(time.perf_counter() - start)
     out["fit_errors"] = np.array(info["fit_errors"])
     out["error"], out["interrupted"] = error, interrupted
+    out["late_ticks"] = np.array(0 if late is None else late.late_ticks)
     return out
 
 

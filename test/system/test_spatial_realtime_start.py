@@ -14,9 +14,9 @@ The simulator runs at RATE steps of 1 ms per wall second (real-time factor 0.1):
 machine shared with other work does not hold 1 kHz for the spatial pair (the controller step
 about 1 ms, the MuJoCo hold about 0.8 ms, both in Python), and an answer that misses the next
 tick makes the simulator apply the previous command again; the law's period stays 1 ms.
-The start is checked in every run; the tracking only when at most LATE_LIMIT of the steps,
-and at most LATE_RUN in a row, held the previous command (else the test is skipped, naming
-the figures).
+The start is checked in every run; the tracking only when the steps that held the previous
+command, their share and their longest run, are within what the offline study shows the
+controller to stand (TOLERATED; else the test is skipped, naming the figures).
 """
 import numpy as np
 import pytest
@@ -37,21 +37,21 @@ RATE = 100.0
 SIMULATOR = dict(mode="realtime", rate=RATE, duration=600.0, command_timeout=1.0,
                  publish_markers=False)
 CONTROLLER = dict(stale_timeout=1.0, fault_timeout=2.0)
-#: The case run: the controller's model is the cell's (no fit at start-up, and no adaptation:
-#: with every command applied one step late the adaptive case diverges offline, see
-#: docs/spatial.md, "Real time").
-CASE = "exact-model"
+#: The case run: the adaptive controller with networks fitted to the nominal model, whose
+#: gains stand every command applied up to two ticks late offline (docs/spatial.md, "Real
+#: time").
+CASE = "adaptive"
 #: Wall seconds between the simulator's start and the controller's; the simulated time (s)
 #: tracked after the reference starts, and the tail the tracking error is taken over.
 DELAY, TRACKED, TAIL = 1.5, 1.0, 0.5
-#: Largest fraction of steps that may hold the previous command (an answer later than the
-#: next tick), and most such steps in a row, for the tracking to be judged: isolated late
-#: answers are what a machine that holds the rate gives (offline, 20 % independent late steps
-#: track to 2e-5 m); beyond them the run measures the machine's load (a run of 13 late steps
-#: took the box 2.4 cm and 0.36 rad off).
-LATE_LIMIT, LATE_RUN = 0.05, 3
-#: rms position error of the box over the tail (m): 5e-6 offline, 1e-5 in a run with 2.4 % of
-#: the steps late; the bound has margin for late answers.
+#: (largest fraction of steps that held the previous command, most such steps in a row)
+#: pairs for which the tracking is judged: what the offline delay study shows the adaptive
+#: case to stand (python -m coord_nn_control.spatial_delay, docs/spatial.md, "Real time":
+#: half of the answers one tick late; stalls of 50 ticks at 1 % of the ticks, 37 % of them
+#: held). A run beyond them measures the machine's load.
+TOLERATED = ((0.5, 2), (0.37, 50))
+#: rms position error of the box over the tail (m): 2.2e-4 offline with every answer up to
+#: two ticks late, 1.1e-4 in a run with 3.8 % of the steps late; the bound has margin.
 TRACKING_BOUND = 5e-3
 START = 120.0
 
@@ -61,7 +61,7 @@ def params_file(tmp_path):
     data = yaml.safe_load(SCENARIO_FILES["ur5-pair"].read_text())
     data["simulator"]["ros__parameters"].update(SIMULATOR)
     case = dict(CASE_PARAMETERS[CASE])
-    scales = {k: case.pop(k) for k in ("nominal_box_scale", "nominal_link_scale")}
+    scales = {k: case.pop(k) for k in ("nominal_box_scale", "nominal_link_scale") if k in case}
     data["/**"]["ros__parameters"].update(scales)           # the scenario table's
     data["controller"] = {"ros__parameters": {**CONTROLLER, **case}}
     path = tmp_path / "ur5_realtime.yaml"
@@ -133,11 +133,12 @@ def test_a_late_controller_tracks_the_box_from_where_it_is(graph, params_file, t
           f"{rms:.2e} m, rpy {rms_rpy:.2e} rad; condition numbers {kappa.min():.1f} to "
           f"{kappa.max():.1f}; {repeated} of {len(joints) - 1} steps held the previous "
           f"command (late answers), {longest} in a row")
-    if repeated > LATE_LIMIT * (len(joints) - 1) or longest > LATE_RUN:
+    if not any(repeated <= share * (len(joints) - 1) and longest <= row
+               for share, row in TOLERATED):
         pytest.skip(f"the machine did not hold {RATE:g} steps per second: {repeated} of "
                     f"{len(joints) - 1} steps held the previous command (a late answer), "
-                    f"{longest} in a row (limits {LATE_LIMIT:.0%}, {LATE_RUN}); the tracking "
-                    "is not judged")
+                    f"{longest} in a row (judged within {TOLERATED}); the tracking is not "
+                    "judged")
     assert not holding.any() and not status.named("fault")
     assert (speed == 1.0).all() and kappa.max() < SINGULAR_SLOWDOWN
     assert rms < TRACKING_BOUND
