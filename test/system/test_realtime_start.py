@@ -88,6 +88,10 @@ def test_a_hand_started_real_time_graph_takes_control_smoothly(graph, processes,
     p = controller_params()
     v_lim = p.reference_velocity_limit[0]                 # translation, m/s
     after = t > t_start
+    holding = sum(bool(d["holding"][0]) for d in diags)
+    assert after.sum() >= 10, (
+        f"{after.sum()} tracking answers after the start heard with their pose ({len(diags)} "
+        f"diagnostics, {holding} holding, {len(poses)} poses heard)")
     path_t, path_x = np.r_[t_start, t[after]], np.vstack([x_start, x_od[after]])
     steps = np.linalg.norm(np.diff(path_x[:, :2], axis=0), axis=1) / np.diff(path_t)
     start_gap = np.abs(x_start - x_o_start)
