@@ -1,4 +1,4 @@
-"""Spatial closed chains: 6-DOF arms from URDF holding one box in 3-D (issue 14).
+"""Spatial closed chains: 6-DOF arms from URDF holding one box in 3-D.
 
 ``cell`` describes the scene (arms, bases, grasps, box) without any engine; ``mujoco_plant``
 simulates it with MuJoCo, ``pinocchio_chain`` is the independent object-space model of

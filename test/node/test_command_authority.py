@@ -1,4 +1,4 @@
-"""Command authority in a real graph (issue 10): a rogue node publishing plausible torques
+"""Command authority in a real graph: a rogue node publishing plausible torques
 ([80, 30, 5] N m, what ``ros2 topic pub -r 100`` sent in the field) or absurd ones (1e6 N m)
 on arm 1's command topic, before the start and joining mid-run, with the controller running,
 in lock-step and in real time (100 Hz, so a loaded 2-core machine keeps up).

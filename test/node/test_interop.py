@@ -1,5 +1,5 @@
-"""ros2_control interoperability and lifecycle hygiene of the controller node (issue 10, items 5
-and 6), in process: probes play a ros2_control cell (joint_state_broadcaster,
+"""ros2_control interoperability and lifecycle hygiene of the controller node, in process:
+probes play a ros2_control cell (joint_state_broadcaster,
 force_torque_sensor_broadcaster, effort controllers: SystemDefaultsQoS, their own names) or
 the simulator.
 

@@ -1,4 +1,4 @@
-"""The controller node's input guards over real topics (issue 6, items 3, 6 and 9), in process:
+"""The controller node's input guards over real topics, in process:
 a probe plays the simulator and stops, resumes, restarts its time or loses its liveliness.
 
 What each test trips (remove the guard and it fails; the decisions are in

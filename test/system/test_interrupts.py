@@ -1,4 +1,4 @@
-"""Interrupted runs keep what ran (issue 11, item 6): SIGINT to ``experiment`` in the middle
+"""Interrupted runs keep what ran: SIGINT to ``experiment`` in the middle
 of a case, and SIGINT to the launcher's process group (as Ctrl-C sends it) at random moments
 of a run: exit status 130 without a traceback, ``summary.json`` with ``status:
 interrupted``, node logs without ``[FATAL]`` callbacks or aborts, a valid MCAP. The suite

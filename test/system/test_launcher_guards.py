@@ -1,4 +1,4 @@
-"""The launcher's guards (issue 10, item 6): a second launcher on the same ``--out`` is refused
+"""The launcher's guards: a second launcher on the same ``--out`` is refused
 (an exclusive lock, released with its process), and so is a graph in which foreign nodes
 already publish on the launcher's topics or subscribe to its commands; each refusal is one line
 naming the culprit and exit status 2, before any node starts."""

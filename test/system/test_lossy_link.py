@@ -1,4 +1,4 @@
-"""Lost and late messages (issue 6, item 5): the simulator (namespace /plant) and the controller
+"""Lost and late messages: the simulator (namespace /plant) and the controller
 (/control) as processes in real time, joined only by the fault relay
 (:mod:`coord_nn_control.tools.fault_relay`), which drops 5 % of the state and command
 messages at random and delays another 5 % by up to 5 ms (so some arrive out of order). The object stays held, the

@@ -1,4 +1,4 @@
-"""Several systems on one machine do not cross-talk (issue 6, item 11): four simulator and
+"""Several systems on one machine do not cross-talk: four simulator and
 controller pairs run at once as processes in lock-step, in one DDS domain, each under a
 namespace of its own (its ``/clock`` remapped too) with its own case and run length. Each
 pair's recording holds only its own topics, equals its own offline run, and differs from the

@@ -1,4 +1,4 @@
-"""Discovery and security at start-up (issue 10, items 3 and 4; msg_config.network): the
+"""Discovery and security at start-up (msg_config.network): the
 package's processes discover on this host only unless the user chose a range, log their
 domain id, range and static peers, and do not run unsecured when DDS security is enforced but
 not available (the PyPI Fast DDS has no security plugins)."""

@@ -1,4 +1,4 @@
-"""Process faults (issue 6, items 4 and 10): the simulator and the controller run as processes in
+"""Process faults: the simulator and the controller run as processes in
 real time (100 Hz, so a loaded 2-core machine keeps up); the test pauses (SIGSTOP), kills and
 restarts them and watches the topics.
 

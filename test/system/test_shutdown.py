@@ -1,4 +1,4 @@
-"""SIGINT shuts each node down within 2 s (issue 6, item 10): the simulator running in real
+"""SIGINT shuts each node down within 2 s: the simulator running in real
 time, the simulator in lock-step waiting for a controller, and the controller waiting for a
 simulator, each a process of its own, signalled once its publishers are visible; the time is
 measured from the signal to the exit."""

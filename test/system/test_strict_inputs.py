@@ -1,4 +1,4 @@
-"""Strict inputs (issue 11, items 1, 2, 4): every probe of the issue gets its one-line message
+"""Strict inputs: every bad input gets its one-line message
 and exit status 2 from every tool, before any work; summaries say what the guards did and
 split the tracking error into position (m) and angle (rad)."""
 import math

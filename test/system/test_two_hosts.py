@@ -1,4 +1,4 @@
-"""Two hosts (issue 10, items 1 and 3): two network namespaces joined by a veth pair stand for
+"""Two hosts: two network namespaces joined by a veth pair stand for
 two machines on one link (10.231.0.1/24 and 10.231.0.2/24, a private test range that exists
 only inside them; each namespace has its own ``lo``, so LOCALHOST there is that "host" only).
 
