@@ -457,12 +457,9 @@ class AdaptiveController:
         ``target``, in any dimension: the Euclidean norm of the position coordinates (those
         not in ``kinematics.angles``) within the first, every angle coordinate's wrapped
         difference within the second."""
-        err = np.asarray(x, dtype=float) - np.asarray(target, dtype=float)
-        angles = list(self.kinematics.angles)
-        position = np.delete(err, angles)
-        rotation = np.abs(self.kinematics.wrap(err)[angles])
-        tol_t, tol_r = self.params.target_tolerance
-        return bool(math.hypot(*position) <= tol_t and (rotation <= tol_r).all())
+        err = self.kinematics.wrap(np.asarray(x, dtype=float) - np.asarray(target, dtype=float))
+        return reference_clock.pose_within(err, self.kinematics.angles,
+                                           self.params.target_tolerance)
 
     def check_run(self, x0, dx0, duration: float, schedule=(),
                   start: bool = True) -> FeasibilityReport | None:

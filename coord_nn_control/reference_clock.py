@@ -26,22 +26,29 @@ def clock(state: ControllerState) -> float:
     return state.t_last - state.lag
 
 
+def pose_within(err: np.ndarray, angles: tuple[int, ...], tolerance) -> bool:
+    """Whether the pose difference ``err`` is within ``tolerance = (translation, rotation)``:
+    the Euclidean norm of its position coordinates (those not in ``angles``) within the
+    first, every angle coordinate's magnitude within the second."""
+    tol_t, tol_r = tolerance
+    angles = list(angles)
+    return bool(math.hypot(*np.delete(err, angles)) <= tol_t
+                and (np.abs(err[angles]) <= tol_r).all())
+
+
 def measured_start(p: ParamSet, reference: ReferenceGenerator, t: float,
                    x: np.ndarray, angles: tuple[int, ...]) -> bool:
     """Whether the reference starts from the measured state at a first measurement at ``t``
     with the object at ``x`` (``reference_start``; a non-paper source always does; 'auto'
     does unless the object is at the paper's start at t = 0, within
-    ``reference_start_tolerance``: the Euclidean distance of the position coordinates, those
-    not in ``angles``, and every angle coordinate's difference)."""
+    ``reference_start_tolerance``: :func:`pose_within`, ``angles`` the angle coordinates)."""
     mode = p.reference_start
     if reference.source != "paper" or mode == "measured":
         return True
     if mode == "stamp":
         return False
     err = np.asarray(x, dtype=float) - reference.paper(0.0).x
-    tol_t, tol_r = p.reference_start_tolerance
-    return not (t == 0.0 and math.hypot(*np.delete(err, angles)) <= tol_t
-                and bool((np.abs(err[list(angles)]) <= tol_r).all()))
+    return not (t == 0.0 and pose_within(err, angles, p.reference_start_tolerance))
 
 
 def begin(state: ControllerState, p: ParamSet, reference: ReferenceGenerator, t: float,
