@@ -66,7 +66,21 @@ def last_stamp(sim: SimulatorNode) -> int:
     return T.to_nanoseconds(sim.step * Fraction(sim.dt))
 
 
-class RecorderNode(Node):
+class UnreadSubscriptions:
+    """A node mixin: the subscriptions that :meth:`unread` names are left out of
+    ``subscriptions``, the list the executor waits on, so their messages cost no callback
+    and stay in their queues until the node takes them itself (or never)."""
+
+    def unread(self) -> tuple:
+        return ()
+
+    @property
+    def subscriptions(self):
+        hidden = self.unread()
+        yield from (sub for sub in super().subscriptions if sub not in hidden)
+
+
+class RecorderNode(UnreadSubscriptions, Node):
     """The node ``recorder``: every topic of the graph of ``m`` arms into the MCAP file
     ``path`` (``recorder``, a :class:`~coord_nn_control.tools.recording.TopicRecorder`),
     closed when the node is destroyed.
@@ -78,10 +92,8 @@ class RecorderNode(Node):
     node's own clock (simulation time, from its time source's ``/clock`` subscription) gives
     each message its ``log_time`` when it is taken, up to ``period`` after it arrived."""
 
-    @property
-    def subscriptions(self):
-        hidden = getattr(getattr(self, "recorder", None), "subscriptions", ())
-        yield from (sub for sub in super().subscriptions if sub not in hidden)
+    def unread(self) -> tuple:
+        return getattr(getattr(self, "recorder", None), "subscriptions", ())
 
     def __init__(self, path: Path, m: int, period: float = DRAIN_PERIOD,
                  node_name: str = "recorder"):
@@ -107,15 +119,13 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
-class HandoffController(ControllerNode):
+class HandoffController(UnreadSubscriptions, ControllerNode):
     """The controller fed by the simulator's handoff (:meth:`offer_instant`): its state
     subscriptions exist (the graph, their QoS and QoS events as in two processes) but are
     left out of the executor, so their messages cost no callback and stay unread."""
 
-    @property
-    def subscriptions(self):
-        hidden = getattr(self, "state_subscriptions", ())
-        yield from (sub for sub in super().subscriptions if sub not in hidden)
+    def unread(self) -> tuple:
+        return tuple(getattr(self, "state_subscriptions", ()))
 
 
 class HandoffSimulator(SimulatorNode):
