@@ -49,7 +49,8 @@ from coord_nn_control.reference_generator import (FeasibilityReport,
                                                    ReferenceStatus, sample_times)
 from coord_nn_control.reference_params import build_reference, changed_reference
 from coord_nn_control.step_buffer import (Lazy, Layout, StepEstimate, StepHold, StepReference,
-                                          StepSafety, StepWeights, flat_weights, lazy)
+                                          StepSafety, StepWeights, arm_field, flat_weights,
+                                          lazy, vector_field)
 from coord_nn_control.trajectory import Reference
 from coord_sim.closed_chain import ClosedChain
 from coord_sim.spatial.arm_kinematics import ChainKinematics
@@ -117,20 +118,12 @@ class ControlOutput:
     safety: SafetyReport = SafetyReport()
 
 
-def _vector(k: int) -> Lazy:
-    return Lazy(lambda s: s.part("vectors")[k])
-
-
-def _arm(k: int) -> Lazy:
-    return Lazy(lambda s: s.part("arms")[k])
-
-
 class CompiledOutput(ControlOutput):
     """The :class:`ControlOutput` of a compiled step: its fields are views of the step's
     result array, made at their first read (:mod:`coord_nn_control.step_buffer`)."""
 
-    tau, F_Ic, F_I, e_I = _arm(0), _arm(1), _arm(2), _arm(3)
-    u_M, e_o, de_o, r_o = _vector(0), _vector(5), _vector(6), _vector(7)
+    tau, F_Ic, F_I, e_I = arm_field(0), arm_field(1), arm_field(2), arm_field(3)
+    u_M, e_o, de_o, r_o = vector_field(0), vector_field(5), vector_field(6), vector_field(7)
     x_o = Lazy(lambda s: s.x)
     dx_o = Lazy(lambda s: s.dx)
     ref = Lazy(lambda s: lazy(StepReference, s))

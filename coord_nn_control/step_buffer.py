@@ -170,18 +170,20 @@ def lazy(cls, step: Step):
     return obj
 
 
-def _vector(k: int):
+def vector_field(k: int) -> Lazy:
+    """A lazy field: vector ``k`` of the step's ``vectors`` part."""
     return Lazy(lambda s: s.part("vectors")[k])
 
 
-def _arm(k: int):
+def arm_field(k: int) -> Lazy:
+    """A lazy field: the (m, n) array ``k`` of the step's ``arms`` part."""
     return Lazy(lambda s: s.part("arms")[k])
 
 
 class StepReference(Reference):
     """:class:`Reference` of a compiled step: x_od, x_od', x_od'' as it used them."""
 
-    x, dx, ddx = _vector(2), _vector(3), _vector(4)
+    x, dx, ddx = vector_field(2), vector_field(3), vector_field(4)
 
 
 class StepEstimate(Estimate):
@@ -189,7 +191,7 @@ class StepEstimate(Estimate):
 
     D = Lazy(lambda s: s.part("DC")[0])
     C = Lazy(lambda s: s.part("DC")[1])
-    G = _vector(1)
+    G = vector_field(1)
     xi = Lazy(lambda s: (s.part("xi_D"), s.part("xi_C"),
                          s.part("xi_D" if s.layout.shared else "xi_G")))
 
